@@ -1,0 +1,109 @@
+"""Pure, sans-IO codec for LINAK TECHLINE (LA25/LA36-family) actuators on CAN.
+
+Two profiles (``Profile = Literal["j1939", "canopen"]``):
+
+* :mod:`drivers.la25.j1939` — 29-bit id pack/unpack, NAME, Address Claimed / Request, Proprietary A/B ids.
+* :mod:`drivers.la25.protocol` — :func:`encode_command`, :func:`decode_feedback`, the J1939
+  :class:`Decoder` and the event types.
+* :mod:`drivers.la25.canopen` — RPDO/TPDO, NMT, heartbeat, EMCY, expedited SDO; :class:`CanOpenDecoder`.
+* :mod:`drivers.la25.layout` — pydantic layouts. The LA25 CAN byte tables are NOT public: every
+  position, scale and code comes from :class:`CommandLayout` / :class:`FeedbackLayout`
+  (defaults: protocols.md §4.3/4.4).
+
+Frames are plain ``(arbitration_id: int, data: bytes)`` tuples; nothing here touches a bus.
+"""
+
+from .canopen import (
+    CanOpenDecoder,
+    CanOpenNode,
+    Emergency,
+    Heartbeat,
+    NmtCommand,
+    NmtState,
+    SdoResponse,
+    consumer_heartbeat_sdo,
+    heartbeat_frame,
+    nmt_frame,
+    nmt_start_frame,
+    rpdo_frame,
+    sdo_download_frame,
+)
+from .j1939 import (
+    J1939Id,
+    J1939Name,
+    La25Error,
+    address_claim_frame,
+    pack_id,
+    proprietary_a_id,
+    proprietary_b_id,
+    request_address_claim_frame,
+    unpack_id,
+)
+from .layout import CommandLayout, FeedbackLayout, FieldSpec, Profile
+from .protocol import (
+    AddressClaimed,
+    AddressClaimRequest,
+    BusError,
+    ClearError,
+    Command,
+    Decoder,
+    Event,
+    Feedback,
+    Ignored,
+    MoveTo,
+    Rejected,
+    RunIn,
+    RunOut,
+    Stop,
+    classify_error_frame,
+    command_frame,
+    decode_feedback,
+    encode_command,
+)
+
+__all__ = [
+    "AddressClaimRequest",
+    "AddressClaimed",
+    "BusError",
+    "CanOpenDecoder",
+    "CanOpenNode",
+    "ClearError",
+    "Command",
+    "CommandLayout",
+    "Decoder",
+    "Emergency",
+    "Event",
+    "Feedback",
+    "FeedbackLayout",
+    "FieldSpec",
+    "Heartbeat",
+    "Ignored",
+    "J1939Id",
+    "J1939Name",
+    "La25Error",
+    "MoveTo",
+    "NmtCommand",
+    "NmtState",
+    "Profile",
+    "Rejected",
+    "RunIn",
+    "RunOut",
+    "SdoResponse",
+    "Stop",
+    "address_claim_frame",
+    "classify_error_frame",
+    "command_frame",
+    "consumer_heartbeat_sdo",
+    "decode_feedback",
+    "encode_command",
+    "heartbeat_frame",
+    "nmt_frame",
+    "nmt_start_frame",
+    "pack_id",
+    "proprietary_a_id",
+    "proprietary_b_id",
+    "request_address_claim_frame",
+    "rpdo_frame",
+    "sdo_download_frame",
+    "unpack_id",
+]
