@@ -1,0 +1,135 @@
+"""Config models that backends need to see: the robot's geometry and the simulated world.
+
+They live in ``hal`` (the contract) rather than in ``idrive`` because both the daemon and the
+backends read them, and imports only point into ``hal``. Defaults are the paper's robot
+(``shared/reference/paper-figures.md``); the derived turning parameters are calibrated so that
+the simulator reproduces the paper's measured turns (see ``sim_backends.kinematics``).
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+
+class Strict(BaseModel):
+    """Unknown keys are errors: a typo in a config must not silently fall back to a default."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class PrismMount(Strict):
+    """Where the prism sits on the frame, relative to the reference point (x forward, y left, z up)."""
+
+    x_m: float = -0.10
+    y_m: float = -0.20
+    z_m: float = 0.80
+
+
+class ActuatorPositions(Strict):
+    """Actuator extension (mm) for each spike mode and tool position."""
+
+    retracted_mm: float = Field(0.0, ge=0)
+    passive_mm: float = Field(50.0, ge=0)
+    active_mm: float = Field(100.0, ge=0)
+    tool_raised_mm: float = Field(0.0, ge=0)
+    tool_lowered_mm: float = Field(100.0, ge=0)
+    tolerance_mm: float = Field(2.0, gt=0)
+
+    @model_validator(mode="after")
+    def _ordered(self) -> ActuatorPositions:
+        if not self.retracted_mm < self.passive_mm < self.active_mm:
+            raise ValueError("spike positions must satisfy retracted_mm < passive_mm < active_mm")
+        return self
+
+
+class RobotGeometry(Strict):
+    """The push-pull frame and the turning model of equations (1) and (2).
+
+    x1/x2: distance along the axis from the frame's centre of resistance A to the spikes with the
+    slide at the front / back (x1 - x2 is the stroke). y1/y2 and z1/z2: the shifts of A by dynamic
+    weight transfer during expansion, at full expansion / full contraction (paper: x3 = x1 - y1,
+    x4 = x2 - y2, s3 = s1 - z1, s4 = s2 - z2). Calibrated, not measured: see the paper's note that
+    they "should be calibrated in the field".
+    """
+
+    length_m: float = Field(2.0, gt=0)
+    width_m: float = Field(0.55, gt=0)
+    stroke_m: float = Field(1.12, gt=0)
+    spike_lateral_m: float = Field(0.25, gt=0, description="s: lateral offset of each spike from the axis")
+    resistance_x_m: float = Field(-0.60, description="A: body x of the frame's centre of resistance")
+    x1_m: float = Field(1.55, gt=0)
+    x2_m: float = Field(0.43, gt=0)
+    y1_m: float = 0.25
+    y2_m: float = 0.30
+    z1_m: float = 0.03
+    z2_m: float = 0.03
+    counts_per_m: float = Field(20000.0, gt=0, description="chain encoder counts per metre of slide travel")
+    prism: PrismMount = PrismMount()
+    actuators: ActuatorPositions = ActuatorPositions()
+
+    @model_validator(mode="after")
+    def _consistent(self) -> RobotGeometry:
+        if abs((self.x1_m - self.x2_m) - self.stroke_m) > 1e-3:
+            raise ValueError(
+                f"x1_m - x2_m must equal stroke_m ({self.x1_m} - {self.x2_m} != {self.stroke_m})"
+            )
+        if self.x2_m - self.y2_m <= 0 or self.x1_m - self.y1_m <= 0:
+            raise ValueError("y1_m/y2_m must be smaller than x1_m/x2_m (x3, x4 must stay positive)")
+        if self.spike_lateral_m - max(self.z1_m, self.z2_m) <= 0:
+            raise ValueError("z1_m/z2_m must be smaller than spike_lateral_m (s3, s4 must stay positive)")
+        if 2 * self.spike_lateral_m > self.width_m:
+            raise ValueError("spikes stick out of the robot: 2 * spike_lateral_m > width_m")
+        return self
+
+    def spike_x(self, slide_m: float) -> float:
+        """Body x of the spikes with the slide at ``slide_m`` (0 = back)."""
+        return self.resistance_x_m + self.x2_m + slide_m
+
+
+class SoilConfig(Strict):
+    """How the ground answers the spikes. Presets in ``sim_backends.soil``; every value overridable."""
+
+    preset: Literal["soil", "concrete"] = "soil"
+    slip_pull_m: float | None = Field(None, ge=0, description="slip before both spikes grip pulling the tool")
+    slip_turn_m: float | None = Field(None, ge=0, description="slip before one active spike grips")
+    slip_passive_m: float | None = Field(None, ge=0, description="slip before a passive spike digs in")
+    slip_jitter: float | None = Field(None, ge=0, description="relative spread of the slip per spike and stroke")
+    castor_gain0: float | None = Field(None, gt=0, le=1, description="turn gain before the castors swivel")
+    castor_lag_deg: float | None = Field(None, gt=0, description="turning that swivels the castors (1/e)")
+
+
+class SimConfig(Strict):
+    """The simulated world: deterministic for a seed, on the injected clock."""
+
+    seed: int = 1
+    tick_s: float = Field(0.02, gt=0, le=0.1, description="physics and sensor scheduling step")
+    soil: SoilConfig = SoilConfig()
+    slide_speed_mps: float = Field(0.0415, gt=0, description="slide speed at full command")
+    slide_accel_mps2: float = Field(0.2, gt=0)
+    actuator_speed_mmps: float = Field(12.5, gt=0, description="LA25 speed under load")
+    imu_rate_hz: float = Field(50.0, gt=0, le=400)
+    prism_rate_hz: float = Field(5.0, gt=0, le=20)
+    slide_rate_hz: float = Field(20.0, gt=0, le=100)
+    actuator_rate_hz: float = Field(10.0, gt=0, le=100)
+    imu_yaw_noise_deg: float = Field(0.05, ge=0)
+    imu_tilt_noise_deg: float = Field(0.05, ge=0)
+    imu_gyro_bias_dps: float = Field(0.002, ge=0, description="yaw drift, deg/s (spread of the seeded bias)")
+    prism_noise_m: float = Field(0.004, ge=0)
+    current_noise_a: float = Field(0.05, ge=0)
+    # Electrical model (paper section IV): drive amps by load, actuator amps, base load.
+    motor_return_a: float = Field(1.5, ge=0, description="slide returning, no spike gripping")
+    motor_pull_tool_a: float = Field(3.0, ge=0, description="pulling the frame with the tool lowered")
+    motor_pull_a: float = Field(2.0, ge=0, description="pulling the frame with the tool raised")
+    motor_turn_a: float = Field(2.0, ge=0, description="one spike gripping")
+    actuator_move_a: float = Field(0.45, ge=0)
+    actuator_dig_a: float = Field(0.9, ge=0, description="spike pushed into the soil")
+    battery_ah: float = Field(17.0, gt=0)
+    battery_soc: float = Field(0.95, ge=0, le=1)
+    battery_resistance_ohm: float = Field(0.1, ge=0)
+    electronics_a: float = Field(0.8, ge=0, description="tablet, controller logic, sensors")
+    start_x_m: float = 0.0
+    start_y_m: float = 0.0
+    start_heading_deg: float = 0.0
+    start_slide_m: float | None = Field(None, ge=0, description="default: at the front")

@@ -1,0 +1,165 @@
+"""Typed, timestamped messages that cross the HAL boundary.
+
+Frozen slotted dataclasses rather than pydantic models: a simulated field day produces millions
+of them, and construction cost is on the control path. Each carries ``t`` (seconds on the
+injected clock) and ``device`` (the config name of the device that produced or receives it).
+The recorder derives JSON Schemas from these classes, so keep fields to plain types.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+
+class SpikeMode(StrEnum):
+    RETRACTED = "retracted"  # fully in: spike out of the soil
+    PASSIVE = "passive"  # half out: digs in under a backward load, pulls out when dragged forward
+    ACTIVE = "active"  # fully out: forced into the soil
+
+
+class ToolMode(StrEnum):
+    RAISED = "raised"
+    LOWERED = "lowered"
+
+
+@dataclass(frozen=True, slots=True)
+class SlideTelemetry:
+    t: float
+    device: str
+    encoder_count: int
+    position_m: float  # 0 = slide at the back of the frame, stroke = at the front
+    speed_mps: float
+    motor_amps: float
+    battery_amps: float
+    battery_volts: float
+    fault_flags: int = 0  # Roboteq ?FF bits
+    status_flags: int = 0  # Roboteq ?FS bits
+    temperature_c: float = 25.0
+    command: float = 0.0  # the setpoint the controller is applying, -1..1
+
+
+@dataclass(frozen=True, slots=True)
+class ActuatorState:
+    t: float
+    device: str
+    position_mm: float
+    current_a: float
+    moving: bool
+    target_mm: float | None = None
+    status: int = 0  # backend-specific status bits, kept for the record
+    error_code: int = 0
+    overcurrent: bool = False
+
+
+@dataclass(frozen=True, slots=True)
+class ImuSample:
+    """Orientation in the local frame: yaw counter-clockwise from the local x axis (ENU convention).
+
+    Drivers convert from the device's own convention (the VN-100 reports NED yaw, clockwise
+    from north) so that the daemon has one convention only.
+    """
+
+    t: float
+    device: str
+    yaw_deg: float
+    pitch_deg: float
+    roll_deg: float
+    rate_x: float = 0.0  # rad/s, body axes
+    rate_y: float = 0.0
+    rate_z: float = 0.0
+    accel_x: float = 0.0  # m/s², body axes
+    accel_y: float = 0.0
+    accel_z: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class PrismFix:
+    """Prism position in the total station's local grid. ``valid`` False means no fix: never reuse
+    an old position as if it were fresh."""
+
+    t: float
+    device: str
+    x_m: float
+    y_m: float
+    z_m: float
+    quality: int  # 0 = no fix
+    sigma_m: float
+    valid: bool = True
+
+
+@dataclass(frozen=True, slots=True)
+class LinkState:
+    t: float
+    device: str
+    up: bool
+    reason: str = ""
+
+
+@dataclass(frozen=True, slots=True)
+class DeviceFault:
+    """A condition the device itself reports (fault flags, error codes, watchdog trip...)."""
+
+    t: float
+    device: str
+    kind: str
+    detail: str = ""
+    values: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, slots=True)
+class SlideCommand:
+    t: float
+    device: str
+    kind: str  # drive | stop | estop | release
+    value: float = 0.0  # for drive: -1..1, positive moves the slide to the front
+
+
+@dataclass(frozen=True, slots=True)
+class ActuatorCommand:
+    t: float
+    device: str
+    kind: str  # move | stop
+    position_mm: float = 0.0
+    speed_pct: float = 100.0
+
+
+@dataclass(frozen=True, slots=True)
+class RawFrame:
+    """Bytes or a CAN frame as seen on the wire, so a replay can re-run the codecs."""
+
+    t: float
+    device: str
+    direction: str  # rx | tx
+    data: bytes
+    can_id: int | None = None
+
+
+Message = (
+    SlideTelemetry
+    | ActuatorState
+    | ImuSample
+    | PrismFix
+    | LinkState
+    | DeviceFault
+    | SlideCommand
+    | ActuatorCommand
+    | RawFrame
+)
+
+# Topic suffix per message type: a backend publishes on "/<device>/<suffix>".
+TOPIC_SUFFIX: dict[type, str] = {
+    SlideTelemetry: "telemetry",
+    ActuatorState: "state",
+    ImuSample: "imu",
+    PrismFix: "fix",
+    LinkState: "link",
+    DeviceFault: "fault",
+    SlideCommand: "cmd",
+    ActuatorCommand: "cmd",
+    RawFrame: "raw",
+}
+
+
+def topic_for(msg: Message) -> str:
+    return f"/{msg.device}/{TOPIC_SUFFIX[type(msg)]}"

@@ -1,0 +1,148 @@
+"""``idrive``: the command line. Every failure a user can cause ends in one clear message and a
+non-zero exit, never a traceback (set IDRIVE_DEBUG=1 to see one)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from collections.abc import Sequence
+from typing import Any
+
+from hal.errors import HalError
+from idrive.config import ROOT, load_config
+from idrive.errors import InputError
+from idrive.mission import load_mission
+
+EXIT_INPUT = 2
+EXIT_DEVICE = 1
+
+
+def _overrides(args: argparse.Namespace) -> dict[str, Any]:
+    ov: dict[str, Any] = {}
+    if getattr(args, "seed", None) is not None:
+        ov["sim.seed"] = args.seed
+    return ov
+
+
+def cmd_config_check(args: argparse.Namespace) -> int:
+    load_config(args.file)
+    print("ok")
+    return 0
+
+
+def cmd_fsm(args: argparse.Namespace) -> int:
+    from idrive import fsm_doc
+
+    if args.format in ("markdown", "both"):
+        print(fsm_doc.markdown())
+    if args.format in ("mermaid", "both"):
+        print("```mermaid" if args.format == "both" else "", end="\n" if args.format == "both" else "")
+        print(fsm_doc.mermaid())
+        if args.format == "both":
+            print("```")
+    return 0
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from idrive.simulate import simulate
+
+    cfg = load_config(args.config, _overrides(args))
+    mission = load_mission(args.mission, cfg.robot.stroke_m)
+    result = simulate(cfg, mission)
+    if args.json:
+        print(json.dumps(result, sort_keys=True))
+    else:
+        from idrive.status import print_summary
+
+        print_summary(result)
+    return 0 if result["final_state"] == "IDLE" and not result["faults"] else 3
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from idrive.status import run_demo
+
+    cfg = load_config(args.config, _overrides(args))
+    mission = load_mission(args.mission, cfg.robot.stroke_m)
+    return run_demo(cfg, mission, args.speed)
+
+
+def cmd_decode(args: argparse.Namespace) -> int:
+    from idrive.decode import run_decode
+
+    return run_decode(args.device, args.file, args.stats)
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from idrive.bench import run_bench
+
+    figures = run_bench(quick=args.quick)
+    if args.json:
+        print(json.dumps(figures, sort_keys=True))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="idrive", description="Interlock-drive robot daemon and tools")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    cfg = sub.add_parser("config", help="configuration tools")
+    cfg_sub = cfg.add_subparsers(dest="config_command", required=True)
+    chk = cfg_sub.add_parser("check", help="validate a config file: prints ok, or every error")
+    chk.add_argument("file")
+    chk.set_defaults(fn=cmd_config_check)
+
+    f = sub.add_parser("fsm", help="print the state tables")
+    f.add_argument("--format", choices=["markdown", "mermaid", "both"], default="both")
+    f.set_defaults(fn=cmd_fsm)
+
+    s = sub.add_parser("simulate", help="run a mission on the simulated robot, as fast as possible")
+    s.add_argument("mission")
+    s.add_argument("--config", default=None)
+    s.add_argument("--seed", type=int, default=None)
+    s.add_argument("--json", action="store_true", help="print one JSON object")
+    s.set_defaults(fn=cmd_simulate)
+
+    d = sub.add_parser("demo", help="watch the simulated robot drive demo.toml")
+    d.add_argument("--mission", default=str(ROOT / "configs" / "missions" / "demo.toml"))
+    d.add_argument("--config", default=None)
+    d.add_argument("--seed", type=int, default=None)
+    d.add_argument("--speed", type=float, default=60.0, help="simulated seconds per wall second")
+    d.set_defaults(fn=cmd_demo)
+
+    dc = sub.add_parser("decode", help="decode a device byte capture to JSON lines")
+    dc.add_argument("device", help="roboteq | vn100 | nmea | gsof | la25")
+    dc.add_argument("file", nargs="?", default="-", help="capture file, or - for stdin")
+    dc.add_argument("--stats", action="store_true", help="print counts and throughput instead")
+    dc.set_defaults(fn=cmd_decode)
+
+    b = sub.add_parser("bench", help="print performance figures")
+    b.add_argument("--json", action="store_true")
+    b.add_argument("--quick", action="store_true")
+    b.set_defaults(fn=cmd_bench)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.fn(args))
+    except InputError as exc:
+        print(exc.report(), file=sys.stderr)
+        return EXIT_INPUT
+    except HalError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_DEVICE
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:
+        if os.environ.get("IDRIVE_DEBUG"):
+            raise
+        print(f"internal error: {type(exc).__name__}: {exc} (IDRIVE_DEBUG=1 shows the traceback)", file=sys.stderr)
+        return 70
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,146 @@
+"""The daemon's configuration: one TOML file, validated once at start.
+
+A bad file is reported as every error with its field path, and nothing starts. Backend settings
+are validated by the backend's own model (looked up by name in the HAL registry), so a typo in
+``devices.slide.settings.port`` is caught here too, not when the port is opened.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from hal.config import RobotGeometry, SimConfig
+from hal.errors import BackendNotFound
+from hal.interfaces import Device
+from hal.registry import backend_class, simulator_class
+from idrive.errors import InputError, format_validation_error
+
+ROOT = Path(__file__).resolve().parent.parent
+DEFAULT_CONFIG = ROOT / "configs" / "sim.toml"
+
+# device name -> HAL kind. The names are the robot's parts; the kinds are the HAL interfaces.
+DEVICES: dict[str, str] = {
+    "slide": "slide",
+    "spike_left": "actuator",
+    "spike_right": "actuator",
+    "tool": "actuator",
+    "imu": "imu",
+    "position": "position",
+}
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class DeviceConfig(_Strict):
+    backend: str = "sim"
+    settings: dict[str, Any] = Field(default_factory=dict)
+    simulator: str | None = Field(
+        None, description="run this device's real driver against the named protocol simulator"
+    )
+
+
+class DevicesConfig(_Strict):
+    slide: DeviceConfig = DeviceConfig()
+    spike_left: DeviceConfig = DeviceConfig()
+    spike_right: DeviceConfig = DeviceConfig()
+    tool: DeviceConfig = DeviceConfig()
+    imu: DeviceConfig = DeviceConfig()
+    position: DeviceConfig = DeviceConfig()
+
+
+class LimitsConfig(_Strict):
+    stroke_end_margin_m: float = Field(0.005, ge=0, le=0.1, description="stop this far from each end")
+    slow_zone_m: float = Field(0.04, gt=0, description="ramp the speed down over this distance")
+    min_speed: float = Field(0.15, gt=0, le=1, description="slowest setpoint while approaching")
+    position_tolerance_m: float = Field(0.002, gt=0)
+    stroke_timeout_s: float = Field(60.0, gt=0)
+    actuator_timeout_s: float = Field(20.0, gt=0)
+    motor_current_limit_a: float = Field(10.0, gt=0)
+    actuator_current_limit_a: float = Field(2.0, gt=0)
+    max_heading_cycles: int = Field(8, ge=1)
+    heading_lead_s: float = Field(0.15, ge=0, description="stop early by this much of the yaw rate")
+
+
+class PowerConfig(_Strict):
+    base_load_a: float = Field(0.8, ge=0, description="electronics not measured by the Roboteq")
+    battery_ah: float = Field(17.0, gt=0)
+    nominal_volts: float = Field(24.0, gt=0)
+
+
+class DaemonConfig(_Strict):
+    tick_hz: float = Field(10.0, gt=0, le=200)
+    socket: str | None = None
+    log_dir: str | None = None
+
+
+class AppConfig(_Strict):
+    robot: RobotGeometry = RobotGeometry()
+    devices: DevicesConfig = DevicesConfig()
+    limits: LimitsConfig = LimitsConfig()
+    power: PowerConfig = PowerConfig()
+    sim: SimConfig = SimConfig()
+    daemon: DaemonConfig = DaemonConfig()
+
+
+def resolve_backend(
+    name: str, dev: DeviceConfig, overrides: dict[str, Any] | None = None
+) -> tuple[type[Device], BaseModel]:
+    """The backend class and its validated settings for one device; ``InputError`` with paths.
+
+    ``overrides`` are what a protocol simulator returned (its endpoint), laid over the settings.
+    """
+    try:
+        cls = backend_class(DEVICES[name], dev.backend)
+    except BackendNotFound as exc:
+        raise InputError("config", [f"devices.{name}.backend: {exc}"]) from None
+    if dev.simulator is not None:
+        try:
+            simulator_class(dev.simulator)
+        except BackendNotFound as exc:
+            raise InputError("config", [f"devices.{name}.simulator: {exc}"]) from None
+    try:
+        settings = cls.Settings.model_validate({**dev.settings, **(overrides or {})})
+    except ValidationError as exc:
+        raise InputError("config", format_validation_error(exc, f"devices.{name}.settings")) from None
+    return cls, settings
+
+
+def validate_config(data: dict[str, Any], source: str = "config") -> AppConfig:
+    try:
+        cfg = AppConfig.model_validate(data)
+    except ValidationError as exc:
+        raise InputError(source, format_validation_error(exc)) from None
+    errors: list[str] = []
+    for name in DEVICES:
+        try:
+            resolve_backend(name, getattr(cfg.devices, name))
+        except InputError as exc:
+            errors += exc.errors
+    if errors:
+        raise InputError(source, errors)
+    return cfg
+
+
+def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None = None) -> AppConfig:
+    p = Path(path) if path is not None else DEFAULT_CONFIG
+    try:
+        data = tomllib.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InputError(str(p), ["file not found"]) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(str(p), [f"cannot read: {exc}"]) from None
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(str(p), [f"not valid TOML: {exc}"]) from None
+    for dotted, value in (overrides or {}).items():
+        node = data
+        *parents, leaf = dotted.split(".")
+        for key in parents:
+            node = node.setdefault(key, {})
+        node[leaf] = value
+    return validate_config(data, str(p))

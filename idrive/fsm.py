@@ -1,0 +1,477 @@
+"""The pure state machine: ``handle(event) -> commands``, no asyncio, no I/O.
+
+It interprets the tables of ``idrive._state`` and holds the context they need (the mission, the
+step and cycle counters, what it knows of the slide, spikes and tool). The supervisor feeds it
+events and executes the commands it returns through the HAL; a log replay feeds it recorded events
+and compares (the ArduPilot replay idea). Decisions that depend on the context (another cycle or
+the next step?) are made here and fed back as internal events, so they show in the record too.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any
+
+from hal.config import RobotGeometry
+from hal.messages import SpikeMode, ToolMode
+from idrive._state import (
+    SEQUENCE,
+    SLIDE,
+    SPIKE,
+    SUPERVISOR,
+    TOOL,
+    Event,
+    Go,
+    Ignore,
+    Outcome,
+    Phase,
+    Refuse,
+    SlideEvent,
+    SlideState,
+    SpikeEvent,
+    SpikeState,
+    State,
+    ToolEvent,
+    ToolState,
+)
+from idrive.commands import (
+    Command,
+    HoldActuators,
+    SetSpike,
+    SetTool,
+    SlideEstop,
+    SlideHalt,
+    SlideRelease,
+    SlideTo,
+)
+from idrive.cycle import DEFAULT_TOOL, CyclePlan, StrokeModes, plan_for
+from idrive.mission import Mission, StraightStep, TurnStep
+
+SIDES = ("left", "right")
+_SPIKE_EV = {SpikeMode.RETRACTED: SpikeEvent.SET_RETRACTED, SpikeMode.PASSIVE: SpikeEvent.SET_PASSIVE,
+             SpikeMode.ACTIVE: SpikeEvent.SET_ACTIVE}
+_TOOL_EV = {ToolMode.RAISED: ToolEvent.RAISE, ToolMode.LOWERED: ToolEvent.LOWER}
+
+
+@dataclass(frozen=True, slots=True)
+class Transition:
+    """One decision of one table, for the record (every one goes on the bus)."""
+
+    t: float
+    table: str
+    from_state: str
+    to_state: str
+    event: str
+    action: str = ""
+    reason: str = ""
+    step: int = -1
+    cycle: int = 0
+
+
+@dataclass
+class Result:
+    commands: list[Command] = field(default_factory=list)
+    transitions: list[Transition] = field(default_factory=list)
+    refused: str | None = None
+
+    @property
+    def ok(self) -> bool:
+        return self.refused is None
+
+
+@dataclass(frozen=True, slots=True)
+class Limits:
+    end_margin_m: float = 0.005
+    max_heading_cycles: int = 8
+
+
+class Machine:
+    def __init__(self, geometry: RobotGeometry, limits: Limits | None = None) -> None:
+        self.geo = geometry
+        self.limits = limits or Limits()
+        self.state = State.IDLE
+        self.phase = Phase.NONE
+        self.slide = SlideState.UNKNOWN
+        self.spikes: dict[str, SpikeState] = dict.fromkeys(SIDES, SpikeState.UNKNOWN)
+        self.spike_target: dict[str, SpikeMode] = {}
+        self.tool = ToolState.UNKNOWN
+        self.tool_target: ToolMode | None = None
+        self.pending: set[str] = set()  # actuators ("left", "right", "tool") we wait for
+        self.mission: Mission | None = None
+        self.step_index = -1
+        self.cycle = 0  # completed cycles in the current step
+        self.strokes = 0  # strokes started in the current step
+        self.heading_deg: float | None = None  # latest measured, unwrapped
+        self.heading_start: float | None = None
+        self.heading_target: float | None = None
+        self.reasons: list[str] = []  # why we are in FAULT or ESTOP
+        self._slide_target: SlideTo | None = None
+        self._queue: deque[tuple[Event, dict[str, Any]]] = deque()
+        self._t = 0.0
+
+    # ---- observations (no transition of the supervisor; they update what the machine knows) ---
+    @property
+    def front_m(self) -> float:
+        return self.geo.stroke_m - self.limits.end_margin_m
+
+    @property
+    def back_m(self) -> float:
+        return self.limits.end_margin_m
+
+    def observe_slide(self, position_m: float) -> None:
+        """Seed the slide state from telemetry before the first command."""
+        if self.slide is SlideState.UNKNOWN:
+            if position_m >= self.front_m - 1e-3:
+                self.slide = SlideState.AT_FRONT
+            elif position_m <= self.back_m + 1e-3:
+                self.slide = SlideState.AT_BACK
+            else:
+                self.slide = SlideState.MID
+
+    def observe_actuator(self, name: str, mode: str | None) -> None:
+        """Seed a spike's or the tool's state from its measured position (``mode`` None = between)."""
+        if name == "tool":
+            if self.tool is ToolState.UNKNOWN and mode is not None:
+                self.tool = ToolState(mode)
+        elif self.spikes[name] is SpikeState.UNKNOWN and mode is not None:
+            self.spikes[name] = SpikeState(mode)
+
+    def observe_heading(self, heading_deg: float) -> None:
+        self.heading_deg = heading_deg
+
+    # ---- the one entry point ------------------------------------------------------------------
+    def handle(self, event: Event, t: float = 0.0, **payload: Any) -> Result:
+        """Feed one event; internal follow-ups run to completion before it returns."""
+        self._t = t
+        result = Result()
+        self._queue.append((event, payload))
+        first = True
+        while self._queue:
+            ev, pl = self._queue.popleft()
+            refused = self._supervise(ev, pl, result)
+            if first:
+                result.refused = refused
+                first = False
+        return result
+
+    def actuator_reached(self, name: str, t: float = 0.0) -> Result:
+        """An actuator reached its commanded position; ACTUATORS_DONE when all we wait for have."""
+        self._t = t
+        result = Result()
+        if name == "tool":
+            self.tool = self._step_table("tool", TOOL, self.tool, ToolEvent.REACHED, result, ToolState)
+        else:
+            self.spikes[name] = self._step_table("spike", SPIKE, self.spikes[name], SpikeEvent.REACHED,
+                                                 result, SpikeState, who=name)
+        if name in self.pending:
+            self.pending.discard(name)
+            if not self.pending:
+                sub = self.handle(Event.ACTUATORS_DONE, t)
+                result.commands += sub.commands
+                result.transitions += sub.transitions
+        return result
+
+    def slide_arrived(self, where: str, t: float = 0.0) -> Result:
+        """The slide controller reached its target: ``front``, ``back`` or ``target`` (between)."""
+        self._t = t
+        result = Result()
+        ev = {"front": SlideEvent.REACHED_FRONT, "back": SlideEvent.REACHED_BACK}.get(where, SlideEvent.REACHED_TARGET)
+        self.slide = self._step_table("slide", SLIDE, self.slide, ev, result, SlideState)
+        self._slide_target = None
+        sup = {"front": Event.SLIDE_AT_FRONT, "back": Event.SLIDE_AT_BACK}.get(where, Event.SLIDE_AT_TARGET)
+        sub = self.handle(sup, t)
+        result.commands += sub.commands
+        result.transitions += sub.transitions
+        return result
+
+    # ---- table interpretation ------------------------------------------------------------------
+    def _record(self, result: Result, table: str, frm: str, to: str, ev: str, action: str = "",
+                reason: str = "") -> None:
+        result.transitions.append(
+            Transition(self._t, table, frm, to, ev, action, reason, self.step_index, self.cycle)
+        )
+
+    def _step_table(self, name: str, table: dict, state: Any, ev: Any, result: Result, kind: type,
+                    who: str = "") -> Any:
+        outcome: Outcome = table[(state, ev)]
+        label = f"{name}:{who}" if who else name
+        if isinstance(outcome, Go):
+            if outcome.to == "target":
+                target = self.tool_target if name == "tool" else self.spike_target.get(who)
+                new = kind(target.value) if target is not None else kind("unknown")
+            else:
+                new = kind(outcome.to)
+            self._record(result, label, state.value, new.value, ev.value, outcome.action)
+            return new
+        self._record(result, label, state.value, state.value, ev.value, "", outcome.reason)
+        return state
+
+    def _supervise(self, ev: Event, payload: dict[str, Any], result: Result) -> str | None:
+        outcome = SUPERVISOR[(self.state, ev)]
+        reason = payload.get("reason", "")
+        if isinstance(outcome, Refuse):
+            self._record(result, "supervisor", self.state, self.state, ev, "", outcome.reason)
+            return outcome.reason
+        if isinstance(outcome, Ignore):
+            self._record(result, "supervisor", self.state, self.state, ev, "", outcome.reason)
+            return None
+        if outcome.action == "manual":
+            refused = self._manual(payload, result)
+            self._record(result, "supervisor", self.state, self.state, ev, "manual", refused or "")
+            return refused
+        if outcome.action == "begin_mission":
+            mission = payload.get("mission")
+            if not isinstance(mission, Mission):
+                self._record(result, "supervisor", self.state, self.state, ev, "", "no mission given")
+                return "no mission given"
+            if self.slide is SlideState.UNKNOWN:
+                self._record(result, "supervisor", self.state, self.state, ev, "", "no slide telemetry yet")
+                return "slide position unknown: no telemetry yet"
+        before = self.state
+        self.state = State(outcome.to)
+        self._record(result, "supervisor", before, self.state, ev, outcome.action, reason)
+        getattr(self, f"_a_{outcome.action}")(ev, payload, result)
+        return None
+
+    # ---- supervisor actions -----------------------------------------------------------------------
+    def _a_begin_mission(self, ev: Event, payload: dict[str, Any], result: Result) -> None:
+        self.mission = payload["mission"]
+        self.step_index = 0
+        self.phase = Phase.NONE
+        self._queue.append((Event.BEGIN_STEP, {}))
+
+    def _a_sequence(self, ev: Event, payload: dict[str, Any], result: Result) -> None:
+        outcome = SEQUENCE[(self.phase, ev)]
+        if isinstance(outcome, Go):
+            before = self.phase
+            self.phase = Phase(outcome.to)
+            self._record(result, "sequence", before, self.phase, ev, outcome.action)
+            getattr(self, f"_s_{outcome.action}")(result)
+        else:
+            self._record(result, "sequence", self.phase, self.phase, ev, "", outcome.reason)
+
+    def _halt(self, result: Result, slide_cmd: Command | None = None) -> None:
+        result.commands += [slide_cmd or SlideHalt(), HoldActuators()]
+        self._slide_target = None
+        self.slide = self._step_table("slide", SLIDE, self.slide, SlideEvent.STOP, result, SlideState)
+        for side in SIDES:
+            self.spikes[side] = self._step_table("spike", SPIKE, self.spikes[side], SpikeEvent.HOLD,
+                                                 result, SpikeState, who=side)
+        self.tool = self._step_table("tool", TOOL, self.tool, ToolEvent.HOLD, result, ToolState)
+
+    def _clear_mission(self) -> None:
+        self.mission = None
+        self.phase = Phase.NONE
+        self.pending.clear()
+        self.heading_target = None
+        self.step_index = -1
+        self.cycle = self.strokes = 0
+
+    def _a_halt(self, ev: Event, payload: dict[str, Any], result: Result) -> None:
+        self._resume_target = self._slide_target
+        self._halt(result)
+
+    def _a_resume(self, ev: Event, payload: dict[str, Any], result: Result) -> None:
+        """Re-issue the current phase from what is measured now; nothing else moves."""
+        action = {
+            Phase.PREPARE: "prepare", Phase.SET_CONTRACT: "set_contract", Phase.SET_EXPAND: "set_expand",
+            Phase.TO_FRONT: "to_front", Phase.CONTRACTING: "contract", Phase.EXPANDING: "expand",
+        }.get(self.phase)
+        if action in ("contract", "expand"):
+            target = getattr(self, "_resume_target", None)
+            if target is not None:
+                self._send_slide(target, result)
+                return
+        if action is not None:
+            getattr(self, f"_s_{action}")(result, resumed=True)
+
+    def _a_abort(self, ev: Event, payload: dict[str, Any], result: Result) -> None:
+        self._halt(result)
+        self._clear_mission()
+
+    def _a_finish(self, ev: Event, payload: dict[str, Any], result: Result) -> None:
+        self._clear_mission()
+
+    def _a_estop(self, ev: Event, payload: dict[str, Any], result: Result) -> None:
+        reason = payload.get("reason") or "e-stop"
+        self.reasons = [reason]
+        self._halt(result, SlideEstop(reason))
+        self._clear_mission()
+
+    def _a_record_estop(self, ev: Event, payload: dict[str, Any], result: Result) -> None:
+        self.reasons.append(payload.get("reason") or "e-stop")
+        result.commands.append(SlideEstop(self.reasons[-1]))
+
+    def _a_safe_stop(self, ev: Event, payload: dict[str, Any], result: Result) -> None:
+        self.reasons = [payload.get("reason") or ev.value]
+        self._halt(result)
+        self._clear_mission()
+
+    def _a_record_fault(self, ev: Event, payload: dict[str, Any], result: Result) -> None:
+        self.reasons.append(payload.get("reason") or ev.value)
+
+    def _a_reset(self, ev: Event, payload: dict[str, Any], result: Result) -> None:
+        self.reasons = []
+        result.commands += [SlideRelease(), SlideHalt()]
+        self._clear_mission()
+
+    # ---- sequence actions ---------------------------------------------------------------------------
+    @property
+    def step(self) -> StraightStep | TurnStep:
+        assert self.mission is not None
+        return self.mission.steps[self.step_index]
+
+    @property
+    def plan(self) -> CyclePlan:
+        s = self.step
+        return plan_for(s.maneuver, getattr(s, "direction", None))
+
+    def _set_actuators(self, modes: StrokeModes | None, tool: ToolMode | None, result: Result,
+                       resumed: bool = False) -> None:
+        self.pending.clear()
+        if tool is not None:
+            self.tool_target = tool
+            self.tool = self._step_table("tool", TOOL, self.tool, _TOOL_EV[tool], result, ToolState)
+            if self.tool is ToolState.MOVING:
+                result.commands.append(SetTool(tool))
+                self.pending.add("tool")
+        if modes is not None:
+            for side, mode in (("left", modes.left), ("right", modes.right)):
+                self.spike_target[side] = mode
+                self.spikes[side] = self._step_table("spike", SPIKE, self.spikes[side], _SPIKE_EV[mode],
+                                                     result, SpikeState, who=side)
+                if self.spikes[side] is SpikeState.MOVING:
+                    result.commands.append(SetSpike(side, mode))
+                    self.pending.add(side)
+        if not self.pending:
+            self._queue.append((Event.ACTUATORS_DONE, {}))
+
+    def _s_prepare(self, result: Result, resumed: bool = False) -> None:
+        if not resumed:
+            self.cycle = self.strokes = 0
+            step = self.step
+            self.heading_start = self.heading_deg
+            heading = getattr(step, "heading_deg", None)
+            if heading is not None and self.heading_deg is not None:
+                self.heading_target = self.heading_deg + self.plan.turn_sign * heading
+            else:
+                self.heading_target = None
+        tool = self.step.tool or DEFAULT_TOOL[self.step.maneuver]
+        self._set_actuators(StrokeModes(SpikeMode.RETRACTED, SpikeMode.RETRACTED), tool, result, resumed)
+
+    def _send_slide(self, cmd: SlideTo, result: Result) -> None:
+        ev = {"contraction": SlideEvent.CONTRACT, "expansion": SlideEvent.EXPAND}.get(cmd.stroke, SlideEvent.MOVE)
+        before = self.slide
+        self.slide = self._step_table("slide", SLIDE, self.slide, ev, result, SlideState)
+        outcome = SLIDE[(before, ev)]
+        if isinstance(outcome, Refuse):
+            # The table refused: the sequence would be wrong here. Stop rather than guess.
+            self._queue.append((Event.FAULT, {"reason": f"sequence error: {outcome.reason}"}))
+            return
+        self._slide_target = cmd
+        result.commands.append(cmd)
+
+    def _s_to_front(self, result: Result, resumed: bool = False) -> None:
+        if self.slide is SlideState.AT_FRONT:
+            self._queue.append((Event.SLIDE_AT_FRONT, {}))
+            return
+        self._send_slide(SlideTo(self.front_m, "reposition"), result)
+
+    def _s_set_contract(self, result: Result, resumed: bool = False) -> None:
+        self._set_actuators(self.plan.contraction, None, result, resumed)
+
+    def _s_set_expand(self, result: Result, resumed: bool = False) -> None:
+        self._set_actuators(self.plan.expansion, None, result, resumed)
+
+    def _stroke_cmd(self, stroke: str) -> SlideTo:
+        length = self.step.stroke_m or self.geo.stroke_m
+        target = max(self.back_m, self.front_m - length) if stroke == "contraction" else self.front_m
+        return SlideTo(target, stroke, self.heading_target, self.plan.turn_sign)
+
+    def _s_contract(self, result: Result, resumed: bool = False) -> None:
+        if self._heading_done():
+            self._queue.append((Event.HEADING_REACHED, {}))
+            return
+        self.strokes += 1
+        self._send_slide(self._stroke_cmd("contraction"), result)
+
+    def _s_expand(self, result: Result, resumed: bool = False) -> None:
+        if self._heading_done():
+            self._queue.append((Event.HEADING_REACHED, {}))
+            return
+        self.strokes += 1
+        self._send_slide(self._stroke_cmd("expansion"), result)
+
+    def _heading_done(self) -> bool:
+        if self.heading_target is None or self.heading_deg is None:
+            return False
+        sign = self.plan.turn_sign
+        return sign * (self.heading_target - self.heading_deg) <= 0.0
+
+    def _s_end_cycle(self, result: Result, resumed: bool = False) -> None:
+        self.cycle += 1
+        step = self.step
+        if self.heading_target is not None:
+            if self._heading_done():
+                self._queue.append((Event.STEP_DONE, {}))
+            elif self.cycle >= self.limits.max_heading_cycles:
+                self._queue.append((Event.FAULT, {
+                    "reason": f"heading not reached after {self.cycle} cycles "
+                              f"(at {self.heading_deg:.1f}°, target {self.heading_target:.1f}°)"}))
+            else:
+                self._queue.append((Event.NEXT_CYCLE, {}))
+            return
+        n = step.cycles or 0
+        self._queue.append((Event.NEXT_CYCLE if self.cycle < n else Event.STEP_DONE, {}))
+
+    def _s_end_step(self, result: Result, resumed: bool = False) -> None:
+        if self.slide in (SlideState.CONTRACTING, SlideState.EXPANDING, SlideState.MOVING):
+            result.commands.append(SlideHalt())
+            self.slide = self._step_table("slide", SLIDE, self.slide, SlideEvent.STOP, result, SlideState)
+            self._slide_target = None
+        assert self.mission is not None
+        self.step_index += 1
+        if self.step_index < len(self.mission.steps):
+            self._queue.append((Event.NEXT_STEP, {}))
+        else:
+            self._queue.append((Event.MISSION_DONE, {}))
+
+    # ---- manual moves (IDLE only) --------------------------------------------------------------------
+    def _manual(self, payload: dict[str, Any], result: Result) -> str | None:
+        what = payload.get("what")
+        if what == "stroke":
+            kind = payload.get("kind")
+            ev = SlideEvent.CONTRACT if kind == "contraction" else SlideEvent.EXPAND
+            outcome = SLIDE[(self.slide, ev)]
+            if isinstance(outcome, Refuse):
+                self._record(result, "slide", self.slide, self.slide, ev, "", outcome.reason)
+                return outcome.reason
+            target = self.back_m if ev is SlideEvent.CONTRACT else self.front_m
+            self._send_slide(SlideTo(target, str(kind)), result)
+            return None
+        if what == "slide":
+            target = float(payload["target_m"])
+            if not self.back_m - 1e-9 <= target <= self.front_m + 1e-9:
+                return f"position_m {target} is outside the slide's travel [{self.back_m}, {self.front_m}]"
+            outcome = SLIDE[(self.slide, SlideEvent.MOVE)]
+            if isinstance(outcome, Refuse):
+                return outcome.reason
+            self._send_slide(SlideTo(target, "move"), result)
+            return None
+        if what == "spike":
+            side, mode = payload["side"], SpikeMode(payload["mode"])
+            self.spike_target[side] = mode
+            self.spikes[side] = self._step_table("spike", SPIKE, self.spikes[side], _SPIKE_EV[mode], result,
+                                                 SpikeState, who=side)
+            if self.spikes[side] is SpikeState.MOVING:
+                result.commands.append(SetSpike(side, mode))
+            return None
+        if what == "tool":
+            mode_t = ToolMode(payload["mode"])
+            self.tool_target = mode_t
+            self.tool = self._step_table("tool", TOOL, self.tool, _TOOL_EV[mode_t], result, ToolState)
+            if self.tool is ToolState.MOVING:
+                result.commands.append(SetTool(mode_t))
+            return None
+        return f"unknown manual move {what!r}"

@@ -1,0 +1,46 @@
+"""Run the supervisor on the simulated robot, on virtual time, and summarise the run."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+from hal.clock import Clock
+from idrive.bus import Bus
+from idrive.config import DEVICES, AppConfig
+from idrive.mission import Mission
+from idrive.summary import Summary
+from idrive.supervisor import Supervisor
+from idrive.vtime import run_virtual
+
+SIM_EPOCH = 1_750_000_000.0  # fixed wall time for simulated recordings: same seed, same file
+
+
+def simulate(
+    cfg: AppConfig,
+    mission: Mission,
+    *,
+    speed: float | None = None,
+    setup: Callable[[Supervisor, Bus], None] | None = None,
+    extra_tasks: list[Callable[[Supervisor], Any]] | None = None,
+) -> dict[str, Any]:
+    """Simulate ``mission``; returns simulate's JSON object. ``setup`` may attach listeners."""
+
+    async def main() -> dict[str, Any]:
+        clock = Clock(wall_epoch=SIM_EPOCH)
+        bus = Bus()
+        summary = Summary()
+        bus.listen(summary.feed)
+        sup = Supervisor(cfg, bus, clock)
+        if setup is not None:
+            setup(sup, bus)
+        await sup.run(mission, extra_tasks=extra_tasks)
+        out = summary.result(mission)
+        out["mission"] = mission.name
+        out["seed"] = cfg.sim.seed
+        return out
+
+    # With protocol simulators on ptys, let the kernel deliver bytes before jumping ahead in time.
+    uses_io = any(getattr(cfg.devices, n).simulator for n in DEVICES)
+    result: dict[str, Any] = run_virtual(main(), speed, io_grace_s=0.0005 if uses_io else 0.0)
+    return result

@@ -1,0 +1,189 @@
+"""The figures a run is judged by, accumulated from bus messages only.
+
+It reads what the daemon measured (fused pose, IMU heading, prism track, power, FSM transitions),
+never the simulator's truth, so the same code summarises a field run or a recorded log.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+from hal.messages import ImuSample, PrismFix
+from idrive.fsm import Transition
+from idrive.pose import YawUnwrapper
+from idrive.records import FaultRecord, PoseRecord, PowerRecord, StrokeRecord
+
+PATH_STEP_M = 0.02  # ignore jitter below this when adding up the path
+
+
+@dataclass
+class _Span:
+    """Figures over one interval (the whole mission or one step)."""
+
+    t0: float
+    heading0: float | None
+    pose0: PoseRecord | None = None
+    pose1: PoseRecord | None = None
+    path_m: float = 0.0
+    path_anchor: tuple[float, float] | None = None
+    energy0: float | None = None
+    energy1: float = 0.0
+    peak_w: float = 0.0
+    t1: float = 0.0
+    heading1: float | None = None
+    cycles: int = 0
+    prism: list[tuple[float, float]] = field(default_factory=list)
+    strokes: list[StrokeRecord] = field(default_factory=list)
+    label: dict[str, Any] = field(default_factory=dict)
+
+    def add_pose(self, p: PoseRecord) -> None:
+        if not p.valid:
+            return
+        if self.pose0 is None:
+            self.pose0 = p
+        self.pose1 = p
+        if self.path_anchor is None:
+            self.path_anchor = (p.x_m, p.y_m)
+        else:
+            d = math.hypot(p.x_m - self.path_anchor[0], p.y_m - self.path_anchor[1])
+            if d >= PATH_STEP_M:
+                self.path_m += d
+                self.path_anchor = (p.x_m, p.y_m)
+
+    def add_power(self, p: PowerRecord) -> None:
+        if self.energy0 is None:
+            self.energy0 = p.energy_wh
+        self.energy1 = p.energy_wh
+        self.peak_w = max(self.peak_w, p.power_w)
+
+    def figures(self) -> dict[str, Any]:
+        duration = max(0.0, self.t1 - self.t0)
+        energy = self.energy1 - (self.energy0 if self.energy0 is not None else self.energy1)
+        dist = 0.0
+        if self.pose0 is not None and self.pose1 is not None:
+            dist = math.hypot(self.pose1.x_m - self.pose0.x_m, self.pose1.y_m - self.pose0.y_m)
+        heading = 0.0
+        if self.heading0 is not None and self.heading1 is not None:
+            heading = self.heading1 - self.heading0
+        return {
+            **self.label,
+            "distance_m": round(dist, 4),
+            "path_m": round(max(self.path_m, dist), 4),
+            "heading_change_deg": round(heading, 3),
+            "duration_s": round(duration, 3),
+            "cycles": self.cycles,
+            "energy_wh": round(energy, 4),
+            "mean_power_w": round(energy * 3600.0 / duration, 3) if duration > 0 else 0.0,
+            "peak_power_w": round(self.peak_w, 3),
+            "footprint_m": [round(v, 4) for v in self._footprint()],
+        }
+
+    def _footprint(self) -> tuple[float, float]:
+        """Extent of the prism track in the start frame: x along the start heading, y to its left."""
+        if not self.prism:
+            return (0.0, 0.0)
+        h = math.radians(self.heading0 or 0.0)
+        c, s = math.cos(h), math.sin(h)
+        xs = [c * x + s * y for x, y in self.prism]
+        ys = [-s * x + c * y for x, y in self.prism]
+        return (max(xs) - min(xs), max(ys) - min(ys))
+
+
+class Summary:
+    """Feed it (topic, message) pairs; ``result()`` gives simulate's JSON object."""
+
+    def __init__(self, imu_device: str = "imu", position_device: str = "position") -> None:
+        self.imu_topic = f"/{imu_device}/imu"
+        self.fix_topic = f"/{position_device}/fix"
+        self.heading = YawUnwrapper()
+        self.mission: _Span | None = None
+        self.step: _Span | None = None
+        self.steps: list[_Span] = []
+        self.faults: list[dict[str, Any]] = []
+        self.final_state = "IDLE"
+        self._stroke_start: tuple[float, str, float | None] | None = None
+        self._t = 0.0
+
+    def spans(self) -> list[_Span]:
+        return [s for s in (self.mission, self.step) if s is not None]
+
+    def feed(self, topic: str, msg: Any) -> None:
+        t = getattr(msg, "t", self._t)
+        self._t = t
+        if topic == self.imu_topic and isinstance(msg, ImuSample):
+            self.heading.update(msg.yaw_deg)
+            for s in self.spans():
+                s.heading1 = self.heading.value
+                s.t1 = t
+        elif topic == self.fix_topic and isinstance(msg, PrismFix):
+            if msg.valid:
+                for s in self.spans():
+                    s.prism.append((msg.x_m, msg.y_m))
+        elif isinstance(msg, PoseRecord):
+            for s in self.spans():
+                s.add_pose(msg)
+        elif isinstance(msg, PowerRecord):
+            for s in self.spans():
+                s.add_power(msg)
+                s.t1 = t
+        elif isinstance(msg, Transition):
+            self._on_transition(msg)
+        elif isinstance(msg, StrokeRecord):
+            if self.step is not None:
+                self.step.strokes.append(msg)
+            if self.mission is not None:
+                self.mission.strokes.append(msg)
+        elif isinstance(msg, FaultRecord):
+            self.faults.append({"t": round(msg.t, 3), "source": msg.source, "reason": msg.reason,
+                                "state": msg.state})
+
+    def _new_span(self, t: float) -> _Span:
+        return _Span(t0=t, heading0=self.heading.value, heading1=self.heading.value, t1=t)
+
+    def _close_step(self, t: float) -> None:
+        if self.step is not None:
+            self.step.t1 = t
+            self.steps.append(self.step)
+            self.step = None
+
+    def _on_transition(self, tr: Transition) -> None:
+        if tr.table == "supervisor" and tr.from_state != tr.to_state:
+            self.final_state = tr.to_state
+            if tr.to_state == "RUNNING" and tr.from_state == "IDLE":
+                self.mission = self._new_span(tr.t)
+                self.steps = []
+            elif tr.to_state in ("IDLE", "FAULT", "ESTOP"):
+                self._close_step(tr.t)
+                if self.mission is not None:
+                    self.mission.t1 = tr.t
+        elif tr.table == "sequence" and tr.to_state == "prepare" and tr.from_state in ("none", "step_end"):
+            self._close_step(tr.t)
+            self.step = self._new_span(tr.t)
+            self.step.label = {"index": tr.step}
+        elif tr.table == "sequence" and tr.to_state == "cycle_end":
+            for s in self.spans():
+                s.cycles += 1
+
+    def result(self, mission: Any = None) -> dict[str, Any]:
+        top = self.mission or self._new_span(self._t)
+        out = top.figures()
+        steps = []
+        for i, span in enumerate(self.steps):
+            fig = span.figures()
+            if mission is not None and i < len(mission.steps):
+                st = mission.steps[i]
+                fig = {"maneuver": st.maneuver, **({"direction": st.direction} if st.maneuver == "turn" else {}),
+                       **fig}
+            fig["strokes"] = [
+                {"kind": k.kind, "heading_change_deg": round(k.heading_change_deg, 3),
+                 "duration_s": round(k.t - k.t_start, 3)}
+                for k in span.strokes
+            ]
+            steps.append(fig)
+        out.pop("index", None)
+        out["final_state"] = self.final_state
+        out["faults"] = self.faults
+        out["steps"] = steps
+        return out

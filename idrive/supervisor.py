@@ -1,0 +1,354 @@
+"""The supervisor: one root TaskGroup around the backends, the state machine and its executor.
+
+It turns HAL messages into FSM events (slide arrived, actuators reached, heading reached,
+timeouts, link down), executes the FSM's commands through the HAL facades, and publishes
+everything it concludes on the bus. Any task that dies cancels the group; the ``finally`` path
+then stops the slide and holds the actuators, each independently of the others, before the
+process exits (principle 5: the safe-stop path does not depend on the failing part).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+from collections.abc import Callable
+from typing import Any
+
+import structlog
+
+from hal.clock import Clock
+from hal.interfaces import DeviceContext, SharedResources
+from hal.messages import (
+    ActuatorState,
+    DeviceFault,
+    ImuSample,
+    LinkState,
+    Message,
+    PrismFix,
+    SlideTelemetry,
+    SpikeMode,
+    ToolMode,
+    topic_for,
+)
+from idrive._state import Event, Phase, State
+from idrive.bus import Bus
+from idrive.commands import (
+    Command,
+    HoldActuators,
+    SetSpike,
+    SetTool,
+    SlideEstop,
+    SlideHalt,
+    SlideRelease,
+    SlideTo,
+)
+from idrive.config import AppConfig
+from idrive.devices import ROLE_OF, Devices, build_devices, mode_at, spike_mm, start_simulators, tool_mm
+from idrive.fsm import Limits, Machine, Result
+from idrive.mission import Mission
+from idrive.pose import PoseEstimator
+from idrive.power import PowerMonitor
+from idrive.records import (
+    TOPIC_FAULT,
+    TOPIC_POSE,
+    TOPIC_POWER,
+    TOPIC_REJECTED,
+    TOPIC_STATUS,
+    TOPIC_STROKE,
+    TOPIC_TRANSITION,
+    FaultRecord,
+    Rejected,
+    StatusRecord,
+    StrokeRecord,
+)
+from idrive.slide import SlideController
+
+log = structlog.get_logger("idrive.supervisor")
+
+STROKE_PHASES = {Phase.CONTRACTING: "contraction", Phase.EXPANDING: "expansion"}
+
+
+class MissionFinished(Exception):
+    """Raised inside the TaskGroup to end a run on purpose (the documented sentinel recipe)."""
+
+
+class Supervisor:
+    def __init__(self, cfg: AppConfig, bus: Bus | None = None, clock: Clock | None = None) -> None:
+        self.cfg = cfg
+        self.bus = bus or Bus()
+        self._clock = clock
+        self.fsm = Machine(cfg.robot, Limits(cfg.limits.stroke_end_margin_m, cfg.limits.max_heading_cycles))
+        self.ctrl = SlideController(cfg.limits, cfg.robot.stroke_m)
+        self.pose = PoseEstimator(cfg.robot.prism)
+        self.power = PowerMonitor(cfg.power)
+        self.devices: Devices | None = None
+        self.last_slide: SlideTelemetry | None = None
+        self.heading: float | None = None
+        self.yaw_rate_dps = 0.0
+        self._seen: set[str] = set()
+        self._ready = asyncio.Event()
+        self._idle = asyncio.Event()
+        self._actuator_t0: dict[str, float] = {}
+        self._stroke: tuple[float, str, float, float] | None = None
+        self._last_status_t = -math.inf
+        self.tick_count = 0
+        self.on_tick: list[Callable[[Supervisor], None]] = []
+
+    # ---- conveniences --------------------------------------------------------------------------
+    @property
+    def clock(self) -> Clock:
+        assert self._clock is not None
+        return self._clock
+
+    @property
+    def state(self) -> State:
+        return self.fsm.state
+
+    def now(self) -> float:
+        return self.clock.now()
+
+    # ---- running -------------------------------------------------------------------------------
+    async def run(self, mission: Mission | None = None, *, until_done: bool = True,
+                  extra_tasks: list[Callable[[Supervisor], Any]] | None = None) -> None:
+        """Start the devices, run the mission (if any), and stop safely whatever happens."""
+        if self._clock is None:
+            self._clock = Clock(wall_epoch=None)
+        resources = SharedResources()
+        ctx = DeviceContext(self.clock, self._publish_device, self.cfg.robot, self.cfg.sim, resources)
+        sims, overrides = await start_simulators(self.cfg, ctx)
+        self.devices = build_devices(self.cfg, ctx, self.bus, overrides)
+        self._listen()
+        try:
+            for dev in self.devices.all:
+                await dev.start()
+            async with asyncio.TaskGroup() as tg:
+                for sim in sims:
+                    tg.create_task(sim.run(), name=f"simulator:{sim.name}")
+                for dev in self.devices.all:
+                    tg.create_task(dev.run(), name=f"device:{dev.name}")
+                for res in resources.runnables():
+                    tg.create_task(res.run(), name=f"resource:{type(res).__name__}")
+                tg.create_task(self._tick(), name="tick")
+                if mission is not None or until_done:
+                    tg.create_task(self._run_mission(mission, until_done), name="mission")
+                for fn in extra_tasks or []:
+                    tg.create_task(fn(self), name=getattr(fn, "__name__", "extra"))
+        except* MissionFinished:
+            pass
+        finally:
+            self.safe_stop("supervisor exit")
+            for dev in reversed(self.devices.all):
+                with contextlib.suppress(Exception):
+                    await asyncio.wait_for(dev.close(), 2.0)
+            for sim in sims:
+                with contextlib.suppress(Exception):
+                    await asyncio.wait_for(sim.close(), 2.0)
+            await resources.aclose()
+
+    async def _run_mission(self, mission: Mission | None, until_done: bool) -> None:
+        await self._ready.wait()
+        if mission is not None:
+            result = self.dispatch(Event.START, mission=mission)
+            if result.refused:
+                raise RuntimeError(f"mission not started: {result.refused}")
+        if until_done:
+            await self._idle.wait()
+            raise MissionFinished
+
+    def safe_stop(self, reason: str) -> None:
+        """Slide stopped, actuators held; each step on its own so one failure cannot skip the rest."""
+        if self.devices is None:
+            return
+        self.ctrl.cancel()
+        with contextlib.suppress(Exception):
+            self.devices.slide.stop()
+        for act in self.devices.actuators.values():
+            with contextlib.suppress(Exception):
+                act.stop()
+
+    # ---- bus wiring ----------------------------------------------------------------------------------
+    def _publish_device(self, msg: Message) -> None:
+        self.bus.publish(topic_for(msg), msg)
+
+    def _listen(self) -> None:
+        c = self.cfg.devices
+        assert self.devices is not None
+        self.bus.listen(self._on_slide, [f"/{self.devices.slide.name}/telemetry"])
+        self.bus.listen(self._on_actuator, [f"/{n}/state" for n in ROLE_OF])
+        self.bus.listen(self._on_imu, [f"/{self.devices.imu.name}/imu"])
+        self.bus.listen(self._on_fix, [f"/{self.devices.position.name}/fix"])
+        self.bus.listen(self._on_link, [f"/{n}/link" for n in c.model_fields])
+        self.bus.listen(self._on_device_fault, [f"/{n}/fault" for n in c.model_fields])
+        self.bus.on_error = self._on_listener_error
+
+    def _on_listener_error(self, exc: BaseException, topic: str) -> None:
+        log.error("listener_failed", topic=topic, error=repr(exc))
+        self.dispatch(Event.FAULT, reason=f"internal error handling {topic}: {exc!r}", source="supervisor")
+
+    def _mark_seen(self, what: str) -> None:
+        if what not in self._seen:
+            self._seen.add(what)
+            if {"slide", "imu", "position", *ROLE_OF.values()} <= self._seen:
+                self._ready.set()
+
+    def _on_slide(self, topic: str, msg: SlideTelemetry) -> None:
+        self.last_slide = msg
+        self.fsm.observe_slide(msg.position_m)
+        self._mark_seen("slide")
+        self.bus.publish(TOPIC_POWER, self.power.on_slide(msg))
+        if msg.motor_amps > self.cfg.limits.motor_current_limit_a:
+            self.dispatch(Event.FAULT, reason=f"slide motor current {msg.motor_amps:.1f} A over the limit "
+                                              f"{self.cfg.limits.motor_current_limit_a} A", source="slide")
+        if self.ctrl.target is not None:
+            self._control_slide(msg.position_m)
+
+    def _control_slide(self, position_m: float) -> None:
+        assert self.devices is not None
+        setpoint, where = self.ctrl.update(position_m)
+        if where is None:
+            self.devices.slide.drive(setpoint)
+            return
+        self.ctrl.cancel()
+        self.devices.slide.stop()
+        self._apply(self.fsm.slide_arrived(where, self.now()))
+
+    def _on_actuator(self, topic: str, msg: ActuatorState) -> None:
+        role = ROLE_OF[msg.device]
+        self.power.on_actuator(msg)
+        self._mark_seen(role)
+        self.fsm.observe_actuator(role, mode_at(self.cfg, role, msg.position_mm))
+        if msg.current_a > self.cfg.limits.actuator_current_limit_a:
+            self.dispatch(Event.FAULT, source=msg.device,
+                          reason=f"{msg.device}: current {msg.current_a:.2f} A over the limit")
+        assert self.devices is not None
+        act = self.devices.actuators[role]
+        if act.target_mm is None or role not in self._actuator_t0:
+            return
+        if abs(msg.position_mm - act.target_mm) <= self.cfg.robot.actuators.tolerance_mm and not msg.moving:
+            del self._actuator_t0[role]
+            self._apply(self.fsm.actuator_reached(role, self.now()))
+
+    def _on_imu(self, topic: str, msg: ImuSample) -> None:
+        heading = self.pose.on_imu(msg)
+        self.yaw_rate_dps = math.degrees(msg.rate_z)
+        self.heading = heading
+        self.fsm.observe_heading(heading)
+        self._mark_seen("imu")
+        tgt = self.ctrl.target
+        if tgt is not None and tgt.heading_target_deg is not None and tgt.turn_sign:
+            lead = self.yaw_rate_dps * self.cfg.limits.heading_lead_s
+            if tgt.turn_sign * (heading + lead - tgt.heading_target_deg) >= 0.0:
+                assert self.devices is not None
+                self.ctrl.cancel()
+                self.devices.slide.stop()
+                self._apply(self.fsm.handle(Event.HEADING_REACHED, self.now()))
+
+    def _on_fix(self, topic: str, msg: PrismFix) -> None:
+        self._mark_seen("position")
+        pose = self.pose.on_fix(msg)
+        if pose is not None:
+            self.bus.publish(TOPIC_POSE, pose)
+
+    def _on_link(self, topic: str, msg: LinkState) -> None:
+        if not msg.up:
+            self.dispatch(Event.FAULT, reason=f"{msg.device}: link down: {msg.reason}", source=msg.device)
+
+    def _on_device_fault(self, topic: str, msg: DeviceFault) -> None:
+        self.dispatch(Event.FAULT, reason=f"{msg.device}: {msg.kind} {msg.detail}".strip(), source=msg.device)
+
+    # ---- the executor -------------------------------------------------------------------------------
+    def dispatch(self, event: Event, source: str = "", **payload: Any) -> Result:
+        """Feed an event to the FSM and execute what it decides."""
+        if event is Event.FAULT and self.fsm.state not in (State.FAULT, State.ESTOP):
+            self.bus.publish(TOPIC_FAULT, FaultRecord(self.now(), source or "supervisor",
+                                                      str(payload.get("reason", "")), self.fsm.state.value))
+        result = self.fsm.handle(event, self.now(), **payload)
+        self._apply(result)
+        if result.refused:
+            self.bus.publish(TOPIC_REJECTED, Rejected(self.now(), event.value, result.refused, source))
+        return result
+
+    def _apply(self, result: Result) -> None:
+        now = self.now()
+        for tr in result.transitions:
+            self.bus.publish(TOPIC_TRANSITION, tr)
+            if tr.table == "sequence" and tr.from_state != tr.to_state:
+                self._stroke_bookkeeping(Phase(tr.from_state), Phase(tr.to_state), now)
+        for cmd in result.commands:
+            self._execute(cmd, now)
+        if self.fsm.state in (State.IDLE, State.FAULT, State.ESTOP) and self.fsm.mission is None:
+            self._idle.set()
+        else:
+            self._idle.clear()
+
+    def _stroke_bookkeeping(self, before: Phase, after: Phase, now: float) -> None:
+        pos = self.last_slide.position_m if self.last_slide else 0.0
+        heading = self.heading or 0.0
+        if before in STROKE_PHASES and self._stroke is not None:
+            t0, kind, h0, p0 = self._stroke
+            self.bus.publish(TOPIC_STROKE, StrokeRecord(t0, now, kind, self.fsm.step_index, self.fsm.cycle,
+                                                        heading - h0, p0, pos))
+            self._stroke = None
+        if after in STROKE_PHASES:
+            self._stroke = (now, STROKE_PHASES[after], heading, pos)
+
+    def _execute(self, cmd: Command, now: float) -> None:
+        assert self.devices is not None
+        d = self.devices
+        if isinstance(cmd, SlideTo):
+            pos = self.last_slide.position_m if self.last_slide else cmd.target_m
+            self.ctrl.start(cmd, pos, now)
+            self._control_slide(pos)
+        elif isinstance(cmd, SlideHalt):
+            self.ctrl.cancel()
+            d.slide.stop()
+        elif isinstance(cmd, SlideEstop):
+            self.ctrl.cancel()
+            d.slide.emergency_stop()
+        elif isinstance(cmd, SlideRelease):
+            d.slide.release()
+        elif isinstance(cmd, SetSpike):
+            self._actuator_t0[cmd.side] = now
+            d.actuators[cmd.side].move_to(spike_mm(self.cfg, SpikeMode(cmd.mode)))
+        elif isinstance(cmd, SetTool):
+            self._actuator_t0["tool"] = now
+            d.actuators["tool"].move_to(tool_mm(self.cfg, ToolMode(cmd.mode)))
+        elif isinstance(cmd, HoldActuators):
+            self._actuator_t0.clear()
+            for act in d.actuators.values():
+                act.stop()
+
+    # ---- the tick: timeouts and status --------------------------------------------------------------
+    async def _tick(self) -> None:
+        period = 1.0 / self.cfg.daemon.tick_hz
+        lim = self.cfg.limits
+        while True:
+            await asyncio.sleep(period)
+            now = self.now()
+            self.tick_count += 1
+            if self.ctrl.target is not None and now - self.ctrl.started_t > lim.stroke_timeout_s:
+                pos = self.last_slide.position_m if self.last_slide else float("nan")
+                self.ctrl.cancel()
+                self.dispatch(Event.STROKE_TIMEOUT, reason=f"stroke timeout: slide at {pos:.3f} m after "
+                                                           f"{lim.stroke_timeout_s:.0f} s", source="slide")
+            for role, t0 in list(self._actuator_t0.items()):
+                if now - t0 > lim.actuator_timeout_s:
+                    self._actuator_t0.pop(role, None)
+                    self.dispatch(Event.ACTUATOR_TIMEOUT,
+                                  reason=f"{role}: position not reached in {lim.actuator_timeout_s:.0f} s",
+                                  source=role)
+            if now - self._last_status_t >= 1.0:
+                self._last_status_t = now
+                self.bus.publish(TOPIC_STATUS, self.status_record())
+            for fn in self.on_tick:
+                fn(self)
+
+    def status_record(self) -> StatusRecord:
+        p = self.pose.last
+        return StatusRecord(
+            self.now(), self.fsm.state.value, self.fsm.phase.value, self.fsm.step_index, self.fsm.cycle,
+            self.last_slide.position_m if self.last_slide else float("nan"),
+            p.x_m if p else float("nan"), p.y_m if p else float("nan"), self.heading or 0.0,
+            self.power.power_w, self.power.energy_wh, tuple(self.fsm.reasons),
+        )
