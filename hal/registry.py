@@ -18,11 +18,20 @@ BACKENDS: dict[tuple[str, str], tuple[str, str]] = {
     ("actuator", "sim"): ("sim_backends.backends", "SimActuator"),
     ("imu", "sim"): ("sim_backends.backends", "SimImu"),
     ("position", "sim"): ("sim_backends.backends", "SimPosition"),
+    ("slide", "roboteq"): ("drivers.roboteq.backend", "RoboteqSlide"),
+    ("imu", "vn100"): ("drivers.vn100.backend", "Vn100Imu"),
+    ("position", "trimble"): ("drivers.trimble.backend", "TrimblePosition"),
+    ("actuator", "la25"): ("drivers.la25.backend", "La25Actuator"),
 }
 
 
 # Protocol simulators by name (for ``devices.<name>.simulator``); they live in sim_backends.
-SIMULATORS: dict[str, tuple[str, str]] = {}
+SIMULATORS: dict[str, tuple[str, str]] = {
+    "roboteq": ("sim_backends.roboteq_sim", "RoboteqSimulator"),
+    "vn100": ("sim_backends.vn100_sim", "Vn100Simulator"),
+    "trimble": ("sim_backends.trimble_sim", "TrimbleSimulator"),
+    "la25": ("sim_backends.la25_sim", "La25Simulator"),
+}
 
 
 def simulator_class(name: str) -> type[DeviceSimulator]:
