@@ -4,6 +4,7 @@ non-zero exit, never a traceback (set IDRIVE_DEBUG=1 to see one)."""
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import os
 import sys
@@ -17,6 +18,14 @@ from idrive.mission import load_mission
 
 EXIT_INPUT = 2
 EXIT_DEVICE = 1
+
+# Modules that add their own subcommands: each has ``add_commands(subparsers)``. One line per
+# capability, so the CLI grows without every feature editing this file.
+PLUGINS = [
+    "idrive.log_cli",  # idrive log ..., idrive calibrate
+    "idrive.daemon_cli",  # idrive run, idrive ctl
+    "idrive.soak_cli",  # idrive soak
+]
 
 
 def _overrides(args: argparse.Namespace) -> dict[str, Any]:
@@ -37,11 +46,11 @@ def cmd_fsm(args: argparse.Namespace) -> int:
 
     if args.format in ("markdown", "both"):
         print(fsm_doc.markdown())
-    if args.format in ("mermaid", "both"):
-        print("```mermaid" if args.format == "both" else "", end="\n" if args.format == "both" else "")
+    if args.format == "mermaid":
         print(fsm_doc.mermaid())
-        if args.format == "both":
-            print("```")
+    elif args.format == "both":
+        for diagram in fsm_doc.mermaid_diagrams():
+            print(f"```mermaid\n{diagram}\n```\n")
     return 0
 
 
@@ -121,6 +130,14 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--json", action="store_true")
     b.add_argument("--quick", action="store_true")
     b.set_defaults(fn=cmd_bench)
+    for name in PLUGINS:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as exc:
+            if exc.name == name:
+                continue  # that capability is not installed in this tree
+            raise
+        module.add_commands(sub)
     return p
 
 

@@ -279,6 +279,12 @@ class Machine:
             Phase.TO_FRONT: "to_front", Phase.CONTRACTING: "contract", Phase.EXPANDING: "expand",
         }.get(self.phase)
         if action in ("contract", "expand"):
+            # reached while it was stopping? then the stroke is over: go on from there
+            done = {"contract": (SlideState.AT_BACK, Event.SLIDE_AT_BACK),
+                    "expand": (SlideState.AT_FRONT, Event.SLIDE_AT_FRONT)}[action]
+            if self.slide is done[0]:
+                self._queue.append((done[1], {}))
+                return
             target = getattr(self, "_resume_target", None)
             if target is not None:
                 self._send_slide(target, result)

@@ -29,10 +29,14 @@ def markdown() -> str:
 
 
 def mermaid() -> str:
-    out = []
+    return "\n".join(mermaid_diagrams())
+
+
+def mermaid_diagrams() -> list[str]:
+    """One diagram per table (a mermaid block holds one diagram)."""
+    diagrams = []
     for name, (table, states, events) in TABLES.items():
-        out.append(f"%% {name}")
-        out.append("stateDiagram-v2")
+        out = [f"%% {name}", "stateDiagram-v2"]
         for st in states:
             for ev in events:
                 o = table[(st, ev)]
@@ -42,5 +46,5 @@ def mermaid() -> str:
                 targets = [o.to] if o.to != "target" else modes
                 for to in targets:
                     out.append(f"    {st.value} --> {to}: {ev.value}")
-        out.append("")
-    return "\n".join(out)
+        diagrams.append("\n".join(out))
+    return diagrams

@@ -23,6 +23,7 @@ def simulate(
     speed: float | None = None,
     setup: Callable[[Supervisor, Bus], None] | None = None,
     extra_tasks: list[Callable[[Supervisor], Any]] | None = None,
+    until_done: bool = True,
 ) -> dict[str, Any]:
     """Simulate ``mission``; returns simulate's JSON object. ``setup`` may attach listeners."""
 
@@ -34,7 +35,7 @@ def simulate(
         sup = Supervisor(cfg, bus, clock)
         if setup is not None:
             setup(sup, bus)
-        await sup.run(mission, extra_tasks=extra_tasks)
+        await sup.run(mission, extra_tasks=extra_tasks, until_done=until_done)
         out = summary.result(mission)
         out["mission"] = mission.name
         out["seed"] = cfg.sim.seed

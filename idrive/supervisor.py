@@ -66,6 +66,7 @@ from idrive.slide import SlideController
 
 log = structlog.get_logger("idrive.supervisor")
 
+FAULT_EVENTS = (Event.FAULT, Event.STROKE_TIMEOUT, Event.ACTUATOR_TIMEOUT)
 STROKE_PHASES = {Phase.CONTRACTING: "contraction", Phase.EXPANDING: "expansion"}
 
 
@@ -178,8 +179,8 @@ class Supervisor:
         self.bus.listen(self._on_actuator, [f"/{n}/state" for n in ROLE_OF])
         self.bus.listen(self._on_imu, [f"/{self.devices.imu.name}/imu"])
         self.bus.listen(self._on_fix, [f"/{self.devices.position.name}/fix"])
-        self.bus.listen(self._on_link, [f"/{n}/link" for n in c.model_fields])
-        self.bus.listen(self._on_device_fault, [f"/{n}/fault" for n in c.model_fields])
+        self.bus.listen(self._on_link, [f"/{n}/link" for n in type(c).model_fields])
+        self.bus.listen(self._on_device_fault, [f"/{n}/fault" for n in type(c).model_fields])
         self.bus.on_error = self._on_listener_error
 
     def _on_listener_error(self, exc: BaseException, topic: str) -> None:
@@ -260,7 +261,7 @@ class Supervisor:
     # ---- the executor -------------------------------------------------------------------------------
     def dispatch(self, event: Event, source: str = "", **payload: Any) -> Result:
         """Feed an event to the FSM and execute what it decides."""
-        if event is Event.FAULT and self.fsm.state not in (State.FAULT, State.ESTOP):
+        if event in FAULT_EVENTS:
             self.bus.publish(TOPIC_FAULT, FaultRecord(self.now(), source or "supervisor",
                                                       str(payload.get("reason", "")), self.fsm.state.value))
         result = self.fsm.handle(event, self.now(), **payload)

@@ -26,7 +26,7 @@ class Soil:
 PRESETS: dict[str, Soil] = {
     "soil": Soil(
         slip_pull_m=0.124, slip_turn_m=0.03, slip_passive_m=0.25, slip_jitter=0.04,
-        castor_gain0=0.75, castor_lag_deg=40.0,
+        castor_gain0=0.80, castor_lag_deg=40.0,
     ),
     "concrete": Soil(
         slip_pull_m=0.30, slip_turn_m=0.06, slip_passive_m=0.6, slip_jitter=0.08,

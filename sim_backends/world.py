@@ -249,10 +249,14 @@ class World:
     def _move_frame(self, u0: float, direction: int) -> None:
         gripping = frozenset(r for r, g in self.grips.items() if g.gripping)
         geo = self.geo
-        key = (gripping, direction if gripping else 0)
-        if direction == 0:
-            self._anchor_key = (gripping, self._anchor_key[1]) if gripping == self._anchor_key[0] else key
+        if not gripping:
+            self._anchor = None
+            self._both_at = None
+            self._anchor_key = (gripping, 0)
             return
+        if direction == 0:
+            return
+        key = (gripping, direction)
         if key != self._anchor_key:
             self._anchor_key = key
             self._anchor = None

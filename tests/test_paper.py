@@ -1,0 +1,93 @@
+"""The simulated robot reproduces the paper's figures (shared/reference/paper-figures.md)."""
+
+from __future__ import annotations
+
+import functools
+import json
+from typing import Any
+
+import pytest
+
+from idrive.config import load_config
+from idrive.mission import Mission, TurnStep, parse_mission
+from idrive.simulate import simulate
+from tests.conftest import mission
+
+
+@functools.cache
+def run(name: str, seed: int = 1) -> dict[str, Any]:
+    return simulate(load_config(None, {"sim.seed": seed}), mission(name))
+
+
+def run_mission(m: Mission, seed: int = 1) -> dict[str, Any]:
+    return simulate(load_config(None, {"sim.seed": seed}), m)
+
+
+def test_straight_five_cycles() -> None:
+    r = run("paper-straight")
+    assert r["final_state"] == "IDLE" and r["faults"] == []
+    assert r["cycles"] == 5
+    assert r["distance_m"] == pytest.approx(4.98, rel=0.05)
+    assert abs(r["heading_change_deg"]) < 2.0
+    assert r["duration_s"] / r["cycles"] == pytest.approx(70.0, rel=0.15)
+    assert 60.0 <= r["mean_power_w"] <= 90.0
+
+
+def test_turn_left_180_in_three_cycles() -> None:
+    r = run("paper-turn")
+    assert r["cycles"] == 3
+    assert r["heading_change_deg"] == pytest.approx(180.0, rel=0.10)
+    assert r["duration_s"] == pytest.approx(220.0, rel=0.15)
+    assert r["peak_power_w"] <= 100.0
+    small, large = sorted(r["footprint_m"])
+    assert small == pytest.approx(1.2, abs=0.4) and large == pytest.approx(1.9, abs=0.4)
+
+
+def test_turn_strokes_first_cycle_least_and_expansion_more() -> None:
+    strokes = run("paper-turn")["steps"][0]["strokes"]
+    assert [s["kind"] for s in strokes] == ["contraction", "expansion"] * 3
+    per_cycle = [strokes[i]["heading_change_deg"] + strokes[i + 1]["heading_change_deg"] for i in (0, 2, 4)]
+    assert per_cycle[0] < min(per_cycle[1:])
+    for c, e in zip(strokes[::2], strokes[1::2], strict=True):
+        assert e["heading_change_deg"] > c["heading_change_deg"] > 0
+
+
+def test_turn_right_is_the_mirror() -> None:
+    m = Mission(name="r", steps=[TurnStep(maneuver="turn", direction="right", cycles=3)])
+    r = run_mission(m)
+    assert r["heading_change_deg"] == pytest.approx(-180.0, rel=0.10)
+    assert all(s["heading_change_deg"] < 0 for s in r["steps"][0]["strokes"])
+
+
+def test_right_turn_to_heading_90() -> None:
+    m = parse_mission({"steps": [{"maneuver": "turn", "direction": "right", "heading_deg": 90}]}, 1.12)
+    r = run_mission(m)
+    assert r["final_state"] == "IDLE"
+    assert r["heading_change_deg"] == pytest.approx(-90.0, abs=3.0)
+    # the last stroke was shortened: it turned less than a full expansion of the same cycle would
+    strokes = r["steps"][0]["strokes"]
+    assert abs(strokes[-1]["heading_change_deg"]) < abs(strokes[1]["heading_change_deg"])
+
+
+def test_same_seed_identical_json() -> None:
+    a = run_mission(mission("paper-straight"), seed=7)
+    b = run_mission(mission("paper-straight"), seed=7)
+    assert json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)
+
+
+def test_other_seed_differs_only_within_noise() -> None:
+    a, b = run("paper-turn", 1), run("paper-turn", 2)
+    assert json.dumps(a, sort_keys=True) != json.dumps(b, sort_keys=True)
+    assert a["heading_change_deg"] == pytest.approx(b["heading_change_deg"], abs=3.0)
+    assert a["distance_m"] == pytest.approx(b["distance_m"], abs=0.1)
+    assert a["duration_s"] == pytest.approx(b["duration_s"], rel=0.02)
+    assert a["energy_wh"] == pytest.approx(b["energy_wh"], rel=0.03)
+
+
+def test_demo_drives_there_and_back() -> None:
+    r = run("demo")
+    assert r["final_state"] == "IDLE" and len(r["steps"]) == 3
+    out, turn, back = r["steps"]
+    assert turn["heading_change_deg"] == pytest.approx(180.0, abs=3.0)
+    assert out["distance_m"] == pytest.approx(back["distance_m"], abs=0.25)
+    assert r["distance_m"] < 2.0  # back near where it started
