@@ -59,7 +59,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
     cfg = load_config(args.config, _overrides(args))
     mission = load_mission(args.mission, cfg.robot.stroke_m)
-    result = simulate(cfg, mission)
+    result = simulate(cfg, mission, speed=args.speed, log_path=args.log)
     if args.json:
         print(json.dumps(result, sort_keys=True))
     else:
@@ -111,6 +111,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--config", default=None)
     s.add_argument("--seed", type=int, default=None)
     s.add_argument("--json", action="store_true", help="print one JSON object")
+    s.add_argument("--log", default=None, metavar="FILE.mcap", help="record every message to MCAP")
+    s.add_argument("--speed", type=float, default=None, help="simulated seconds per wall second (default: max)")
     s.set_defaults(fn=cmd_simulate)
 
     d = sub.add_parser("demo", help="watch the simulated robot drive demo.toml")

@@ -24,6 +24,7 @@ def simulate(
     setup: Callable[[Supervisor, Bus], None] | None = None,
     extra_tasks: list[Callable[[Supervisor], Any]] | None = None,
     until_done: bool = True,
+    log_path: str | None = None,
 ) -> dict[str, Any]:
     """Simulate ``mission``; returns simulate's JSON object. ``setup`` may attach listeners."""
 
@@ -35,7 +36,18 @@ def simulate(
         sup = Supervisor(cfg, bus, clock)
         if setup is not None:
             setup(sup, bus)
-        await sup.run(mission, extra_tasks=extra_tasks, until_done=until_done)
+        recorder = None
+        if log_path is not None:
+            from idrive.recorder import Recorder  # the MCAP recorder (its own issue)
+
+            recorder = Recorder.for_run(log_path, clock=clock, cfg=cfg, mission=mission)
+            recorder.attach(bus)
+            recorder.start()
+        try:
+            await sup.run(mission, extra_tasks=extra_tasks, until_done=until_done)
+        finally:
+            if recorder is not None:
+                recorder.close()
         out = summary.result(mission)
         out["mission"] = mission.name
         out["seed"] = cfg.sim.seed

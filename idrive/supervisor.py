@@ -109,6 +109,14 @@ class Supervisor:
     def now(self) -> float:
         return self.clock.now()
 
+    async def wait_ready(self) -> None:
+        """Every device has reported at least once: the HAL self-test has passed."""
+        await self._ready.wait()
+
+    @property
+    def ready(self) -> bool:
+        return self._ready.is_set()
+
     # ---- running -------------------------------------------------------------------------------
     async def run(self, mission: Mission | None = None, *, until_done: bool = True,
                   extra_tasks: list[Callable[[Supervisor], Any]] | None = None) -> None:
