@@ -1,0 +1,490 @@
+"""The slide's Roboteq SDC2130 over serial/USB: set-up, telemetry, setpoints, reconnect.
+
+Protocol facts are in ``drivers.roboteq.protocol`` (the sans-IO codec) and protocols.md §1; this
+module only sequences them on a port (``drivers.roboteq.transport``):
+
+* set-up, redone on every (re)connect: presence probe (QRY 0x05 -> ACK 0x06), ``^ECHOF 1``,
+  ``# C`` (stop any query history a previous run left auto-sending), ``^RWD n`` read back with
+  ``~RWD`` (the driver refuses to run with the controller's own watchdog unarmed), an explicit
+  ``!G ch 0`` (the controller would otherwise resume the speed it had), then telemetry;
+* telemetry: ``?A ?BA ?V ?C ?S ?FF ?FS ?FM ?T ?M``, polled by the driver at ``telemetry_hz``
+  (default) or auto-sent by the controller's query history (``# nn``); one ``SlideTelemetry``
+  per round, published when the round's last reply arrives;
+* the watchdog is fed only by the supervisor's own setpoints (``drive``/``stop``): no keep-alive
+  timer, so a stuck daemon stops the motor within ``rwd_ms``;
+* a lost link (EIO/EOF on unplug, or no valid reply for ``silence_timeout_s``) publishes
+  ``LinkState(up=False)``, then reconnects with exponential backoff and redoes the whole set-up.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import math
+import re
+from collections.abc import Callable
+from typing import ClassVar, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from drivers.roboteq.protocol import (
+    FAULT_FLAGS,
+    Ack,
+    Decoder,
+    Echo,
+    Event,
+    Nak,
+    PresenceAck,
+    Rejected,
+    Reply,
+    TextReply,
+    encode_config_read,
+    encode_emergency_stop,
+    encode_go,
+    encode_history,
+    encode_motor_stop,
+    encode_presence_probe,
+    encode_query,
+    encode_release_estop,
+    encode_set_echo,
+    encode_watchdog,
+    flag_names,
+    temperatures,
+    voltages,
+)
+from drivers.roboteq.transport import LinkLost, PortError, SerialLink
+from hal.errors import DeviceError
+from hal.interfaces import DeviceContext, SlideDrive
+from hal.messages import DeviceFault, LinkState, RawFrame, SlideTelemetry
+
+# How long one read may wait inside a set-up exchange before looking at the clock again. Slicing a
+# long wait lets a virtual-time loop give the pty several chances to deliver (idrive.vtime).
+_WAIT_SLICE_S = 0.02
+_RX_TERMINATORS = re.compile(rb"[\r\x06]")
+_RX_MAX_FRAME = 512
+
+# (query name, per-channel?) in the order sent; the last one closes a telemetry round.
+TELEMETRY_QUERIES: tuple[tuple[str, bool], ...] = (
+    ("A", True), ("BA", True), ("V", False), ("C", True), ("S", True),
+    ("FF", False), ("FS", False), ("FM", True), ("T", False), ("M", True),
+)
+
+
+class RoboteqSettings(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    port: str = Field(..., description="serial device of the controller, e.g. /dev/ttyACM0 (USB) or a udev symlink")
+    baud: int = Field(115200, gt=0, description="RS232/USB rate; the controller's factory default is 115200 8N1")
+    channel: int = Field(1, ge=1, le=2, description="motor channel of the slide on the SDC2130")
+    rwd_ms: int = Field(500, ge=10, le=65000,
+                        description="controller serial watchdog ^RWD (ms): no setpoint for this long stops the "
+                                    "motor; read back at set-up, 0 (unarmed) is refused")
+    echo_off: bool = Field(True, description="send ^ECHOF 1 at set-up (the controller echoes input by default)")
+    telemetry_hz: float = Field(20.0, gt=0, le=100, description="SlideTelemetry rate (one query round each)")
+    telemetry: Literal["poll", "history"] = Field(
+        "poll", description="poll: the driver sends the queries every round (default; works with any firmware); "
+                            "history: the controller auto-sends its query history (# nn), fewer bytes out")
+    reply_timeout_s: float = Field(0.25, gt=0, le=10, description="wait for each set-up reply (probe, ^ECHOF, ~RWD)")
+    probe_attempts: int = Field(3, ge=1, le=20, description="presence probes before giving up")
+    silence_timeout_s: float = Field(1.0, gt=0, le=60,
+                                     description="no valid reply for this long = link lost (reconnect, set-up redone)")
+    reconnect_initial_s: float = Field(0.5, gt=0, description="first reconnect delay after the link is lost")
+    reconnect_max_s: float = Field(10.0, gt=0, description="reconnect delay cap (the delay doubles per failure)")
+    zero_count: int = Field(0, description="encoder count (?C) with the slide at position 0 (the back)")
+    encoder_ppr: int = Field(100, gt=0, description="encoder pulses per revolution as set in the controller "
+                                                   "(^EPPR); converts ?S RPM to m/s with 4 counts per pulse")
+    max_command: int = Field(1000, ge=1, le=1000, description="!G value sent for a setpoint of 1.0 (1000 = full)")
+    stop_command: Literal["go_zero", "motor_stop"] = Field(
+        "go_zero", description="stop() sends !G ch 0 (go_zero) or !MS ch (motor_stop)")
+
+    @field_validator("port")
+    @classmethod
+    def _absolute(cls, v: str) -> str:
+        if not v.startswith("/"):
+            raise ValueError(f"must be an absolute device path such as /dev/ttyACM0, got {v!r}")
+        return v
+
+    @model_validator(mode="after")
+    def _consistent(self) -> RoboteqSettings:
+        if self.reconnect_max_s < self.reconnect_initial_s:
+            raise ValueError("reconnect_max_s must be >= reconnect_initial_s")
+        if self.silence_timeout_s <= 1.0 / self.telemetry_hz:
+            raise ValueError("silence_timeout_s must be longer than one telemetry period")
+        if self.telemetry == "history" and round(1000.0 / (self.telemetry_hz * len(TELEMETRY_QUERIES))) < 1:
+            raise ValueError("telemetry_hz too high for history mode (one query per ms at most)")
+        return self
+
+
+def _reply_named(name: str) -> Callable[[Event], bool]:
+    return lambda e: isinstance(e, Reply) and e.name == name
+
+
+class _RxFramer:
+    """Cuts received bytes into CR- (or ACK-) terminated frames for the raw record; never fails."""
+
+    def __init__(self) -> None:
+        self._buf = b""
+
+    def reset(self) -> None:
+        self._buf = b""
+
+    def feed(self, data: bytes) -> list[bytes]:
+        buf = self._buf + data
+        out: list[bytes] = []
+        start = 0
+        for m in _RX_TERMINATORS.finditer(buf):
+            out.append(buf[start : m.end()])
+            start = m.end()
+        rest = buf[start:]
+        if len(rest) > _RX_MAX_FRAME:
+            out.append(rest)
+            rest = b""
+        self._buf = rest
+        return out
+
+
+class RoboteqSlide(SlideDrive):
+    Settings: ClassVar[type[BaseModel]] = RoboteqSettings
+
+    def __init__(self, name: str, settings: BaseModel, ctx: DeviceContext) -> None:
+        super().__init__(name, settings, ctx)
+        assert isinstance(settings, RoboteqSettings)
+        self.cfg = settings
+        ch = settings.channel
+        self._queries = [(q, encode_query(q, ch if per_ch else None)) for q, per_ch in TELEMETRY_QUERIES]
+        self._terminal = self._queries[-1][0]
+        self._stop_line = encode_go(ch, 0)
+        self._link: SerialLink | None = None
+        self._decoder = Decoder()
+        self._framer = _RxFramer()
+        self._pending: collections.deque[Event] = collections.deque()
+        self._values: dict[str, Reply] = {}
+        self._ready = False
+        self._ff_seen = 0
+        self._last_rx_t = 0.0
+        self._round_open = False
+        self._last_bang_t = -math.inf
+        self._last_setpoint = 0
+        self._stop_first = True
+        # Counters a field engineer (and the tests) can read.
+        self.garbage_lines = 0
+        self.last_garbage: Rejected | None = None
+        self.naks = 0
+        self.dropped_commands = 0
+        self.incomplete_rounds = 0
+        self.watchdog_lapses = 0
+        self.reconnects = 0
+        self.telemetry_count = 0
+        self.last_error = ""
+
+    # ---- helpers --------------------------------------------------------------------------------
+    def _field(self, name: str) -> str:
+        return f"devices.{self.name}.settings.{name}"
+
+    def _now(self) -> float:
+        return self.ctx.clock.now()
+
+    def _send(self, lines: list[bytes]) -> bool:
+        """One write for all ``lines`` (so ``!EX`` or a stop+setpoint pair is never split)."""
+        link = self._link
+        if link is None or not link.write(b"".join(lines)):
+            return False
+        t = self._now()
+        for line in lines:
+            self.ctx.publish(RawFrame(t, self.name, "tx", line))
+        return True
+
+    def _on_bytes(self, data: bytes) -> list[Event]:
+        t = self._now()
+        for frame in self._framer.feed(data):
+            self.ctx.publish(RawFrame(t, self.name, "rx", frame))
+        return self._decoder.feed(data)
+
+    # ---- lifecycle -----------------------------------------------------------------------------
+    async def start(self) -> None:
+        await self._connect()
+        self.ctx.publish(LinkState(self._now(), self.name, True, f"{self.cfg.port} at {self.cfg.baud} baud"))
+
+    async def run(self) -> None:
+        backoff = self.cfg.reconnect_initial_s
+        while True:
+            if self._link is None:
+                try:
+                    await self._connect()
+                except DeviceError as exc:
+                    self.last_error = str(exc)
+                    await asyncio.sleep(backoff)
+                    backoff = min(backoff * 2.0, self.cfg.reconnect_max_s)
+                    continue
+                backoff = self.cfg.reconnect_initial_s
+                self.reconnects += 1
+                self.ctx.publish(LinkState(self._now(), self.name, True, f"reconnected to {self.cfg.port}"))
+            reason = await self._serve()
+            await self._drop_link()
+            self.last_error = reason
+            self.ctx.publish(LinkState(self._now(), self.name, False, reason))
+            await asyncio.sleep(backoff)
+
+    async def close(self) -> None:
+        await self._drop_link()
+
+    async def _drop_link(self) -> None:
+        self._ready = False
+        link, self._link = self._link, None
+        if link is not None:
+            await link.close()
+
+    async def _connect(self) -> None:
+        cfg = self.cfg
+        try:
+            link = await SerialLink.open(cfg.port, cfg.baud)
+        except PortError as exc:
+            hint = " (is the user in the dialout group?)" if "ermission" in (exc.strerror or "") else ""
+            raise DeviceError(self.name, f"cannot open {cfg.port}: {exc.strerror}{hint}", self._field("port")) from None
+        self._link = link
+        self._decoder.reset()
+        self._framer.reset()
+        self._pending.clear()
+        self._values.clear()
+        self._ff_seen = 0
+        self._round_open = False
+        try:
+            await self._setup()
+        except LinkLost as exc:
+            await self._drop_link()
+            raise DeviceError(self.name, f"{cfg.port}: link lost during set-up: {exc}", self._field("port")) from None
+        except BaseException:
+            await self._drop_link()
+            raise
+        self._ready = True
+        self._last_rx_t = self._now()
+        while self._pending:
+            self._handle(self._pending.popleft())
+
+    # ---- set-up ------------------------------------------------------------------------------
+    async def _setup(self) -> None:
+        cfg = self.cfg
+        garbage0 = self.garbage_lines
+        for _ in range(cfg.probe_attempts):
+            self._send([encode_presence_probe()])
+            if await self._wait(lambda e: isinstance(e, PresenceAck), cfg.reply_timeout_s) is not None:
+                break
+        else:
+            link = self._link
+            got = link.bytes_in if link is not None else 0
+            detail = f"{got} bytes received, {self.garbage_lines - garbage0} unreadable lines" if got else "silent"
+            raise DeviceError(
+                self.name,
+                f"no valid reply at {cfg.baud} baud: wrong baud rate or not a Roboteq "
+                f"({cfg.port}, {cfg.probe_attempts} probes: {detail})",
+                self._field("baud"),
+            )
+        if cfg.echo_off:
+            await self._accepted(encode_set_echo(False))
+        self._send([encode_history("C")])  # no reply by design
+        await self._accepted(encode_watchdog(cfg.rwd_ms))
+        rwd = await self._read_config("RWD")
+        if rwd != cfg.rwd_ms:
+            raise DeviceError(
+                self.name,
+                f"serial watchdog not armed on {cfg.port}: wrote ^RWD {cfg.rwd_ms}, read back "
+                f"{'nothing' if rwd is None else f'RWD={rwd}'}; refusing to drive without it",
+                self._field("rwd_ms"),
+            )
+        await self._accepted(self._stop_line)  # first motion command of every session: a stop
+        self._last_bang_t = self._now()
+        self._last_setpoint = 0
+        self._stop_first = False
+        if cfg.telemetry == "history":
+            for name, line in self._queries:  # each executed query enters the 16-entry history
+                self._send([line])
+                if await self._wait(_reply_named(name), cfg.reply_timeout_s) is None:
+                    raise DeviceError(self.name, f"no reply to {line.decode().strip()} on {cfg.port}",
+                                      self._field("telemetry"))
+            interval = round(1000.0 / (cfg.telemetry_hz * len(self._queries)))
+            self._send([encode_history(max(1, interval))])
+
+    async def _wait(self, pred: Callable[[Event], bool], timeout: float) -> Event | None:
+        """Read until an event matching ``pred`` (returned) or ``timeout``; others are handled."""
+        link = self._link
+        assert link is not None
+        deadline = self._now() + timeout
+        while True:
+            while self._pending:
+                ev = self._pending.popleft()
+                if pred(ev):
+                    return ev
+                self._handle(ev)
+            remaining = deadline - self._now()
+            if remaining <= 0:
+                return None
+            try:
+                async with asyncio.timeout(min(remaining, _WAIT_SLICE_S)):
+                    data = await link.read()
+            except TimeoutError:
+                continue
+            self._pending.extend(self._on_bytes(data))
+
+    async def _accepted(self, line: bytes) -> None:
+        what = line.decode("ascii").strip()
+        self._send([line])
+        ev = await self._wait(lambda e: isinstance(e, Ack | Nak), self.cfg.reply_timeout_s)
+        if ev is None:
+            raise DeviceError(self.name, f"no reply to {what} on {self.cfg.port} within {self.cfg.reply_timeout_s} s",
+                              self._field("reply_timeout_s"))
+        if isinstance(ev, Nak):
+            raise DeviceError(self.name, f"controller on {self.cfg.port} rejected {what}", self._field("port"))
+
+    async def _read_config(self, name: str) -> int | None:
+        self._send([encode_config_read(name)])
+        named = _reply_named(name)
+        ev = await self._wait(lambda e: isinstance(e, Nak) or named(e), self.cfg.reply_timeout_s)
+        if isinstance(ev, Reply) and ev.values:
+            return ev.values[0]
+        return None
+
+    # ---- running -----------------------------------------------------------------------------
+    async def _serve(self) -> str:
+        """Read and poll until the link fails; returns why."""
+        reason = "stopped"  # not kept: both loops run until the link fails
+        try:
+            async with asyncio.TaskGroup() as tg:
+                tg.create_task(self._read_loop(), name=f"{self.name}:read")
+                tg.create_task(self._telemetry_loop(), name=f"{self.name}:telemetry")
+        except* LinkLost as eg:
+            reason = str(eg.exceptions[0])
+        return reason
+
+    async def _read_loop(self) -> None:
+        link = self._link
+        assert link is not None
+        while True:
+            data = await link.read()
+            for ev in self._on_bytes(data):
+                self._handle(ev)
+
+    async def _telemetry_loop(self) -> None:
+        cfg = self.cfg
+        period = 1.0 / cfg.telemetry_hz
+        clock = self.ctx.clock
+        next_t = clock.now()
+        poll = cfg.telemetry == "poll"
+        while True:
+            now = clock.now()
+            silent = now - self._last_rx_t
+            if silent > cfg.silence_timeout_s:
+                raise LinkLost(f"no valid reply from {cfg.port} for {silent:.1f} s")
+            if poll:
+                if self._round_open:
+                    self.incomplete_rounds += 1
+                self._round_open = True
+                self._send([line for _, line in self._queries])
+            next_t += period
+            if next_t <= now:  # fell behind (a stalled loop): skip, do not burst
+                next_t = now + period
+            await clock.sleep_until(next_t)
+
+    def _handle(self, ev: Event) -> None:
+        if isinstance(ev, Rejected):
+            self.garbage_lines += 1
+            self.last_garbage = ev
+            return
+        self._last_rx_t = self._now()
+        if isinstance(ev, Nak):
+            self.naks += 1
+        elif isinstance(ev, Reply):
+            self._values[ev.name] = ev
+            if ev.name == "FF" and ev.values:
+                self._check_faults(ev.values[0])
+            if ev.name == self._terminal:
+                self._round_open = False
+                self._publish_telemetry()
+        elif isinstance(ev, Ack | Echo | PresenceAck | TextReply):
+            pass
+
+    def _check_faults(self, ff: int) -> None:
+        new = ff & ~self._ff_seen
+        self._ff_seen = ff
+        if new <= 0:
+            return
+        t = self._now()
+        for kind in sorted(flag_names(new, FAULT_FLAGS)):
+            self.ctx.publish(DeviceFault(t, self.name, kind, f"controller fault flags FF={ff}",
+                                         {"fault_flags": float(ff)}))
+
+    def _publish_telemetry(self) -> None:
+        v = self._values
+        if any(q not in v for q, _ in self._queries):
+            return  # first rounds of a session: wait until every field has been seen once
+        try:
+            count = v["C"].values[0]
+            rpm = v["S"].values[0]
+            amps = v["A"].values[0] / 10.0
+            batt_amps = v["BA"].values[0] / 10.0
+            volts = voltages(v["V"]).battery
+            temps = temperatures(v["T"])
+            temp = temps.channel1 if self.cfg.channel == 1 else temps.channel2
+            ff, fs = v["FF"].values[0], v["FS"].values[0]
+            cmd = v["M"].values[0] / self.cfg.max_command
+        except (IndexError, ValueError) as exc:  # firmware with other reply fields: count, carry on
+            self.garbage_lines += 1
+            self.last_garbage = Rejected(f"unexpected telemetry fields: {exc}", b"")
+            return
+        cpm = self.ctx.geometry.counts_per_m
+        speed = rpm * 4.0 * self.cfg.encoder_ppr / 60.0 / cpm
+        self.telemetry_count += 1
+        self.ctx.publish(SlideTelemetry(
+            self._now(), self.name, count, (count - self.cfg.zero_count) / cpm, speed, amps, batt_amps,
+            volts if volts is not None else float("nan"), fault_flags=ff, status_flags=fs,
+            temperature_c=float(temp) if temp is not None else float("nan"), command=max(-1.0, min(1.0, cmd)),
+        ))
+
+    # ---- commands (synchronous, never block) -------------------------------------------------
+    def drive(self, command: float) -> None:
+        value = round(max(-1.0, min(1.0, command)) * self.cfg.max_command)
+        self._motion(encode_go(self.cfg.channel, value), value)
+
+    def stop(self) -> None:
+        line = self._stop_line if self.cfg.stop_command == "go_zero" else encode_motor_stop(self.cfg.channel)
+        self._motion(line, 0)
+
+    def _motion(self, line: bytes, value: int) -> None:
+        if not self._ready:
+            self.dropped_commands += 1
+            return
+        now = self._now()
+        if now - self._last_bang_t > self.cfg.rwd_ms / 1000.0:
+            # The controller's watchdog has stopped the motor; it would resume the old speed on the
+            # next ! command, so lead with an explicit stop.
+            self.watchdog_lapses += 1
+            self._stop_first = True
+            if self._last_setpoint != 0:
+                self.ctx.publish(DeviceFault(now, self.name, "watchdog_trip",
+                                             f"no setpoint for {now - self._last_bang_t:.2f} s while driving "
+                                             f"(rwd_ms={self.cfg.rwd_ms}): the controller stopped the motor"))
+        lines = [line]
+        if self._stop_first and line != self._stop_line:
+            lines.insert(0, self._stop_line)
+        if self._send(lines):
+            self._last_bang_t = now
+            self._last_setpoint = value
+            self._stop_first = False
+        else:
+            self.dropped_commands += 1
+
+    def emergency_stop(self) -> None:
+        # Sent even while a reconnect's set-up is running: an e-stop must go out if the port is open.
+        if self._send([encode_emergency_stop()]):
+            self._last_bang_t = self._now()
+        else:
+            self.dropped_commands += 1
+        self._last_setpoint = 0
+        self._stop_first = True
+
+    def release(self) -> None:
+        if self._send([encode_release_estop()]):
+            self._last_bang_t = self._now()
+        else:
+            self.dropped_commands += 1
+        self._last_setpoint = 0
+        self._stop_first = True
