@@ -1,0 +1,341 @@
+"""``Vn100Imu``: the VectorNav VN-100 as a HAL ``Imu``, over a serial port.
+
+Set-up on every (re)connect, because a power-cycled or replugged sensor comes back with its
+factory output configuration unless someone saved settings on it (``$VNWNV``, which we never do):
+
+1. ``$VNASY,0`` pause asynchronous output, so the register reply is not buried under packets;
+2. ``$VNWRG,<reg>,<port>,<divisor>,1,129`` binary output on register 75 (configurable 75..77) with
+   the common-group fields the HAL needs: TimeStartup, YawPitchRoll, AngularRate, Accel
+   (a 50-byte packet), at 800 Hz / divisor; the echoed reply must hold the values we wrote
+   (resent up to ``setup_retries`` times on no reply); ``$VNERR,12`` means the output does not
+   fit the baud rate and is reported with the numbers and the settings to change;
+3. ``$VNASY,1`` resume.
+
+Then every binary packet with attitude becomes one ``ImuSample`` in the HAL convention
+(``drivers.vn100.convert``).  Every received byte is published as ``RawFrame`` rx — one frame
+per binary packet, and one per run of other bytes (ASCII replies, garbage) — so the frames
+concatenated are exactly the byte stream and a replay can re-run the codec; every command sent
+is one ``RawFrame`` tx.  A lost port, or no packet for ``stale_timeout_s``, publishes
+``LinkState(up=False)`` and reconnects with exponential backoff, redoing the set-up.
+Garbage is counted in :attr:`Vn100Imu.counters`, never raised.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import errno as errno_mod
+import os
+from typing import Any, ClassVar, Literal
+
+import structlog
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from hal.errors import DeviceError
+from hal.interfaces import DeviceContext, Imu
+from hal.messages import DeviceFault, ImuSample, LinkState, RawFrame
+
+from .convert import attitude_to_hal, body_to_hal
+from .fields import ERR_INSUFFICIENT_BAUD_RATE, fits_baud
+from .protocol import (
+    IMU_RATE_HZ,
+    BinaryOutputConfig,
+    BinaryPacket,
+    Decoder,
+    Event,
+    RegisterReply,
+    Rejected,
+    Vn100Error,
+    VnError,
+    async_output_pause,
+    async_output_resume,
+    binary_output,
+)
+from .transport import SerialLink
+
+log = structlog.get_logger("drivers.vn100")
+
+#: The fields the HAL sample needs, all in the common group (one 50-byte packet).
+HAL_FIELDS: dict[str, list[str]] = {"common": ["TimeStartup", "YawPitchRoll", "AngularRate", "Accel"]}
+#: Baud rates of the VN-100's serial register 5 (VN-100 user manual; factory default 115200).
+BAUD_RATES = (9600, 19200, 38400, 57600, 115200, 128000, 230400, 460800, 921600)
+#: $VNERR codes that mean the sensor itself is in trouble (published as DeviceFault while running).
+FAULT_CODES = {1: "hard_fault", 10: "watchdog_reset"}
+
+
+class Vn100Settings(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    port: str = Field(description="serial device of the VN-100, e.g. /dev/serial/by-id/usb-FTDI_...-port0")
+    baud: Literal[9600, 19200, 38400, 57600, 115200, 128000, 230400, 460800, 921600] = Field(
+        115200, description="must equal the sensor's serial baud (register 5; factory default 115200)")
+    rate_hz: float = Field(50.0, gt=0, le=400,
+                           description="binary output rate; 800 Hz / rate_hz must be a whole divisor")
+    output_register: Literal[75, 76, 77] = Field(75, description="binary output register to configure")
+    async_port: Literal[1, 2, 3] = Field(
+        1, description="sensor UART(s) that send the packets: 1, 2 or 3 = both (register AsyncMode)")
+    yaw_offset_deg: float = Field(
+        0.0, ge=-360, le=360,
+        description="added to the converted yaw: the IMU's magnetic yaw vs the total station grid x axis")
+    reply_timeout_s: float = Field(0.5, gt=0, le=10, description="wait this long for a register reply")
+    setup_retries: int = Field(3, ge=1, le=10, description="register writes sent before giving up")
+    stale_timeout_s: float = Field(1.0, gt=0, le=60,
+                                   description="no packet for this long = link lost (reconnect, redo set-up)")
+    reconnect_min_s: float = Field(0.5, gt=0, le=60, description="first reconnect delay")
+    reconnect_max_s: float = Field(10.0, gt=0, le=600, description="reconnect delay cap (doubles up to it)")
+
+    @field_validator("rate_hz")
+    @classmethod
+    def _whole_divisor(cls, v: float) -> float:
+        div = round(IMU_RATE_HZ / v)
+        if div < 1 or abs(IMU_RATE_HZ / div - v) > 1e-9:
+            ok = ", ".join(f"{IMU_RATE_HZ / d:g}" for d in (2, 4, 5, 8, 10, 16, 20, 40, 80, 160, 800))
+            raise ValueError(f"{v:g} Hz is not 800 Hz divided by a whole number; e.g. {ok}")
+        return v
+
+    @model_validator(mode="after")
+    def _fits(self) -> Vn100Settings:
+        size = packet_bytes()
+        if not fits_baud(self.rate_hz, size, self.baud):
+            raise ValueError(
+                f"rate_hz {self.rate_hz:g} x {size}-byte packets needs {self.rate_hz * size * 10:.0f} bit/s, "
+                f"more than baud {self.baud}: lower rate_hz or raise baud (and the sensor's register 5)")
+        if self.reconnect_max_s < self.reconnect_min_s:
+            raise ValueError("reconnect_max_s must be >= reconnect_min_s")
+        return self
+
+    @property
+    def rate_divisor(self) -> int:
+        return round(IMU_RATE_HZ / self.rate_hz)
+
+
+def packet_bytes() -> int:
+    return binary_output(1, HAL_FIELDS).packet_size
+
+
+def _reason(exc: BaseException) -> str:
+    """An OSError/SerialException as the short words a field engineer needs."""
+    code = getattr(exc, "errno", None)
+    if isinstance(code, int) and code in errno_mod.errorcode:
+        return os.strerror(code)
+    return str(exc) or type(exc).__name__
+
+
+class _SetupFailed(Exception):
+    pass
+
+
+class Vn100Imu(Imu):
+    Settings: ClassVar[type[BaseModel]] = Vn100Settings
+
+    def __init__(self, name: str, settings: BaseModel, ctx: DeviceContext) -> None:
+        super().__init__(name, settings, ctx)
+        assert isinstance(settings, Vn100Settings)
+        self.s: Vn100Settings = settings
+        self.output: BinaryOutputConfig = binary_output(
+            settings.rate_divisor, HAL_FIELDS, register=settings.output_register, async_mode=settings.async_port)
+        self._link: SerialLink | None = None
+        self._decoder = Decoder()
+        self._mirror = b""  # bytes fed to the decoder and not yet published as RawFrame
+        self._last_packet = 0.0
+        self._closing = False
+        self.counters: dict[str, int] = {
+            "packets": 0, "samples": 0, "rejected": 0, "discarded_bytes": 0, "other": 0,
+            "sensor_errors": 0, "connects": 0, "link_losses": 0, "tx_dropped": 0,
+        }
+
+    def _field(self, name: str) -> str:
+        return f"devices.{self.name}.settings.{name}"
+
+    # ---- life cycle --------------------------------------------------------------------------------
+    async def start(self) -> None:
+        """Open and set up; any failure is a ``DeviceError`` naming the port and the setting."""
+        self._link = await self._connect()
+
+    async def run(self) -> None:
+        while not self._closing:
+            link = self._link
+            if link is None:
+                link = self._link = await self._reconnect()
+            reason = await self._read_until_lost(link)
+            await self._drop(link, reason)
+
+    async def close(self) -> None:
+        self._closing = True
+        link, self._link = self._link, None
+        if link is not None:
+            await link.close()
+
+    # ---- connecting ---------------------------------------------------------------------------------
+    async def _connect(self) -> SerialLink:
+        port = self.s.port
+        try:
+            link = await SerialLink.open(port, self.s.baud)
+        except OSError as exc:
+            raise DeviceError(self.name, f"cannot open {port}: {_reason(exc)}", self._field("port")) from None
+        self._decoder = Decoder()
+        self._mirror = b""
+        try:
+            await self._setup(link)
+        except BaseException:
+            await link.close()
+            raise
+        self.counters["connects"] += 1
+        self._last_packet = self.ctx.clock.now()
+        self.ctx.publish(LinkState(self.ctx.clock.now(), self.name, True,
+                                   f"{port} at {self.s.baud} baud, {self.output.rate_hz:g} Hz"))
+        return link
+
+    async def _reconnect(self) -> SerialLink:
+        delay = self.s.reconnect_min_s
+        while True:
+            await asyncio.sleep(delay)
+            try:
+                return await self._connect()
+            except DeviceError as exc:
+                log.warning("vn100_reconnect_failed", device=self.name, error=str(exc), retry_s=delay)
+            delay = min(delay * 2.0, self.s.reconnect_max_s)
+
+    async def _drop(self, link: SerialLink, reason: str) -> None:
+        self._flush_mirror()
+        self._link = None
+        await link.close()
+        if self._closing:
+            return
+        self.counters["link_losses"] += 1
+        self.ctx.publish(LinkState(self.ctx.clock.now(), self.name, False, f"{self.s.port}: {reason}"))
+
+    async def _setup(self, link: SerialLink) -> None:
+        port, want = self.s.port, self.output
+        self._send(link, async_output_pause())
+        cmd = want.to_command()
+        reply: RegisterReply | VnError | None = None
+        for _ in range(self.s.setup_retries):
+            self._send(link, cmd)
+            try:
+                reply = await self._await_reply(link, want.register)
+                break
+            except TimeoutError:
+                continue
+            except (OSError, _SetupFailed) as exc:
+                raise DeviceError(self.name, f"{port} went away during set-up: {_reason(exc)}",
+                                  self._field("port")) from None
+        if reply is None:
+            raise DeviceError(
+                self.name,
+                f"no reply from {port} to $VNWRG,{want.register} after {self.s.setup_retries} tries of "
+                f"{self.s.reply_timeout_s:g} s: is it a VN-100, powered, and at {self.s.baud} baud?",
+                self._field("baud"))
+        if isinstance(reply, VnError):
+            if reply.code == ERR_INSUFFICIENT_BAUD_RATE:
+                need = want.rate_hz * want.packet_size * 10
+                raise DeviceError(
+                    self.name,
+                    f"{port} answered $VNERR,12 (insufficient baud rate) to binary output register "
+                    f"{want.register}: {want.rate_hz:g} Hz x {want.packet_size}-byte packets = {need:.0f} bit/s "
+                    f"at {self.s.baud} baud (the sensor also counts its other outputs); lower "
+                    f"{self._field('rate_hz')} or raise {self._field('baud')} with the sensor's register 5",
+                    self._field("rate_hz"))
+            raise DeviceError(self.name, f"{port} refused binary output register {want.register}: "
+                              f"$VNERR,{reply.code} ({reply.name})", self._field("output_register"))
+        try:
+            got = BinaryOutputConfig.from_reply(reply)
+        except Vn100Error:
+            got = None
+        if got != want:
+            raise DeviceError(self.name, f"{port} register {want.register} reads {','.join(reply.values)} "
+                              f"after writing {cmd.decode().strip()}", self._field("output_register"))
+        self._send(link, async_output_resume())
+
+    async def _await_reply(self, link: SerialLink, register: int) -> RegisterReply | VnError:
+        async with asyncio.timeout(self.s.reply_timeout_s):
+            while True:
+                chunk = await link.read()
+                if not chunk:
+                    raise _SetupFailed("end of file")
+                for ev in self._ingest(chunk, during_setup=True):
+                    if isinstance(ev, RegisterReply) and ev.register == register:
+                        return ev
+                    if isinstance(ev, VnError):
+                        return ev
+
+    # ---- running ------------------------------------------------------------------------------------
+    async def _read_until_lost(self, link: SerialLink) -> str:
+        stale = self.s.stale_timeout_s
+        while True:
+            left = self._last_packet + stale - self.ctx.clock.now()
+            if left <= 0:
+                return f"no data for {stale:g} s"
+            try:
+                async with asyncio.timeout(left):
+                    chunk = await link.read()
+            except TimeoutError:
+                continue
+            except OSError as exc:
+                return _reason(exc)
+            if not chunk:
+                return "port closed"
+            self._ingest(chunk)
+
+    def _send(self, link: SerialLink, data: bytes) -> None:
+        if not link.write(data):
+            self.counters["tx_dropped"] += 1
+            return
+        self.ctx.publish(RawFrame(self.ctx.clock.now(), self.name, "tx", data))
+
+    def _rx(self, data: bytes) -> None:
+        if data:
+            self.ctx.publish(RawFrame(self.ctx.clock.now(), self.name, "rx", data))
+
+    def _flush_mirror(self) -> None:
+        """Publish bytes the decoder still holds (a partial frame at unplug), then forget them."""
+        self._rx(self._mirror)
+        self._mirror = b""
+        self._decoder = Decoder()
+
+    def _ingest(self, chunk: bytes, during_setup: bool = False) -> list[Event]:
+        """Decode ``chunk``; publish raw frames, samples, faults; count the rest."""
+        dec = self._decoder
+        d0 = dec.discarded
+        events = dec.feed(chunk)
+        self.counters["discarded_bytes"] += dec.discarded - d0
+        stream = self._mirror + chunk
+        consumed = len(stream) - dec.buffered
+        seg, self._mirror = stream[:consumed], stream[consumed:]
+        cursor = 0
+        now = self.ctx.clock.now()
+        for ev in events:
+            if isinstance(ev, BinaryPacket):
+                i = seg.find(ev.raw, cursor)
+                if i >= 0:  # always, the packet is a slice of the stream; else it goes out with the rest
+                    self._rx(seg[cursor:i])
+                    self._rx(ev.raw)
+                    cursor = i + len(ev.raw)
+                self._on_packet(ev, now)
+            elif isinstance(ev, Rejected):
+                self.counters["rejected"] += 1
+            elif isinstance(ev, VnError):
+                self.counters["sensor_errors"] += 1
+                kind = FAULT_CODES.get(ev.code)
+                if kind is not None and not during_setup:
+                    self.ctx.publish(DeviceFault(now, self.name, kind, f"$VNERR,{ev.code} ({ev.name})",
+                                                 {"code": float(ev.code)}))
+            else:
+                self.counters["other"] += 1
+        self._rx(seg[cursor:])
+        return events
+
+    def _on_packet(self, p: BinaryPacket, now: float) -> None:
+        self.counters["packets"] += 1
+        self._last_packet = now
+        ypr = p.ypr
+        if ypr is None:
+            return  # another output register's packet: recorded, not ours
+        yaw, pitch, roll = attitude_to_hal(ypr[0], ypr[1], ypr[2], self.s.yaw_offset_deg)
+        rx, ry, rz = body_to_hal(p.angular_rate or (0.0, 0.0, 0.0))
+        ax, ay, az = body_to_hal(p.accel or (0.0, 0.0, 0.0))
+        self.counters["samples"] += 1
+        self.ctx.publish(ImuSample(now, self.name, yaw, pitch, roll, rx, ry, rz, ax, ay, az))
+
+    def stats(self) -> dict[str, Any]:
+        """Counters for status/diagnostics (no HAL message carries link statistics yet)."""
+        return dict(self.counters)
