@@ -15,7 +15,7 @@ from idrive.fsm import Transition
 from idrive.pose import YawUnwrapper
 from idrive.records import FaultRecord, PoseRecord, PowerRecord, StrokeRecord
 
-PATH_STEP_M = 0.02  # ignore jitter below this when adding up the path
+PATH_STEP_M = 0.05  # ignore jitter below this (prism noise is ±4 mm per fix) when adding up the path
 
 
 @dataclass

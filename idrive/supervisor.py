@@ -255,8 +255,7 @@ class Supervisor:
 
     def _on_fix(self, topic: str, msg: PrismFix) -> None:
         self._mark_seen("position")
-        pose = self.pose.on_fix(msg)
-        if pose is not None:
+        for pose in self.pose.on_fix(msg):
             self.bus.publish(TOPIC_POSE, pose)
 
     def _on_link(self, topic: str, msg: LinkState) -> None:

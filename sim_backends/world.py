@@ -96,6 +96,7 @@ class World:
         self.pose = Pose(sim.start_x_m, sim.start_y_m, math.radians(sim.start_heading_deg))
         self.roll = 0.0  # rad
         self.pitch = 0.0
+        self.roll_offset = 0.0  # rad: a side slope (and a test hook for the lever-arm correction)
         self.yaw_rate = 0.0  # rad/s
         # slide
         self.u = geometry.stroke_m if sim.start_slide_m is None else min(sim.start_slide_m, geometry.stroke_m)
@@ -294,7 +295,7 @@ class World:
         single = self._anchor is not None and du > 0
         pitch_t = math.radians(PITCH_SINGLE_DEG) if single else 0.0
         k = min(1.0, dt / TILT_TAU_S)
-        self.roll += (roll_t - self.roll) * k
+        self.roll += (roll_t + self.roll_offset - self.roll) * k
         self.pitch += (pitch_t - self.pitch) * k
 
     def _actuator_current(self, role: str, act: ActuatorSim, travel: float) -> float:
