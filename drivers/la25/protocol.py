@@ -41,8 +41,10 @@ __all__ = [
     "classify_error_frame",
     "coerce_data",
     "command_frame",
+    "decode_command",
     "decode_feedback",
     "encode_command",
+    "encode_feedback",
 ]
 
 
@@ -565,3 +567,87 @@ class Decoder:
             device=self._devices.get(jid.source),
             conflicts_with_own=jid.source == self.own_address,
         )
+
+
+# ------------------------------------------------------ the other direction (simulators, log decoding)
+
+
+def decode_command(layout: CommandLayout, data: bytes) -> Command:
+    """Inverse of :func:`encode_command`: what an actuator (or a capture decoder) reads from a command.
+
+    Parameter fields holding their ``default_raw`` (or above ``max_raw``) decode as None. Raises
+    La25Error for a short frame or an unknown special code in the position word.
+    """
+    data = bytes(data)
+    if len(data) < layout.frame_length:
+        raise La25Error(f"command needs {layout.frame_length} bytes, got {len(data)}")
+    bo = layout.byteorder
+    word = _get(data, layout.position, bo)
+    params: dict[str, float | None] = {}
+    for field_name, attr, _upper in _PARAM_ATTRS:
+        spec = layout.parameter_fields()[field_name]
+        if spec is None:
+            continue
+        raw = _get(data, spec, bo)
+        params[attr] = None if raw == spec.default_raw or raw > spec.data_max_raw else raw * spec.scale
+    if word <= layout.position.data_max_raw:
+        return MoveTo(word * layout.position.scale, **params)
+    codes: dict[int, type[RunIn] | type[RunOut] | type[Stop] | type[ClearError]] = {
+        layout.code_run_in: RunIn,
+        layout.code_run_out: RunOut,
+        layout.code_stop: Stop,
+        layout.code_clear_error: ClearError,
+    }
+    cls = codes.get(word)
+    if cls is None:
+        raise La25Error(f"unknown command code 0x{word:X}")
+    return cls(**params)
+
+
+def encode_feedback(
+    layout: FeedbackLayout,
+    *,
+    position_mm: float | None,
+    current_a: float = 0.0,
+    running_in: bool = False,
+    running_out: bool = False,
+    at_end_in: bool = False,
+    at_end_out: bool = False,
+    overcurrent: bool = False,
+    error_code: int = 0,
+    fill: int = 0xFF,
+) -> bytes:
+    """Inverse of :func:`decode_feedback` (for simulators and tests). ``position_mm`` None = position lost.
+
+    Values are clamped into their fields; unused bytes are ``fill`` (0xFF, "not available" in J1939).
+    """
+    buf = bytearray([fill]) * layout.frame_length
+    bo = layout.byteorder
+    pos = layout.position
+    if position_mm is None:
+        raw = layout.position_lost_raw if layout.position_lost_raw is not None else pos.full_scale_raw
+    else:
+        raw = max(0, min(pos.data_max_raw, round(position_mm / pos.scale)))
+    _put(buf, pos, raw, bo)
+    if layout.current is not None:
+        cur = layout.current
+        _put(buf, cur, max(0, min(cur.data_max_raw, round(current_a / cur.scale))), bo)
+    if layout.status_offset is not None:
+        status = 0
+        for bit, on in (
+            (layout.bit_running_in, running_in),
+            (layout.bit_running_out, running_out),
+            (layout.bit_at_end_in, at_end_in),
+            (layout.bit_at_end_out, at_end_out),
+            (layout.bit_overcurrent, overcurrent),
+            (layout.bit_moving, running_in or running_out),
+            (layout.bit_error, error_code != layout.error_code_none),
+        ):
+            if bit is not None and on:
+                status |= 1 << bit
+        buf[layout.status_offset : layout.status_offset + layout.status_width] = status.to_bytes(
+            layout.status_width, bo
+        )
+    if layout.error_code_offset is not None:
+        buf[layout.error_code_offset] = error_code & 0xFF
+    return bytes(buf)
