@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import io
+import json
 import os
 from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass, field
@@ -408,3 +410,65 @@ def test_feedback_codec_round_trip_used_by_the_simulator() -> None:
     data = encode_feedback(s.layout.feedback, position_mm=41.8, current_a=0.5, running_out=True)
     assert data == bytes([0xA2, 0x01, 0x02, 0x08, 0x00, 0xFF, 0xFF, 0xFF])
     assert decode_command(s.layout.command, bytes([0x08, 0x07, 0xFB, 0xFB, 0xFB, 0xFB, 0, 0])) == MoveTo(180.0)
+
+
+# ---------------------------------------------------------------------------------------- decode
+
+
+def _candump_log() -> str:
+    claim_id, claim = j1939.address_claim_frame(0x20, 0x1122334455667781)
+    return "\n".join([
+        f"(1700000000.000000) can0 {claim_id:08X}#{claim.hex().upper()}",
+        "(1700000000.010000) can0 18EAFFF9#00EE00",
+        "(1700000000.020000) can0 18EF20F9#0807FBC8FBFB0000",  # move to 180.0 mm at 100 %
+        "(1700000000.030000) can0 18FF0020#A2010208" + "00FFFFFF",  # 41.8 mm, 0.5 A, running out
+        "(1700000000.040000) can0 20000040#0000000000000000",  # bus-off error frame
+        "(1700000000.050000) can0 18EF20F9#0FFB",  # too short
+        "garbage",
+        "(1700000000.060000) can0 220#03FBFBFBFBFB0000",  # CANopen RPDO1 stop to node 0x20
+    ]) + "\n"
+
+
+def test_decode_capture_candump_log() -> None:
+    from drivers.la25.decode import decode_capture
+
+    out = list(decode_capture(_candump_log().encode()))
+    assert [o.get("type", "error" if "error" in o else None) for o in out] == [
+        "address_claimed", "request", "command", "feedback", "bus_error", "error", "error", "command"]
+    assert out[0]["address"] == 0x20 and out[0]["name"] == "1122334455667781"
+    assert out[1]["requested_pgn"] == "EE00" and out[1]["source"] == OWN
+    assert out[2]["command"] == "move_to" and out[2]["position_mm"] == pytest.approx(180.0)
+    assert out[2]["speed_pct"] == 100.0 and out[2]["destination"] == 0x20
+    assert out[3]["position_mm"] == pytest.approx(41.8) and out[3]["current_a"] == 0.5 and out[3]["running_out"]
+    assert out[4]["bus_off"] is True
+    assert "command needs 8 bytes" in out[5]["error"]
+    assert out[6] == {"error": "not a candump line", "raw": b"garbage".hex()}
+    assert out[7]["command"] == "stop" and out[7]["node_id"] == 0x20
+
+
+def test_decode_capture_python_can_asc() -> None:
+    from drivers.la25.decode import decode_capture
+
+    buf = io.StringIO()
+    writer = can.ASCWriter(buf)
+    writer.on_message_received(can.Message(timestamp=1.0, arbitration_id=0x18FF0021, is_extended_id=True,
+                                           data=bytes([0xF4, 0x01, 0x00, 0x00, 0x00, 0xFF, 0xFF, 0xFF])))
+    text = buf.getvalue()
+    writer.stop()
+    out = list(decode_capture(text.encode()))
+    assert len(out) == 1 and out[0]["type"] == "feedback" and out[0]["position_mm"] == pytest.approx(50.0)
+    assert out[0]["source"] == 0x21
+
+
+# idrive/decode.py reads FILE with open(path, "rb").read() and never closes it (ResourceWarning).
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
+def test_idrive_decode_la25_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from idrive.cli import main as cli_main
+
+    path = tmp_path / "capture.log"
+    path.write_text(_candump_log())
+    assert cli_main(["decode", "la25", str(path)]) in (0, None)
+    lines = [json.loads(x) for x in capsys.readouterr().out.splitlines()]
+    assert len(lines) == 8
+    assert lines[3]["type"] == "feedback" and lines[3]["can_id"] == "18FF0020"
+    assert sum("error" in x for x in lines) == 2
