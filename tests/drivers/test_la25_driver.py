@@ -472,3 +472,68 @@ def test_idrive_decode_la25_cli(tmp_path: Path, capsys: pytest.CaptureFixture[st
     assert len(lines) == 8
     assert lines[3]["type"] == "feedback" and lines[3]["can_id"] == "18FF0020"
     assert sum("error" in x for x in lines) == 2
+
+
+# ------------------------------------------------------------------------------- addressing, CANopen
+
+
+def test_driver_follows_an_actuator_that_claims_another_address() -> None:
+    async def main() -> None:
+        async with rig() as r:
+            await asyncio.sleep(0.5)
+            shared, sim = r.simbus, r.sims["tool"].actuator
+            assert sim is not None
+            del shared.by_address[0x22]
+            sim.address = 0x30  # it re-addresses itself (e.g. lost a claim) and says so
+            shared.by_address[0x30] = sim
+            shared.claim(sim)
+            await asyncio.sleep(0.5)
+            assert r.acts["tool"].address == 0x30
+            n0 = len(shared.rx_frames)
+            r.acts["tool"].move_to(20.0)
+            await asyncio.sleep(0.5)
+            ids = {m.arbitration_id for m in shared.rx_frames[n0:]}
+            assert 0x18EF30F9 in ids and 0x18EF22F9 not in ids
+            assert r.acts["tool"].link_up and r.world.actuators["tool"].moving
+
+    run(main)
+
+
+def test_canopen_profile_frames() -> None:
+    async def main() -> None:
+        channel = f"la25-canopen-{id(main):x}"
+        msgs: list[Message] = []
+        ctx = DeviceContext(Clock(), msgs.append, RobotGeometry(), SimConfig(), SharedResources())
+        probe = can.Bus(interface="virtual", channel=channel)
+        act = La25Actuator("spike_left", La25Settings(interface="virtual", channel=channel, profile="canopen",
+                                                      node_id=0x20), ctx)
+        try:
+            await act.start()
+            tasks = [asyncio.create_task(act.run())] + [asyncio.create_task(x.run())
+                                                        for x in ctx.resources.runnables()]
+            act.move_to(180.0)
+            # TPDO1 from node 0x20: 50.0 mm, 0.5 A, running out
+            probe.send(can.Message(arbitration_id=0x1A0, is_extended_id=False,
+                                   data=encode_feedback(act.s.layout.feedback, position_mm=50.0, current_a=0.5,
+                                                        running_out=True)))
+            await asyncio.sleep(1.0)
+            for t in tasks:
+                t.cancel()
+            await asyncio.gather(*tasks, return_exceptions=True)
+            got = []
+            while (m := probe.recv(timeout=0.0)) is not None:
+                got.append((m.arbitration_id, bytes(m.data)))
+            assert got[0] == (0x000, bytes([0x01, 0x20]))  # NMT start node 0x20
+            assert got[1] == (0x620, bytes([0x23, 0x16, 0x10, 0x01, 0x2C, 0x01, 0x01, 0x00]))  # 0x1016:1
+            rpdo = [d for i, d in got if i == 0x220]
+            assert 10 <= len(rpdo) <= 12 and rpdo[-1] == bytes([0x08, 0x07, 0xFB, 0xC8, 0xFB, 0xFB, 0, 0])
+            assert len([d for i, d in got if i == 0x701]) == len(rpdo)  # our heartbeat with every command
+            states = [m for m in msgs if isinstance(m, ActuatorState)]
+            assert len(states) == 1 and states[0].position_mm == 50.0 and states[0].moving
+            assert states[0].target_mm == 180.0
+        finally:
+            await act.close()
+            probe.shutdown()
+            await ctx.resources.aclose()
+
+    run(main)
