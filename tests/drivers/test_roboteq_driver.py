@@ -1,0 +1,438 @@
+"""The real Roboteq driver against the pty protocol simulator, on virtual time.
+
+Each test builds a clock, a context whose publish is ``list.append``, the shared World, the
+simulator and the driver, and asserts with numbers: what went over the wire, in which order, how
+often, and what the simulated motor did.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+from collections.abc import AsyncIterator, Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pytest
+from pydantic import ValidationError
+
+from drivers.roboteq.backend import TELEMETRY_QUERIES, RoboteqSettings, RoboteqSlide
+from hal.clock import Clock
+from hal.config import RobotGeometry, SimConfig
+from hal.errors import DeviceError
+from hal.interfaces import DeviceContext
+from hal.messages import DeviceFault, LinkState, Message, RawFrame, SlideTelemetry
+from idrive.vtime import run_virtual
+from sim_backends.roboteq_sim import RoboteqSimulator
+from sim_backends.world import World, world_for
+
+ROOT = Path(__file__).resolve().parents[2]
+SETUP = [b"\x05", b"^ECHOF 1", b"# C", b"^RWD 500", b"~RWD", b"!G 1 0"]
+QUERIES = [f"?{q} 1".encode() if per_ch else f"?{q}".encode() for q, per_ch in TELEMETRY_QUERIES]
+
+
+def run(main: Any) -> Any:
+    return run_virtual(main, io_grace_s=0.0005)
+
+
+@dataclass
+class Rig:
+    clock: Clock
+    msgs: list[Message]
+    world: World
+    sim: RoboteqSimulator
+    drv: RoboteqSlide
+    tasks: list[asyncio.Task[Any]] = field(default_factory=list)
+
+    def of(self, kind: type) -> list[Any]:
+        return [m for m in self.msgs if isinstance(m, kind)]
+
+    def lines_since(self, t: float) -> list[bytes]:
+        return [line for (tt, line) in self.sim.rx_lines if tt >= t]
+
+    async def until(self, pred: Callable[[], bool], timeout: float = 5.0, step: float = 0.01) -> float:
+        """Wait (virtual time) until ``pred()``; returns the time it became true."""
+        async with asyncio.timeout(timeout):
+            while not pred():
+                await asyncio.sleep(step)
+        return self.clock.now()
+
+
+@contextlib.asynccontextmanager
+async def rig(sim_kw: dict[str, Any] | None = None, start: bool = True, **settings: Any) -> AsyncIterator[Rig]:
+    clock = Clock()
+    msgs: list[Message] = []
+    ctx = DeviceContext(clock, msgs.append, RobotGeometry(), SimConfig())
+    world = world_for(clock, ctx.geometry, ctx.sim, ctx.resources)
+    sim = RoboteqSimulator("slide", ctx, **(sim_kw or {}))
+    over = await sim.start()
+    drv = RoboteqSlide("slide", RoboteqSettings(**{**over, **settings}), ctx)
+    r = Rig(clock, msgs, world, sim, drv)
+    try:
+        if start:
+            await drv.start()
+            r.tasks = [asyncio.create_task(world.run()), asyncio.create_task(drv.run())]
+        yield r
+    finally:
+        for t in r.tasks:
+            t.cancel()
+        for t in r.tasks:
+            with contextlib.suppress(asyncio.CancelledError):
+                await t
+        await drv.close()
+        await sim.close()
+
+
+# ---- set-up --------------------------------------------------------------------------------------
+def test_setup_sequence_on_the_wire() -> None:
+    async def main() -> None:
+        async with rig() as r:
+            await asyncio.sleep(0.12)
+            lines = r.lines_since(0.0)
+            assert lines[: len(SETUP)] == SETUP
+            assert lines[len(SETUP) : len(SETUP) + len(QUERIES)] == QUERIES
+            assert r.sim.echo is False and r.sim.rwd_ms == 500 and r.world.watchdog_s == 0.5
+            links = r.of(LinkState)
+            assert len(links) == 1 and links[0].up
+            tx = [f.data for f in r.of(RawFrame) if f.direction == "tx"]
+            assert tx[: len(SETUP)] == [b"\x05", *(s + b"\r" for s in SETUP[1:])]
+            rx = [f.data for f in r.of(RawFrame) if f.direction == "rx"]
+            assert b"\x06" in rx and b"RWD=500\r" in rx and b"+\r" in rx
+            # With echo on, the controller echoed ^ECHOF 1 itself before answering.
+            assert b"^ECHOF 1\r" in rx
+
+    run(main())
+
+
+def test_history_mode_setup_and_rate() -> None:
+    async def main() -> None:
+        async with rig(telemetry="history") as r:
+            await asyncio.sleep(0.05)
+            lines = r.lines_since(0.0)
+            n = len(SETUP) + len(QUERIES)
+            assert lines[:n] == SETUP + QUERIES
+            assert lines[n] == b"# 5"  # 10 queries, one per 5 ms = 20 Hz each
+            t0 = r.clock.now()
+            before = len(r.of(SlideTelemetry))
+            await asyncio.sleep(10.0)
+            rate = (len(r.of(SlideTelemetry)) - before) / (r.clock.now() - t0)
+            assert rate == pytest.approx(20.0, rel=0.05)
+            assert len(r.lines_since(t0)) == 0  # the controller sends on its own: nothing goes out
+
+    run(main())
+
+
+def test_telemetry_rate_and_scaling() -> None:
+    async def main() -> None:
+        async with rig(sim_kw={"zero_count": 1500, "noise": False}, zero_count=1500) as r:
+            await asyncio.sleep(0.5)
+            t0, before = r.clock.now(), len(r.of(SlideTelemetry))
+            await asyncio.sleep(10.0)
+            n = len(r.of(SlideTelemetry)) - before
+            assert n == pytest.approx(200, rel=0.05)
+            assert r.drv.incomplete_rounds == 0 and r.drv.garbage_lines == 0
+            tel = r.of(SlideTelemetry)[-1]
+            cpm = r.drv.ctx.geometry.counts_per_m
+            assert tel.encoder_count == round(r.world.u * cpm) + 1500
+            assert tel.position_m == pytest.approx(r.world.u, abs=1 / cpm)
+            assert tel.battery_volts == pytest.approx(r.world.battery.volts, abs=0.06)
+            assert tel.status_flags & 1 and tel.fault_flags == 0
+            assert tel.temperature_c == 25.0 and tel.command == 0.0
+            assert t0 > 0
+
+    run(main())
+
+
+def test_speed_and_amps_while_driving() -> None:
+    async def main() -> None:
+        async with rig(sim_kw={"noise": False}) as r:
+            for _ in range(40):
+                r.drv.drive(-1.0)
+                await asyncio.sleep(0.05)
+            tel = r.of(SlideTelemetry)[-1]
+            v = -r.world.cfg.slide_speed_mps
+            assert tel.speed_mps == pytest.approx(v, rel=0.02)
+            assert tel.command == -1.0
+            assert tel.motor_amps == pytest.approx(r.world.motor_amps, abs=0.06) and tel.motor_amps > 1.0
+            assert tel.battery_amps == pytest.approx(r.world.battery_amps_ctrl, abs=0.06)
+
+    run(main())
+
+
+# ---- commands ------------------------------------------------------------------------------------
+def test_commands_on_the_wire() -> None:
+    async def main() -> None:
+        async with rig() as r:
+            await asyncio.sleep(0.1)
+            t = r.clock.now()
+            r.drv.drive(0.5)
+            await asyncio.sleep(0.02)
+            assert [x for x in r.lines_since(t) if x.startswith(b"!")] == [b"!G 1 500"]
+            assert r.world.command == 0.5
+            t = r.clock.now()
+            r.drv.drive(-0.25)
+            r.drv.stop()
+            await asyncio.sleep(0.02)
+            assert [x for x in r.lines_since(t) if x.startswith(b"!")] == [b"!G 1 -250", b"!G 1 0"]
+            assert r.world.command == 0.0
+
+    run(main())
+
+
+def test_motor_stop_and_command_scale() -> None:
+    async def main() -> None:
+        async with rig(stop_command="motor_stop", max_command=400) as r:
+            await asyncio.sleep(0.1)
+            t = r.clock.now()
+            r.drv.drive(0.5)
+            r.drv.stop()
+            await asyncio.sleep(0.02)
+            assert [x for x in r.lines_since(t) if x.startswith(b"!")] == [b"!G 1 200", b"!MS 1"]
+            assert r.world.command == 0.0
+
+    run(main())
+
+
+def test_watchdog_stops_the_motor_when_setpoints_stop() -> None:
+    async def main() -> None:
+        async with rig() as r:
+            for _ in range(20):  # 1 s of setpoints from the "supervisor"
+                r.drv.drive(-1.0)
+                await asyncio.sleep(0.05)
+            t_last = r.clock.now()
+            r.drv.drive(-1.0)
+            assert r.world.v == pytest.approx(-r.world.cfg.slide_speed_mps)  # the slide starts at the front
+            await asyncio.sleep(0.4)
+            assert r.world.v < 0.0  # still running inside the watchdog window
+            t_stop = await r.until(lambda: r.world.v == 0.0, timeout=2.0, step=0.02)
+            decel = r.world.cfg.slide_speed_mps / r.world.cfg.slide_accel_mps2
+            assert t_stop - t_last <= 0.5 + decel + 0.06
+            assert t_stop - t_last >= 0.5
+            assert r.world.command == 0.0 and r.of(SlideTelemetry)[-1].command == 0.0
+            # The next setpoint is led by an explicit stop, in the same write, and the trip is reported.
+            t = r.clock.now()
+            r.drv.drive(0.3)
+            await asyncio.sleep(0.02)
+            assert [x for x in r.lines_since(t) if x.startswith(b"!")] == [b"!G 1 0", b"!G 1 300"]
+            assert [f.kind for f in r.of(DeviceFault)] == ["watchdog_trip"]
+            assert r.drv.watchdog_lapses == 1
+
+    run(main())
+
+
+def test_emergency_stop_is_one_write_and_latches() -> None:
+    async def main() -> None:
+        async with rig() as r:
+            await asyncio.sleep(0.1)
+            writes: list[bytes] = []
+            link = r.drv._link
+            assert link is not None
+            real_write = link.write
+
+            def spy(data: bytes) -> bool:
+                if data.startswith(b"!"):
+                    writes.append(data)
+                return real_write(data)
+
+            link.write = spy  # type: ignore[method-assign]
+            r.drv.drive(0.8)
+            await asyncio.sleep(0.1)
+            writes.clear()
+            r.drv.emergency_stop()
+            assert writes == [b"!EX\r"]
+            await asyncio.sleep(0.2)
+            assert r.world.estopped and r.world.command == 0.0
+            assert r.of(SlideTelemetry)[-1].fault_flags & 16
+            assert [f.kind for f in r.of(DeviceFault)] == ["emergency_stop"]
+            r.drv.drive(0.5)  # latched: the controller ignores setpoints
+            await asyncio.sleep(0.1)
+            assert r.world.command == 0.0
+            writes.clear()
+            r.drv.release()
+            await asyncio.sleep(0.05)
+            assert not r.world.estopped and r.world.command == 0.0
+            r.drv.drive(0.3)
+            assert writes == [b"!MG\r", b"!G 1 0\r!G 1 300\r"]
+            await asyncio.sleep(0.2)
+            assert r.of(SlideTelemetry)[-1].fault_flags == 0
+
+    run(main())
+
+
+def test_fault_flag_reported_once_when_it_appears() -> None:
+    async def main() -> None:
+        async with rig() as r:
+            await asyncio.sleep(0.2)
+            r.sim.injected_faults = 1 | 4
+            await asyncio.sleep(1.0)
+            faults = r.of(DeviceFault)
+            assert sorted(f.kind for f in faults) == ["overheat", "undervoltage"]
+            assert r.of(SlideTelemetry)[-1].fault_flags == 5
+
+    run(main())
+
+
+# ---- link loss -----------------------------------------------------------------------------------
+def test_unplug_publishes_link_down_then_recovers_with_setup_redone() -> None:
+    async def main() -> None:
+        async with rig(reconnect_initial_s=0.25, reconnect_max_s=1.0) as r:
+            await asyncio.sleep(0.5)
+            t_unplug = r.clock.now()
+            r.sim.unplug()
+            t_down = await r.until(lambda: any(not m.up for m in r.of(LinkState)), timeout=2.0)
+            assert t_down - t_unplug < 1.1
+            assert r.drv.dropped_commands == 0
+            r.drv.drive(0.5)  # on a dead link: dropped and counted, never raised
+            assert r.drv.dropped_commands == 1
+            await asyncio.sleep(2.0)
+            t_replug = r.clock.now()
+            r.sim.replug(power_cycle=True)
+            assert r.sim.echo is True
+            await r.until(lambda: r.of(LinkState)[-1].up, timeout=5.0)
+            ups = [m.up for m in r.of(LinkState)]
+            assert ups == [True, False, True]
+            assert r.lines_since(t_replug)[: len(SETUP)] == SETUP
+            assert r.sim.echo is False and r.sim.rwd_ms == 500
+            n = len(r.of(SlideTelemetry))
+            await asyncio.sleep(1.0)
+            assert len(r.of(SlideTelemetry)) - n == pytest.approx(20, abs=2)
+            assert r.drv.reconnects == 1
+
+    run(main())
+
+
+def test_port_that_does_not_exist() -> None:
+    async def main() -> None:
+        async with rig(start=False) as r:
+            drv = RoboteqSlide("slide", RoboteqSettings(port="/dev/ttyNOPE9"), r.drv.ctx)
+            with pytest.raises(DeviceError) as ei:
+                await drv.start()
+            msg = str(ei.value)
+            assert msg == ("slide: cannot open /dev/ttyNOPE9: No such file or directory "
+                           "(config: devices.slide.settings.port)")
+            assert ei.value.field == "devices.slide.settings.port"
+
+    run(main())
+
+
+@pytest.mark.parametrize("mode", ["garbage", "silent"])
+def test_wrong_baud_is_detected(mode: str) -> None:
+    async def main() -> None:
+        async with rig(sim_kw={"mode": mode}, start=False) as r:
+            t0 = r.clock.now()
+            with pytest.raises(DeviceError) as ei:
+                await r.drv.start()
+            msg = str(ei.value)
+            assert "no valid reply at 115200 baud: wrong baud rate or not a Roboteq" in msg
+            assert msg.endswith("(config: devices.slide.settings.baud)")
+            assert ("silent" in msg) == (mode == "silent")
+            assert r.clock.now() - t0 == pytest.approx(3 * 0.25, abs=0.05)  # 3 probes x reply_timeout_s
+
+    run(main())
+
+
+def test_unarmed_watchdog_is_refused() -> None:
+    async def main() -> None:
+        async with rig(start=False) as r:
+            r.sim._config_read = lambda name: 0  # type: ignore[method-assign]  # firmware ignoring ^RWD
+            with pytest.raises(DeviceError) as ei:
+                await r.drv.start()
+            assert "watchdog not armed" in str(ei.value) and "RWD=0" in str(ei.value)
+            assert ei.value.field == "devices.slide.settings.rwd_ms"
+            assert not any(line.startswith(b"?") for _, line in r.sim.rx_lines)  # no telemetry started
+
+    run(main())
+
+
+def test_garbage_lines_are_counted_not_fatal() -> None:
+    async def main() -> None:
+        async with rig() as r:
+            await asyncio.sleep(0.3)
+            n = len(r.of(SlideTelemetry))
+            r.sim.inject(b"\xff\xfe\rA=1::2\rZZZ\r")
+            await asyncio.sleep(1.0)
+            assert r.drv.garbage_lines == 3
+            assert len(r.of(SlideTelemetry)) - n == pytest.approx(20, abs=1)
+            assert not any(t.done() for t in r.tasks)
+            assert [m.up for m in r.of(LinkState)] == [True]
+
+    run(main())
+
+
+def test_settings_validation() -> None:
+    with pytest.raises(ValidationError, match="absolute device path"):
+        RoboteqSettings(port="dev/ttyUSB0")
+    with pytest.raises(ValidationError, match="rwd_ms"):
+        RoboteqSettings(port="/dev/ttyACM0", rwd_ms=0)
+    with pytest.raises(ValidationError, match="extra"):
+        RoboteqSettings(port="/dev/ttyACM0", bogus=1)  # type: ignore[call-arg]
+    s = RoboteqSettings(port="/dev/ttyACM0")
+    assert (s.baud, s.channel, s.rwd_ms, s.telemetry_hz, s.telemetry) == (115200, 1, 500, 20.0, "poll")
+
+
+# ---- end to end ----------------------------------------------------------------------------------
+def test_paper_straight_with_the_real_roboteq_driver() -> None:
+    from idrive.config import validate_config
+    from idrive.mission import load_mission
+    from idrive.simulate import simulate
+
+    cfg = validate_config({"devices": {"slide": {"backend": "roboteq", "simulator": "roboteq",
+                                                 "settings": {"port": "/dev/roboteq-simulated"}}}})
+    out = simulate(cfg, load_mission(ROOT / "configs" / "missions" / "paper-straight.toml", 1.12))
+    assert out["final_state"] == "IDLE" and out["faults"] == []
+    assert out["distance_m"] == pytest.approx(4.98, rel=0.05)
+    assert abs(out["heading_change_deg"]) < 2.0
+    assert out["duration_s"] / out["cycles"] == pytest.approx(70.0, rel=0.15)
+    assert 60.0 <= out["mean_power_w"] <= 90.0
+
+
+# ---- decode CLI and bench ------------------------------------------------------------------------
+def test_decode_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
+    import io
+    import json
+    import types
+
+    from idrive.cli import main as cli_main
+
+    capture = (b"\x06^ECHOF 1\r+\r?A 1\rA=123\r?V\rV=240:245:4980\r?FF\rFF=17\r-\r"
+               b"\xff\xfe\rFID=Roboteq v1.8 SDC2130\rC=-12")
+    path = tmp_path / "roboteq.bin"
+    path.write_bytes(capture)
+    # Fed as stdin ("-"): run_decode's open(path).read() leaves the file to the GC, which pytest's
+    # filterwarnings=error turns into a ResourceWarning failure (reported; idrive/decode.py is shared).
+    monkeypatch.setattr("sys.stdin", types.SimpleNamespace(buffer=io.BytesIO(path.read_bytes())))
+    assert cli_main(["decode", "roboteq", "-"]) == 0
+    items = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    kinds = [i.get("type", "error") for i in items]
+    assert kinds == ["presence", "command", "ack", "command", "reply", "command", "reply", "command", "reply",
+                     "nak", "error", "text", "error"]
+    assert items[4]["motor_amps"] == [12.3]
+    assert items[6]["battery_volts"] == 24.5 and items[6]["five_volt_volts"] == 4.98
+    assert items[8]["fault_flags"] == ["emergency_stop", "overheat"]
+    assert items[10] == {"error": "non-ascii", "raw": "fffe"}
+    assert items[12]["raw"] == b"C=-12".hex()
+
+
+def test_session_rx_capture_decodes_cleanly() -> None:
+    """The rx RawFrames a session records replay through the decoder without a single error."""
+    from drivers.roboteq.decode import decode_capture
+
+    async def main() -> bytes:
+        async with rig() as r:
+            r.drv.drive(-0.5)
+            await asyncio.sleep(0.5)
+            return b"".join(f.data for f in r.of(RawFrame) if f.direction == "rx")
+
+    items = list(decode_capture(run(main())))
+    assert len(items) > 100 and not [i for i in items if "error" in i]
+    assert sum(1 for i in items if i.get("name") == "C") >= 9
+
+
+def test_bench_round_trip_figures() -> None:
+    from drivers.roboteq.bench import bench_round_trip
+
+    fig = bench_round_trip(20)
+    assert fig["n"] == 20
+    assert 0 < fig["p50_ms"] <= fig["p99_ms"] <= fig["max_ms"]
+    assert fig["round_p50_ms"] > 0
