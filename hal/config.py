@@ -98,6 +98,10 @@ class SoilConfig(Strict):
     slip_jitter: float | None = Field(None, ge=0, description="relative spread of the slip per spike and stroke")
     castor_gain0: float | None = Field(None, gt=0, le=1, description="turn gain before the castors swivel")
     castor_lag_deg: float | None = Field(None, gt=0, description="turning that swivels the castors (1/e)")
+    hard_gain: float | None = Field(None, ge=0, description="relative slip change per unit of soil hardness")
+    hard_wavelength_m: float | None = Field(None, gt=0, description="size of the patches of harder soil")
+    slip_event_p: float | None = Field(None, ge=0, le=1, description="chance per grip that the soil gives way")
+    slip_event_m: float | None = Field(None, gt=0.02, description="longest such slip")
 
 
 class SimConfig(Strict):

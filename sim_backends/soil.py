@@ -21,6 +21,10 @@ class Soil:
     slip_jitter: float
     castor_gain0: float
     castor_lag_deg: float
+    hard_gain: float = 0.2  # relative change of the slip per unit of soil hardness
+    hard_wavelength_m: float = 10.0  # size of the patches of harder soil
+    slip_event_p: float = 0.03  # chance per grip that the soil gives way under a spike for a while
+    slip_event_m: float = 0.08  # longest such slip
 
 
 PRESETS: dict[str, Soil] = {
@@ -30,7 +34,7 @@ PRESETS: dict[str, Soil] = {
     ),
     "concrete": Soil(
         slip_pull_m=0.30, slip_turn_m=0.06, slip_passive_m=0.6, slip_jitter=0.08,
-        castor_gain0=0.8, castor_lag_deg=30.0,
+        castor_gain0=0.8, castor_lag_deg=30.0, hard_gain=0.0, slip_event_p=0.1,
     ),
 }
 

@@ -78,6 +78,8 @@ class SpikeGrip:
     gripping: bool = False
     slip_need: float = 0.0
     slip_done: float = 0.0
+    release_after: float = math.inf  # an occasional slip: lose the grip after this much travel
+    travel: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -123,6 +125,13 @@ class World:
         self._anchor_gain = 1.0
         self.castor = 0.0  # 0 = aligned for straight travel, 1 = swivelled for turning
         self.battery = Battery(sim.battery_ah, sim.battery_soc, sim.battery_resistance_ohm)
+        wrng = rng_for(sim.seed, "soil")
+        lam = self.soil.hard_wavelength_m
+        self._waves = []
+        for _ in range(3):
+            k = 2 * math.pi / (lam * wrng.uniform(0.6, 1.6))
+            a = wrng.uniform(0, 2 * math.pi)
+            self._waves.append((1 / 3 ** 0.5, k * math.cos(a), k * math.sin(a), wrng.uniform(0, 2 * math.pi)))
         self._sensors: list[_Sensor] = []
         self._due: list[float] = []
         self.t = 0.0
@@ -208,6 +217,11 @@ class World:
             return max(0.0, (x - p.retracted_mm) / (p.passive_mm - p.retracted_mm))
         return 1.0 + min(1.0, (x - p.passive_mm) / (p.active_mm - p.passive_mm))
 
+    def hardness(self, x: float, y: float) -> float:
+        """Soil hardness (about -1..1) at a world point: a few seeded plane waves, so patches of harder
+        soil make one spike slip longer than the other and the heading wanders (paper fig. 7)."""
+        return sum(a * math.sin(kx * x + ky * y + ph) for a, kx, ky, ph in self._waves)
+
     def tool_lowered(self) -> bool:
         p = self.geo.actuators
         return self.actuators["tool"].position_mm > (p.tool_raised_mm + p.tool_lowered_mm) / 2
@@ -240,11 +254,24 @@ class World:
                     base = self.soil.slip_pull_m
                 else:
                     base = self.soil.slip_turn_m
-                g.slip_need = max(0.0, base * (1.0 + self.soil.slip_jitter * self.rng.gauss(0.0, 1.0)))
+                hard = self.soil.hard_gain * self.hardness(*self.pose.to_world(self.geo.spike_x(self.u),
+                                                                                 g.side * self.geo.spike_lateral_m))
+                jitter = self.soil.slip_jitter * self.rng.gauss(0.0, 1.0)
+                g.slip_need = max(0.0, base * (1.0 + hard + jitter))
             if not g.gripping and direction != 0:
                 g.slip_done += abs(du)
                 if g.slip_done >= g.slip_need:
                     g.gripping = True
+                    g.travel = 0.0
+                    # under the draft of the lowered tool the soil sometimes gives way
+                    loaded = self.tool_lowered() and self.rng.random() < self.soil.slip_event_p
+                    g.release_after = self.rng.uniform(0.1, 0.7) if loaded else math.inf
+            elif g.gripping and direction != 0:
+                g.travel += abs(du)
+                if g.travel >= g.release_after:  # the soil gives way under this spike for a while
+                    g.gripping = False
+                    g.slip_done = 0.0
+                    g.slip_need = self.rng.uniform(0.02, self.soil.slip_event_m)
         self._move_frame(u0, direction)
 
     def _move_frame(self, u0: float, direction: int) -> None:

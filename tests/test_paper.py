@@ -78,7 +78,7 @@ def test_same_seed_identical_json() -> None:
 def test_other_seed_differs_only_within_noise() -> None:
     a, b = run("paper-turn", 1), run("paper-turn", 2)
     assert json.dumps(a, sort_keys=True) != json.dumps(b, sort_keys=True)
-    assert a["heading_change_deg"] == pytest.approx(b["heading_change_deg"], abs=3.0)
+    assert a["heading_change_deg"] == pytest.approx(b["heading_change_deg"], abs=8.0)  # soil patches
     assert a["distance_m"] == pytest.approx(b["distance_m"], abs=0.1)
     assert a["duration_s"] == pytest.approx(b["duration_s"], rel=0.02)
     assert a["energy_wh"] == pytest.approx(b["energy_wh"], rel=0.03)
