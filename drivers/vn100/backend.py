@@ -156,6 +156,8 @@ class Vn100Imu(Imu):
             link = self._link
             if link is None:
                 link = self._link = await self._reconnect()
+                if link is None:
+                    return
             reason = await self._read_until_lost(link)
             await self._drop(link, reason)
 
@@ -185,14 +187,22 @@ class Vn100Imu(Imu):
                                    f"{port} at {self.s.baud} baud, {self.output.rate_hz:g} Hz"))
         return link
 
-    async def _reconnect(self) -> SerialLink:
+    async def _reconnect(self) -> SerialLink | None:
+        """Retry with exponential backoff until set up again; None once ``close`` was called."""
         delay = self.s.reconnect_min_s
         while True:
             await asyncio.sleep(delay)
+            if self._closing:
+                return None
             try:
-                return await self._connect()
+                link = await self._connect()
             except DeviceError as exc:
                 log.warning("vn100_reconnect_failed", device=self.name, error=str(exc), retry_s=delay)
+            else:
+                if not self._closing:
+                    return link
+                await link.close()
+                return None
             delay = min(delay * 2.0, self.s.reconnect_max_s)
 
     async def _drop(self, link: SerialLink, reason: str) -> None:
