@@ -21,7 +21,7 @@ from pydantic import ValidationError
 from drivers.vn100 import Decoder, async_output_pause, async_output_resume, encode_binary_packet
 from drivers.vn100.backend import Vn100Imu, Vn100Settings
 from drivers.vn100.convert import attitude_to_hal, body_to_hal, wrap_deg
-from drivers.vn100.protocol import BinaryPacket, write_register
+from drivers.vn100.protocol import BinaryPacket, read_register, write_register
 from hal.clock import Clock
 from hal.config import RobotGeometry, SimConfig
 from hal.errors import DeviceError
@@ -334,3 +334,52 @@ def test_decode_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert lines[3]["error"] == "bad CRC" and lines[3]["raw"] == bad.hex()
     assert lines[4]["register"] == 75 and lines[4]["values"] == ["1", "16", "1", "0129"]
     assert async_output_resume() == b"$VNASY,1*4E\r\n"
+
+
+# ------------------------------------------------------------------------------- simulator alone
+
+
+def test_simulator_registers_and_errors() -> None:
+    async def ask(fd: int, cmd: bytes) -> bytes:
+        os.write(fd, cmd)
+        out = b""
+        async with asyncio.timeout(1.0):
+            while not out.endswith(b"\n"):
+                await asyncio.sleep(0.001)
+                with contextlib.suppress(BlockingIOError):
+                    out += os.read(fd, 4096)
+        return out
+
+    async def main() -> None:
+        ctx = DeviceContext(Clock(), lambda m: None, RobotGeometry(), SimConfig())
+        sim = Vn100Simulator("imu", ctx, baud=115200)
+        ep = await sim.start()
+        fd = os.open(ep["port"], os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+        tty.setraw(fd)
+        try:
+            assert ep["baud"] == 115200
+            assert await ask(fd, read_register(75)) == _line("VNRRG,75,0,0,0")  # factory: off
+            assert await ask(fd, write_register(76, 2, 8, "1", "128")) == _line("VNWRG,76,2,8,1,0128")
+            assert await ask(fd, read_register(76)) == _line("VNRRG,76,2,8,1,0128")
+            # 400 Hz of 50-byte packets on top of register 76 (100 Hz x 42 bytes): 242000 bit/s > 115200
+            assert await ask(fd, write_register(75, 1, 2, "1", "129")) == b"$VNERR,12*72\r\n"
+            assert await ask(fd, b"$VNRRG,75*00\r\n") == _line("VNERR,03")  # bad checksum
+            assert await ask(fd, b"$VNRRG,99*XX\r\n") == _line("VNERR,08")
+            assert await ask(fd, b"$VNRRG,01*XX\r\n") == _line("VNRRG,01,VN-100T-CR")
+        finally:
+            os.close(fd)
+            await sim.close()
+        assert not os.path.lexists(ep["port"])
+
+    run(main())
+
+
+def _cs(body: str) -> int:
+    c = 0
+    for b in body.encode():
+        c ^= b
+    return c
+
+
+def _line(body: str) -> bytes:
+    return b"$" + body.encode() + b"*%02X\r\n" % _cs(body)
