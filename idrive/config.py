@@ -18,6 +18,7 @@ from hal.errors import BackendNotFound
 from hal.interfaces import Device
 from hal.registry import backend_class, simulator_class
 from idrive.errors import InputError, format_validation_error
+from idrive.rpc import RpcConfig
 
 ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_CONFIG = ROOT / "configs" / "sim.toml"
@@ -86,6 +87,7 @@ class AppConfig(_Strict):
     power: PowerConfig = PowerConfig()
     sim: SimConfig = SimConfig()
     daemon: DaemonConfig = DaemonConfig()
+    rpc: RpcConfig = RpcConfig()
 
 
 def resolve_backend(
