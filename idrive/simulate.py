@@ -41,7 +41,7 @@ def simulate(
             from idrive.recorder import Recorder  # the MCAP recorder (its own issue)
 
             recorder = Recorder.for_run(log_path, clock=clock, cfg=cfg, mission=mission)
-            recorder.attach(bus)
+            recorder.attach(bus, machine=sup.fsm)
             recorder.start()
         try:
             await sup.run(mission, extra_tasks=extra_tasks, until_done=until_done)
@@ -55,5 +55,5 @@ def simulate(
 
     # With protocol simulators on ptys, let the kernel deliver bytes before jumping ahead in time.
     uses_io = any(getattr(cfg.devices, n).simulator for n in DEVICES)
-    result: dict[str, Any] = run_virtual(main(), speed, io_grace_s=0.0005 if uses_io else 0.0)
+    result: dict[str, Any] = run_virtual(main(), speed, io_grace_s=0.0001 if uses_io else 0.0)
     return result
