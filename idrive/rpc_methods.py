@@ -81,7 +81,9 @@ class PauseParams(Params):
 
 class SubscribeParams(Params):
     topics: list[str] | None = Field(None, max_length=100, description="bus topics; null or ['*'] for all")
-    max_rate_hz: float = Field(10.0, gt=0, description="per topic; faster messages are skipped")
+    max_rate_hz: float | None = Field(10.0, gt=0, description="per topic; faster messages are skipped. null: "
+                                                              "every message (for event topics such as "
+                                                              "/fsm/transition), up to rpc.max_rate_hz")
 
 
 class UnsubscribeParams(Params):
@@ -258,7 +260,7 @@ async def m_log_rotate(call: Call, p: NoParams) -> Any:
 async def m_subscribe(call: Call, p: SubscribeParams) -> Any:
     """Telemetry notifications ('telemetry') for bus topics, at most max_rate_hz per topic."""
     srv = _server(call)
-    if p.max_rate_hz > srv.cfg.max_rate_hz:
+    if p.max_rate_hz is not None and p.max_rate_hz > srv.cfg.max_rate_hz:
         raise RpcError(INVALID_PARAMS, f"Invalid params: max_rate_hz: {p.max_rate_hz} is over the "
                                        f"limit {srv.cfg.max_rate_hz} (rpc.max_rate_hz)")
     topics = None if p.topics is None or "*" in p.topics else list(p.topics)

@@ -304,12 +304,12 @@ class RpcServer:
             self.sup.safe_stop("lease expired")  # a manual move: slide stopped, actuators held
 
     # ---- telemetry ----------------------------------------------------------------------------------
-    def subscribe(self, s: Session, topics: list[str] | None, max_rate_hz: float) -> TelemetrySub:
+    def subscribe(self, s: Session, topics: list[str] | None, max_rate_hz: float | None) -> TelemetrySub:
         if len(s.subs) >= self.cfg.max_subscriptions:
             raise RpcError(AppError.LIMIT, f"too many subscriptions on this connection "
                                            f"(rpc.max_subscriptions = {self.cfg.max_subscriptions})")
         sub = self.bus.subscribe(topics, maxsize=self.cfg.subscription_queue)
-        ts = TelemetrySub(next(self._ids), sub, 1.0 / max_rate_hz)
+        ts = TelemetrySub(next(self._ids), sub, 1.0 / max_rate_hz if max_rate_hz else 0.0)
         ts.task = asyncio.get_running_loop().create_task(self._pump(s, ts), name=f"rpc-telemetry-{ts.id}")
         s.subs[ts.id] = ts
         return ts
