@@ -28,6 +28,7 @@ from typing import Any, ClassVar
 
 from drivers.trimble.gsof import (
     LOCAL_ZONE_NORTH_FIRST_DEFAULT,
+    GsofRecord,
     LocalZone,
     PositionTime,
     Sigma,
@@ -184,6 +185,7 @@ class TrimbleSimulator(DeviceSimulator):
         """One GENOUT transmission: records 1, 5 and 12 (only 1, with no-position flags, when lost)."""
         gps = wall - GPS_EPOCH_UNIX + GPS_LEAP_S
         week, sow = divmod(gps, 604_800.0)
+        records: list[GsofRecord]
         if self.lost:
             records = [PositionTime(int(sow * 1000), int(week), 0, FLAGS1_NONE, 0, 0)]
         else:

@@ -17,6 +17,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import errno as _errno
+import functools
 import os
 import re
 from dataclasses import dataclass
@@ -110,19 +111,46 @@ async def open_link(link: LinkUrl, connect_timeout_s: float = 5.0) -> tuple[asyn
         raise OpenFailed(_reason(exc)) from None
 
 
+def _listen_transport_class() -> type:
+    """pyserial-asyncio-fast's transport, but a read error tells the reader at once.
+
+    On a read error (unplug) the library closes "gracefully": ``tcdrain`` in the executor, which
+    hangs on a port that is gone (seen on a closed pty; pyserial-asyncio-fast issue #33), then the
+    close in the executor, and only then tells the protocol. This link never writes, so there is
+    nothing to flush: hand the error to the protocol now and abort. (Waiting on a thread also lets a
+    virtual-time loop jump ahead, so the loss would be seen seconds late in a simulation.)
+    """
+    from serial_asyncio_fast import SerialTransport
+
+    class ListenTransport(SerialTransport):
+        def _close(self, exc: Exception | None = None) -> None:
+            if exc is None or self._closing:
+                super()._close(exc)
+                return
+            protocol = self._protocol
+            self._protocol = asyncio.Protocol()  # the library's own late connection_lost goes nowhere
+            protocol.connection_lost(exc)
+            self._abort(exc)
+
+    return ListenTransport
+
+
 async def _open_serial(link: LinkUrl) -> tuple[asyncio.StreamReader, asyncio.StreamWriter]:
-    import serial_asyncio_fast  # lazy: a TCP-only setup does not need pyserial loaded
+    import serial  # lazy: a TCP-only setup does not need pyserial loaded
 
     if not os.path.exists(link.path):  # a clear errno, not pyserial's "could not open port" wrapper
         raise OpenFailed(os.strerror(_errno.ENOENT))
-    reader, writer = await serial_asyncio_fast.open_serial_connection(url=link.path, baudrate=link.baud)
-    ser = writer.transport.get_extra_info("serial")
-    if ser is not None:
-        # Bytes queued before we opened (a pty, a USB adapter's FIFO) are old epochs: drop them so a
-        # position is never read as fresh long after it was measured.
-        with contextlib.suppress(Exception):
-            ser.reset_input_buffer()
-    return reader, writer
+    loop = asyncio.get_running_loop()
+    # Opened in the executor, as pyserial-asyncio-fast does: a USB port's open may block a moment.
+    ser = await loop.run_in_executor(None, functools.partial(serial.serial_for_url, link.path, baudrate=link.baud))
+    # Bytes queued before we opened (a pty, a USB adapter's FIFO) are old epochs: drop them so a
+    # position is never read as fresh long after it was measured.
+    with contextlib.suppress(Exception):
+        ser.reset_input_buffer()
+    reader = asyncio.StreamReader()
+    protocol = asyncio.StreamReaderProtocol(reader)
+    transport = _listen_transport_class()(loop, protocol, ser)
+    return reader, asyncio.StreamWriter(transport, protocol, reader, loop)
 
 
 async def close_link(writer: asyncio.StreamWriter | None) -> None:
@@ -130,7 +158,9 @@ async def close_link(writer: asyncio.StreamWriter | None) -> None:
     if writer is None:
         return
     with contextlib.suppress(Exception):
-        writer.close()
+        # Nothing is ever written to the instrument, so nothing to flush: abort (no tcdrain).
+        if not writer.transport.is_closing():
+            writer.transport.abort()
     with contextlib.suppress(Exception):
         async with asyncio.timeout(CLOSE_TIMEOUT_S):
             await writer.wait_closed()
