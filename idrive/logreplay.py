@@ -29,8 +29,8 @@ FIELDS = ("table", "from_state", "to_state", "event", "action", "reason", "step"
 
 
 def _key(tr: Any) -> tuple[Any, ...]:
-    get = tr.get if isinstance(tr, dict) else (lambda k: getattr(tr, k))
-    return (round(float(get("t")), 6), *(get(k) for k in FIELDS))
+    d = tr if isinstance(tr, dict) else {k: getattr(tr, k) for k in ("t", *FIELDS)}
+    return (round(float(d["t"]), 6), *(d[k] for k in FIELDS))
 
 
 def _config(path: str | Path) -> AppConfig:
@@ -111,7 +111,7 @@ def replay_codecs(path: str | Path) -> dict[str, Any]:
         dev_cfg = getattr(cfg.devices, device, None)
         backend = dev_cfg.backend if dev_cfg is not None else ""
         name = DECODER_FOR_BACKEND.get(backend)
-        if backend == "trimble":
+        if backend == "trimble" and dev_cfg is not None:
             name = "gsof" if str(dev_cfg.settings.get("protocol", "nmea")).lower() == "gsof" else "nmea"
         if name is None:
             out[device] = {"bytes": len(data), "skipped": f"no decoder for backend {backend!r}"}

@@ -127,8 +127,9 @@ class Decoder:
         self._codecs: dict[int, TypeCodec | None] = {}
 
     def __call__(self, ch: Channel, data: bytes) -> Any:
-        codec = self._codecs.get(ch.id, False)
-        if codec is False:
+        if ch.id in self._codecs:
+            codec = self._codecs[ch.id]
+        else:
             path = ch.metadata.get("python_type")
             codec = self._codecs[ch.id] = codec_from_path(path) if path else None
         if codec is not None:

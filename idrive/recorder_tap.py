@@ -14,7 +14,7 @@ from __future__ import annotations
 import json
 import logging
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, MutableMapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -74,7 +74,7 @@ class _LogTap:
         self.thread = threading.get_ident()
         self.enabled = True
 
-    def __call__(self, logger: Any, method: str, event_dict: dict[str, Any]) -> dict[str, Any]:
+    def __call__(self, logger: Any, method: str, event_dict: MutableMapping[str, Any]) -> MutableMapping[str, Any]:
         if self.enabled and threading.get_ident() == self.thread:
             fields = {k: str(v) for k, v in event_dict.items() if k not in ("event", "level", "timestamp")}
             name = getattr(logger, "name", None)

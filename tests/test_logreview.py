@@ -1,0 +1,112 @@
+"""idrive log: info, check, recover, export, replay, plot, on a recorded simulated run."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from idrive import _state
+from idrive._state import Event, Go, Phase
+from idrive.cli import main
+from idrive.config import ROOT, load_config
+from idrive.logreplay import replay
+from idrive.logreview import check, export_csv, info, recover
+from idrive.mission import load_mission
+from idrive.simulate import simulate
+
+
+@pytest.fixture(scope="module")
+def demo_log(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Any]]:
+    path = tmp_path_factory.mktemp("review") / "demo.mcap"
+    cfg = load_config(None)
+    mission = load_mission(ROOT / "configs" / "missions" / "demo.toml", cfg.robot.stroke_m)
+    return path, simulate(cfg, mission, log_path=str(path))
+
+
+def test_replay_of_a_simulated_run_has_zero_differences(demo_log: tuple[Path, dict[str, Any]]) -> None:
+    res = replay(demo_log[0])["fsm"]
+    assert res["recorded_decisions"] > 300 and res["inputs"] > 50
+    assert res["differences"] == 0 and res["replayed_decisions"] == res["recorded_decisions"]
+    assert main(["log", "replay", str(demo_log[0])]) == 0
+
+
+def test_a_changed_fsm_is_reported(demo_log: tuple[Path, dict[str, Any]], monkeypatch: pytest.MonkeyPatch) -> None:
+    # the changed code: a cycle's end finishes the step instead of starting the next cycle
+    monkeypatch.setitem(_state.SEQUENCE, (Phase.CYCLE_END, Event.NEXT_CYCLE), Go(Phase.STEP_END, "end_step"))
+    res = replay(demo_log[0])["fsm"]
+    assert res["differences"] > 0
+    first = res["blocks"][0]
+    assert first["recorded"][0]["to_state"] == "set_contract" and first["replayed"][0]["to_state"] == "step_end"
+    assert main(["log", "replay", str(demo_log[0])]) == 3
+
+
+def test_info_gives_simulates_figures(demo_log: tuple[Path, dict[str, Any]]) -> None:
+    path, result = demo_log
+    i = info(path)
+    assert i["complete"] and i["dropped"] == 0 and i["faults"] == []
+    s = i["summary"]
+    for key in ("cycles", "final_state", "duration_s"):
+        assert s[key] == result[key]
+    for key in ("distance_m", "heading_change_deg", "energy_wh", "path_m"):
+        assert s[key] == pytest.approx(result[key], abs=2e-3), key
+    assert [st["maneuver"] for st in s["steps"]] == ["straight", "turn", "straight"]
+    assert i["topics"]["/imu/imu"]["rate_hz"] == pytest.approx(50.0, rel=0.01)
+
+
+def test_check_and_recover_a_truncated_copy(demo_log: tuple[Path, dict[str, Any]], tmp_path: Path) -> None:
+    path = demo_log[0]
+    assert check(path)["ok"]
+    cut = tmp_path / "cut.mcap"
+    data = path.read_bytes()
+    cut.write_bytes(data[: len(data) // 2])
+    c = check(cut)
+    assert c["truncated"] and not c["indexed"] and not c["ok"]
+    assert main(["log", "check", str(cut)]) == 3
+    res = recover(cut, tmp_path / "ok.mcap")
+    assert res["lossy"] and 0 < res["messages"] < info(path)["messages"]
+    assert check(tmp_path / "ok.mcap")["ok"]
+
+
+def test_export_csv(demo_log: tuple[Path, dict[str, Any]], tmp_path: Path) -> None:
+    buf = io.StringIO()
+    n = export_csv(demo_log[0], "/pose", buf)
+    rows = list(csv.DictReader(io.StringIO(buf.getvalue())))
+    assert n == len(rows) > 1000
+    assert {"log_time_s", "pose.position.x", "pose.orientation.w"} <= set(rows[0])
+    out = tmp_path / "p.csv"
+    assert main(["log", "export", str(demo_log[0]), "--topic", "/power", "--csv", "--out", str(out)]) == 0
+    assert out.read_text().splitlines()[0].startswith("log_time_s,t,volts")
+    assert main(["log", "export", str(demo_log[0]), "--topic", "/nope", "--csv"]) == 2
+
+
+def test_plot_writes_the_four_figures(demo_log: tuple[Path, dict[str, Any]], tmp_path: Path) -> None:
+    pytest.importorskip("matplotlib")
+    from idrive.logplot import plot
+
+    files = plot(demo_log[0], tmp_path / "figs")
+    assert [f.name for f in files] == ["fig6_track.png", "fig7_yaw.png", "fig8_actuators.png", "fig9_power.png"]
+    assert all(f.read_bytes()[:4] == b"\x89PNG" and f.stat().st_size > 10_000 for f in files)
+
+
+def test_plot_without_matplotlib_says_how_to_install(demo_log: tuple[Path, dict[str, Any]], tmp_path: Path,
+                                                     monkeypatch: pytest.MonkeyPatch,
+                                                     capsys: pytest.CaptureFixture[str]) -> None:
+    import sys
+
+    monkeypatch.setitem(sys.modules, "matplotlib", None)
+    assert main(["log", "plot", str(demo_log[0]), "--out", str(tmp_path)]) == 2
+    assert "pip install" in capsys.readouterr().err
+
+
+def test_bad_file_is_a_clear_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["log", "info", str(tmp_path / "missing.mcap")]) == 2
+    assert "cannot read" in capsys.readouterr().err
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"not an mcap file at all")
+    assert main(["log", "check", str(junk), "--json"]) == 3
+    assert json.loads(capsys.readouterr().out)["ok"] is False

@@ -1,0 +1,123 @@
+"""The recorder: `idrive simulate --log` writes every topic at its rate, readable by the mcap package alone."""
+
+from __future__ import annotations
+
+import asyncio
+from pathlib import Path
+from typing import Any
+
+import pytest
+import structlog
+from mcap.reader import make_reader
+
+from idrive.config import ROOT, load_config
+from idrive.mission import load_mission
+from idrive.simulate import simulate
+
+EXPECTED_HZ = {
+    "/imu/imu": 50.0, "/slide/telemetry": 20.0, "/spike_left/state": 10.0, "/spike_right/state": 10.0,
+    "/tool/state": 10.0, "/position/fix": 5.0, "/power": 20.0, "/pose": 50.0, "/tf": 10.0,
+}
+
+
+@pytest.fixture(scope="module")
+def straight_log(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Any]]:
+    path = tmp_path_factory.mktemp("rec") / "straight.mcap"
+    cfg = load_config(None)
+    mission = load_mission(ROOT / "configs" / "missions" / "paper-straight.toml", cfg.robot.stroke_m)
+
+    async def say_something(sup: Any) -> None:
+        await sup.wait_ready()
+        await asyncio.sleep(1.0)
+        structlog.get_logger("idrive.test").warning("operator_note", note="soil wet")
+
+    result = simulate(cfg, mission, log_path=str(path), extra_tasks=[say_something])
+    return path, result
+
+
+def test_every_topic_at_its_rate_read_by_the_mcap_package(straight_log: tuple[Path, dict[str, Any]]) -> None:
+    path, result = straight_log
+    assert result["final_state"] == "IDLE"
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None
+        counts = summary.statistics.channel_message_counts
+        by_topic = {ch.topic: (ch, counts.get(cid, 0)) for cid, ch in summary.channels.items()}
+        times: dict[str, list[int]] = {}
+        for _schema, channel, message in reader.iter_messages(topics=list(EXPECTED_HZ)):
+            times.setdefault(channel.topic, []).append(message.log_time)
+    for topic, hz in EXPECTED_HZ.items():
+        ts = times[topic]
+        rate = (len(ts) - 1) / ((ts[-1] - ts[0]) / 1e9)
+        assert abs(rate - hz) <= 0.05 * hz, f"{topic}: {rate:.2f} Hz, expected {hz}"
+        assert by_topic[topic][1] == len(ts)
+    for topic in ("/fsm/transition", "/fsm/input", "/stroke", "/status", "/slide/cmd", "/spike_left/cmd",
+                  "/tool/cmd", "/slide/link", "/recorder/stats", "/log"):
+        assert by_topic.get(topic, (None, 0))[1] > 0, f"{topic} missing"
+    assert by_topic["/stroke"][1] == 10  # 5 cycles
+
+
+def test_schemas_named_for_foxglove_and_per_type(straight_log: tuple[Path, dict[str, Any]]) -> None:
+    path, _ = straight_log
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None
+        names = {ch.topic: summary.schemas[ch.schema_id].name for ch in summary.channels.values()}
+        encodings = {summary.schemas[ch.schema_id].encoding for ch in summary.channels.values()}
+        msg_enc = {ch.message_encoding for ch in summary.channels.values()}
+        meta = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+        attachments = {a.name: a.data for a in reader.iter_attachments()}
+    assert names["/pose"] == "foxglove.PoseInFrame"
+    assert names["/tf"] == "foxglove.FrameTransform"
+    assert names["/log"] == "foxglove.Log"
+    assert names["/imu/imu"] == "idrive.ImuSample"
+    assert names["/fsm/transition"] == "idrive.Transition"
+    assert encodings == {"jsonschema"} and msg_enc == {"json"}
+    assert meta["idrive"]["version"].startswith("0.")
+    assert b'"stroke_m"' in attachments["config.json"] and b"paper-straight" in attachments["mission.json"]
+
+
+def test_log_event_recorded_as_foxglove_log(straight_log: tuple[Path, dict[str, Any]]) -> None:
+    import json
+
+    path, _ = straight_log
+    with open(path, "rb") as f:
+        logs = [json.loads(m.data) for _s, _c, m in make_reader(f).iter_messages(topics=["/log"])]
+    note = [entry for entry in logs if "operator_note" in entry["message"]]
+    assert len(note) == 1
+    assert note[0]["level"] == 3 and "soil wet" in note[0]["message"] and note[0]["name"]
+
+
+def test_rotation_by_size(tmp_path: Path) -> None:
+    from hal.clock import Clock
+    from idrive.bus import Bus
+    from idrive.recorder import Recorder
+    from idrive.records import PowerRecord
+
+    async def main() -> list[Path]:
+        clock = Clock(wall_epoch=1_750_000_000.0)
+        bus = Bus()
+        rec = Recorder.for_run(tmp_path / "r.mcap", clock=clock, rotate_bytes=20_000, flush_s=0.01)
+        rec.attach(bus, logs=False)
+        rec.start()
+        for i in range(3000):
+            bus.publish("/power", PowerRecord(i * 0.05, 24.0, 1.0 + i % 7, 24.0, i / 3600, 0.9))
+            if i % 100 == 0:
+                await asyncio.sleep(0.02)
+        rec.close()
+        return rec.files
+
+    files = asyncio.run(main())
+    assert len(files) >= 2
+    total = 0
+    for p in files:
+        with open(p, "rb") as f:
+            r = make_reader(f)
+            s = r.get_summary()
+            assert s is not None and s.statistics is not None
+            total += sum(n for cid, n in s.statistics.channel_message_counts.items()
+                         if s.channels[cid].topic == "/power")
+            assert {a.name for a in r.iter_attachments()} >= {"config.json"}
+    assert total >= 3000

@@ -1,0 +1,166 @@
+"""Crash and disk-full behaviour: a SIGKILL loses about a second at most; a full disk is a fault, not a crash."""
+
+from __future__ import annotations
+
+import asyncio
+import errno
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import IO, Any
+
+import pytest
+from mcap.reader import make_reader
+
+from hal.clock import Clock
+from idrive.bus import Bus
+from idrive.config import ROOT, load_config
+from idrive.logreview import check, recover
+from idrive.mission import load_mission
+from idrive.recorder import Recorder
+from idrive.records import TOPIC_FAULT, FaultRecord
+from idrive.summary import Summary
+from idrive.supervisor import Supervisor
+from idrive.vtime import run_virtual
+
+MISSION = ROOT / "configs" / "missions" / "paper-straight.toml"
+SPEED = 20.0
+
+
+def test_sigkill_mid_mission_loses_at_most_1_5_s(tmp_path: Path) -> None:
+    out = tmp_path / "killed.mcap"
+    proc = subprocess.Popen([sys.executable, "-m", "idrive.cli", "simulate", str(MISSION), "--log", str(out),
+                             "--speed", str(SPEED)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 60
+        while (not out.exists() or out.stat().st_size < 200_000) and time.monotonic() < deadline:
+            time.sleep(0.05)  # a real process on wall time: nothing to advance here
+        assert proc.poll() is None, proc.stderr.read() if proc.stderr else ""
+        time.sleep(1.3)  # mid-flush-period, so the open chunk is not empty
+        kill_wall = time.time()
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        if proc.stderr:
+            proc.stderr.close()
+    assert check(out)["truncated"]
+    with open(out, "rb") as f, pytest.raises(Exception):  # noqa: B017 (any error: what users meet unrecovered)
+        list(make_reader(f).iter_messages())
+    fixed = tmp_path / "fixed.mcap"
+    res = recover(out, fixed)
+    assert res["messages"] > 1000 and res["lossy"]
+    with open(fixed, "rb") as f:
+        reader = make_reader(f)
+        stats = [json.loads(m.data) for _s, _c, m in reader.iter_messages(topics=["/recorder/stats"])]
+        meta = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+        last_log_ns = max(m.log_time for _s, _c, m in reader.iter_messages())
+    assert check(fixed)["ok"]
+    # The last flush that survived happened at most 1.5 s (wall) before the kill: that is the loss.
+    lost_wall_s = kill_wall - stats[-1]["wall_unix"]
+    assert 0 <= lost_wall_s <= 1.5, lost_wall_s
+    # And in the run's own time: sim seconds recorded vs sim seconds run before the kill.
+    epoch = float(meta["idrive"]["clock_wall_epoch"])
+    t_last = last_log_ns / 1e9 - epoch
+    t_flush = stats[-1]["t"]
+    assert t_last >= t_flush - 1e-6
+    sim_at_kill_max = (kill_wall - float(meta["idrive"]["wall_start_unix"])) * SPEED
+    assert sim_at_kill_max - t_last <= 1.5 * SPEED + 1.0 * SPEED  # ≤ 1.5 s lost + the first chunk's start-up
+
+
+class FullDisk:
+    """A file that takes ``room`` bytes, then fails like a full disk."""
+
+    def __init__(self, path: Path, room: int) -> None:
+        self.f: IO[bytes] = open(path, "wb")  # noqa: SIM115
+        self.room = room
+
+    def write(self, data: bytes) -> int:
+        if self.f.tell() + len(data) > self.room:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return self.f.write(data)
+
+    def tell(self) -> int:
+        return self.f.tell()
+
+    def flush(self) -> None:
+        self.f.flush()
+
+    def fileno(self) -> int:
+        return self.f.fileno()
+
+    def close(self) -> None:
+        self.f.close()
+
+
+def _run_with(make_recorder: Any) -> tuple[dict[str, Any], list[FaultRecord], Recorder]:
+    cfg = load_config(None)
+    mission = load_mission(MISSION, cfg.robot.stroke_m)
+    faults: list[FaultRecord] = []
+    holder: list[Recorder] = []
+
+    async def main() -> dict[str, Any]:
+        clock = Clock(wall_epoch=1_750_000_000.0)
+        bus = Bus()
+        summary = Summary()
+        bus.listen(summary.feed)
+        bus.listen(lambda _t, m: faults.append(m), [TOPIC_FAULT])
+        sup = Supervisor(cfg, bus, clock)
+        rec = make_recorder(clock, cfg)
+        holder.append(rec)
+        rec.attach(bus, machine=sup.fsm)
+        rec.start()
+
+        async def slow_down(s: Supervisor) -> None:  # let the writer thread meet the disk while we run
+            while True:
+                await asyncio.sleep(5.0)
+                await asyncio.get_running_loop().run_in_executor(None, time.sleep, 0.02)
+
+        try:
+            await sup.run(mission, extra_tasks=[slow_down])
+        finally:
+            rec.close()
+        await asyncio.sleep(0)
+        return summary.result(mission)
+
+    return run_virtual(main()), faults, holder[0]
+
+
+def test_disk_full_is_a_fault_and_the_run_goes_on(tmp_path: Path) -> None:
+    result, faults, rec = _run_with(lambda clock, cfg: Recorder.for_run(
+        tmp_path / "full.mcap", clock=clock, cfg=cfg, flush_s=0.01, chunk_size=16_000,
+        open_stream=lambda p: FullDisk(p, 150_000)))
+    assert rec.failed is not None and "disk full" in rec.failed
+    assert [f.source for f in faults] == ["recorder"]
+    assert result["final_state"] == "IDLE" and result["cycles"] == 5  # the daemon lived on and finished
+    assert recover(tmp_path / "full.mcap", tmp_path / "salvaged.mcap")["messages"] > 100
+
+
+def test_free_space_limit_stops_recording_with_a_fault(tmp_path: Path) -> None:
+    result, faults, rec = _run_with(lambda clock, cfg: Recorder.for_daemon(
+        tmp_path / "logs", clock, cfg, min_free_mb=1e12, flush_s=0.01))
+    assert rec.failed is not None and "MB free" in rec.failed
+    assert faults and faults[0].source == "recorder" and result["final_state"] == "IDLE"
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="mounting a tmpfs needs root")
+def test_tiny_tmpfs(tmp_path: Path) -> None:
+    mnt = tmp_path / "tiny"
+    mnt.mkdir()
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(mnt)],
+                      capture_output=True).returncode != 0:
+        pytest.skip("cannot mount a tmpfs here")
+    try:
+        result, faults, rec = _run_with(lambda clock, cfg: Recorder.for_run(
+            mnt / "tiny.mcap", clock=clock, cfg=cfg, flush_s=0.01, chunk_size=16_000))
+        assert rec.failed is not None and "disk full" in rec.failed
+        assert faults and faults[0].source == "recorder"
+        assert result["final_state"] == "IDLE" and result["cycles"] == 5
+    finally:
+        subprocess.run(["umount", str(mnt)], check=False)

@@ -1,0 +1,50 @@
+"""idrive.foxglove's models against Foxglove's published JSON Schemas (tests/data/foxglove)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from idrive import foxglove
+from idrive.records import LogRecord, PoseRecord
+
+jsonschema = pytest.importorskip("jsonschema")
+DATA = Path(__file__).parent / "data" / "foxglove"
+NS = 1_750_000_012_345_678_901
+
+
+def upstream(name: str) -> dict:
+    return json.loads((DATA / f"{name}.json").read_text())
+
+
+def valid(name: str, obj: foxglove.BaseModel) -> None:
+    jsonschema.validate(json.loads(obj.model_dump_json()), upstream(name))
+
+
+def test_messages_validate_against_the_published_schemas() -> None:
+    pose = PoseRecord(12.3, 1.5, -0.25, 0.01, 135.0, 1.2, -0.4)
+    valid("PoseInFrame", foxglove.pose_in_frame(pose, NS))
+    valid("FrameTransform", foxglove.frame_transform(pose, NS))
+    valid("Log", foxglove.log_message(LogRecord(1.0, "warning", "listener_failed", {"topic": "/x"}), NS))
+    valid("LocationFix", foxglove.location_fix(3.0, 4.0, 0.5, 0.004, (52.0, 4.9, 10.0), NS))
+
+
+def test_names_are_exact_and_invalid_values_are_caught() -> None:
+    for name in foxglove.MODELS:
+        assert json.loads(foxglove.schema_bytes(name))["title"] == name
+        assert upstream(name.split(".")[1])["title"] == name
+    bad = json.loads(foxglove.log_message(LogRecord(1.0, "info", "x"), NS).model_dump_json())
+    bad["level"] = 9
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate(bad, upstream("Log"))
+
+
+def test_quaternion_and_geo_conversion() -> None:
+    q = foxglove.Quaternion.from_euler_deg(135.0, 0.0, 0.0)
+    assert q.yaw_deg() == pytest.approx(135.0)
+    assert q.x**2 + q.y**2 + q.z**2 + q.w**2 == pytest.approx(1.0)
+    fix = foxglove.location_fix(0.0, 111.32, 0.0, 0.004, (0.0, 0.0, 0.0), NS)
+    assert fix.latitude == pytest.approx(0.001, rel=1e-3) and fix.longitude == 0.0
+    assert foxglove.log_message(LogRecord(1.0, "error", "boom"), NS).level == 4
