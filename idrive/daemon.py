@@ -19,7 +19,6 @@ import logging
 import os
 import signal
 import sys
-import time
 from collections.abc import Callable, MutableMapping
 from pathlib import Path
 from typing import Any, TextIO
@@ -124,17 +123,15 @@ class Daemon:
             return
         from idrive.recorder import Recorder
 
-        path = Path(log_dir) / time.strftime("idrive-%Y%m%dT%H%M%SZ.mcap", time.gmtime())
         try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            self.recorder = Recorder.for_run(str(path), clock=clock, cfg=self.cfg, mission=None)
-            self.recorder.attach(self.bus)
+            self.recorder = Recorder.for_daemon(log_dir, clock, self.cfg)
+            self.recorder.attach(self.bus, machine=self.sup.fsm if self.sup is not None else None)
             self.recorder.start()
         except Exception as exc:  # recording is worth having, not worth refusing to drive over
-            log.error("recording_failed", path=str(path), error=repr(exc))
+            log.error("recording_failed", log_dir=log_dir, error=repr(exc))
             self.recorder = None
             return
-        log.info("recording", path=str(path))
+        log.info("recording", log_dir=log_dir)
 
     async def main(self) -> int:
         loop = asyncio.get_running_loop()
@@ -153,11 +150,12 @@ class Daemon:
         self._open_recorder(clock)
         if self.recorder is not None:
             server.extra["recorder"] = self.recorder
-            alive = getattr(self.recorder, "alive", None)
-            if callable(alive):
-                self.notifier.add_check("recorder alive", alive)
+            rec = self.recorder
+            # the writer thread alive, unless the recorder stopped on purpose (disk full: a fault)
+            self.notifier.add_check("recorder alive", lambda: not getattr(rec, "accepting", True) or (
+                getattr(rec, "_thread", None) is None or rec._thread.is_alive()))
         for sig in (signal.SIGTERM, signal.SIGINT):
-            with contextlib.suppress(NotImplementedError, RuntimeError):
+            with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):  # ValueError: not main thread
                 loop.add_signal_handler(sig, self.request_stop, sig.name)
 
         async def rpc(sup: Supervisor) -> None:

@@ -46,7 +46,6 @@ from idrive.rpc import (
     dumps,
     error_obj,
     jsonable,
-    notification,
 )
 
 if TYPE_CHECKING:
@@ -125,6 +124,7 @@ class RpcServer:
                                       "lease_expired": 0, "subscribers_dropped": 0, "telemetry_dropped": 0}
         self._ids = itertools.count(1)
         self._gone_last_seen: dict[int, float] = {}
+        self._encode_cache: dict[int, tuple[Any, bytes]] = {}
         self._server: asyncio.AbstractServer | None = None
         self.listening = asyncio.Event()
         self.own_uid = os.getuid()
@@ -323,35 +323,53 @@ class RpcServer:
             ts.task.cancel()
         return ts
 
+    def _encoded(self, topic: str, msg: Any) -> bytes:
+        """The notification's body, encoded once per message however many subscribers get it."""
+        key = id(msg)
+        hit = self._encode_cache.get(key)
+        if hit is not None and hit[0] is msg:
+            return hit[1]
+        body = dumps({"topic": topic, "t": jsonable(getattr(msg, "t", None)), "msg": jsonable(msg)})[1:-2]
+        if len(self._encode_cache) >= 1024:
+            self._encode_cache.clear()
+        self._encode_cache[key] = (msg, body)
+        return body
+
     async def _pump(self, s: Session, ts: TelemetrySub) -> None:
+        """Drain what is queued, write it in one go, then yield: device I/O never waits behind us."""
         limit = self.cfg.max_write_buffer
+        head = b'{"jsonrpc":"2.0","method":"telemetry","params":{"subscription":%d,' % ts.id
         while not s.closed:
-            topic, msg = await ts.sub.get()
-            t = getattr(msg, "t", None)
+            first = await ts.sub.get()
+            batch = [first, *ts.sub.drain()]
             now = self.sup.now()
-            if now - ts.last_sent.get(topic, -1e18) < ts.min_interval - 1e-6:
-                ts.throttled += 1
-                continue
-            queued = s.buffered()
-            if queued > limit:
-                ts.dropped_slow += 1
-                self.stats["telemetry_dropped"] += 1
-                if ts.over_since is None:
-                    ts.over_since = now
-                elif now - ts.over_since > self.cfg.slow_subscriber_s:
-                    self.stats["subscribers_dropped"] += 1
-                    log.warning("rpc_subscriber_dropped", client=s.id, subscription=ts.id, queued=queued)
-                    self.bus.publish(TOPIC_RPC_CLIENT, RpcClientRecord(
-                        now, s.id, "subscriber_dropped",
-                        detail=f"{queued} bytes unread for {self.cfg.slow_subscriber_s} s"))
-                    self.unsubscribe(s, ts.id)
-                    return
-                continue
-            ts.over_since = None
-            ts.last_sent[topic] = now
-            ts.sent += 1
-            s.write(notification("telemetry", {"subscription": ts.id, "topic": topic, "t": jsonable(t),
-                                               "msg": jsonable(msg)}))
+            out: list[bytes] = []
+            for topic, msg in batch:
+                if now - ts.last_sent.get(topic, -1e18) < ts.min_interval - 1e-6:
+                    ts.throttled += 1
+                    continue
+                queued = s.buffered()
+                if queued > limit:
+                    ts.dropped_slow += 1
+                    self.stats["telemetry_dropped"] += 1
+                    if ts.over_since is None:
+                        ts.over_since = now
+                    elif now - ts.over_since > self.cfg.slow_subscriber_s:
+                        self.stats["subscribers_dropped"] += 1
+                        log.warning("rpc_subscriber_dropped", client=s.id, subscription=ts.id, queued=queued)
+                        self.bus.publish(TOPIC_RPC_CLIENT, RpcClientRecord(
+                            now, s.id, "subscriber_dropped",
+                            detail=f"{queued} bytes unread for {self.cfg.slow_subscriber_s} s"))
+                        self.unsubscribe(s, ts.id)
+                        return
+                    continue
+                ts.over_since = None
+                ts.last_sent[topic] = now
+                ts.sent += 1
+                out.append(head + self._encoded(topic, msg) + b"}}\n")
+            if out:
+                s.write(b"".join(out))
+            await asyncio.sleep(0)
 
     def summary(self) -> dict[str, Any]:
         subs = [ts for s in self.sessions.values() for ts in s.subs.values()]

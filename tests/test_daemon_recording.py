@@ -1,0 +1,38 @@
+"""With daemon.log_dir set, the daemon records every bus message, RPC requests and replies included,
+and closes the file on stop; log.rotate says clearly what it cannot do."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from mcap.reader import make_reader
+
+from idrive.ctl import Client, CtlError
+from idrive.daemon import Daemon
+from tests.daemon_helpers import run_in_process, sim_cfg
+
+
+def test_rpc_requests_and_replies_are_in_the_recording(tmp_path: Path) -> None:
+    logs = tmp_path / "logs"
+    cfg = sim_cfg(**{"daemon.log_dir": str(logs)})
+
+    async def scenario(d: Daemon) -> Any:
+        c = await Client.connect(tmp_path / "d.sock")
+        await c.call("status")
+        await c.call("estop", {"reason": "recorded"})
+        try:
+            await c.call("log.rotate")
+            rotate = None
+        except CtlError as exc:
+            rotate = (exc.code, exc.message)
+        await c.close()
+        return rotate
+
+    rotate = run_in_process(cfg, tmp_path / "d.sock", scenario)
+    files = sorted(logs.glob("*.mcap"))
+    assert len(files) == 1
+    with files[0].open("rb") as f:
+        topics = [ch.topic for _, ch, _ in make_reader(f).iter_messages(topics=["/rpc/request", "/rpc/reply"])]
+    assert topics.count("/rpc/request") >= 3 and topics.count("/rpc/reply") >= 3
+    assert rotate is None or rotate[0] == -32003
