@@ -148,10 +148,12 @@ class RoboteqSimulator(DeviceSimulator):
             data = os.read(self._master, 4096)
         except OSError:
             return
-        if self.mode == "silent" or not data:
+        if not data:
             return
-        if self.mode == "garbage":
-            self._write((_GARBAGE * (len(data) // len(_GARBAGE) + 1))[: max(len(data), 4)])
+        if self.mode != "normal":  # a wrong baud rate: the bytes are logged but not understood
+            self._log_only(data)
+            if self.mode == "garbage":
+                self._write((_GARBAGE * (len(data) // len(_GARBAGE) + 1))[: max(len(data), 4)])
             return
         out = bytearray()
         now = self.ctx.clock.now()
@@ -175,6 +177,18 @@ class RoboteqSimulator(DeviceSimulator):
                 out.append(b)
             self._line.append(b)
         self._write(bytes(out))
+
+    def _log_only(self, data: bytes) -> None:
+        now = self.ctx.clock.now()
+        for b in data:
+            if b == _QRY:
+                self.rx_lines.append((now, bytes([_QRY])))
+            elif b == 0x0D:
+                if self._line:
+                    self.rx_lines.append((now, bytes(self._line)))
+                self._line.clear()
+            elif 0x20 <= b <= 0x7E:
+                self._line.append(b)
 
     def _execute(self, line: bytes) -> bytes:
         text = line.decode("ascii", "replace")

@@ -59,7 +59,7 @@ from hal.messages import DeviceFault, LinkState, RawFrame, SlideTelemetry
 
 # How long one read may wait inside a set-up exchange before looking at the clock again. Slicing a
 # long wait lets a virtual-time loop give the pty several chances to deliver (idrive.vtime).
-_WAIT_SLICE_S = 0.02
+_WAIT_SLICE_S = 0.005
 _RX_TERMINATORS = re.compile(rb"[\r\x06]")
 _RX_MAX_FRAME = 512
 
@@ -173,6 +173,7 @@ class RoboteqSlide(SlideDrive):
         self.dropped_commands = 0
         self.incomplete_rounds = 0
         self.watchdog_lapses = 0
+        self.watchdog_trips_driving = 0
         self.reconnects = 0
         self.telemetry_count = 0
         self.last_error = ""
@@ -220,9 +221,11 @@ class RoboteqSlide(SlideDrive):
                 self.reconnects += 1
                 self.ctx.publish(LinkState(self._now(), self.name, True, f"reconnected to {self.cfg.port}"))
             reason = await self._serve()
-            await self._drop_link()
+            self._ready = False  # commands from now on are dropped and counted
             self.last_error = reason
+            # Say so first: closing may take up to CLOSE_TIMEOUT_S if the library hangs in tcdrain.
             self.ctx.publish(LinkState(self._now(), self.name, False, reason))
+            await self._drop_link()
             await asyncio.sleep(backoff)
 
     async def close(self) -> None:
@@ -456,12 +459,12 @@ class RoboteqSlide(SlideDrive):
         if now - self._last_bang_t > self.cfg.rwd_ms / 1000.0:
             # The controller's watchdog has stopped the motor; it would resume the old speed on the
             # next ! command, so lead with an explicit stop.
+            # Normal between strokes (the supervisor sends nothing while the slide rests); while
+            # driving it means the setpoints stalled, counted in ``watchdog_trips_driving``.
             self.watchdog_lapses += 1
-            self._stop_first = True
             if self._last_setpoint != 0:
-                self.ctx.publish(DeviceFault(now, self.name, "watchdog_trip",
-                                             f"no setpoint for {now - self._last_bang_t:.2f} s while driving "
-                                             f"(rwd_ms={self.cfg.rwd_ms}): the controller stopped the motor"))
+                self.watchdog_trips_driving += 1
+            self._stop_first = True
         lines = [line]
         if self._stop_first and line != self._stop_line:
             lines.insert(0, self._stop_line)
