@@ -23,6 +23,8 @@ EXTRA: dict[str, tuple[str, str, dict[str, Any]]] = {
     "nmea_gga": ("drivers.trimble.bench", "bench_gga", {"seconds": 0.5}),
     "gsof_decode": ("drivers.trimble.bench", "bench_gsof", {"seconds": 0.5}),
     "la25_decode": ("drivers.la25.bench", "bench_decode", {"seconds": 0.5}),
+    "recorder_throughput": ("idrive.bench_recorder", "bench_throughput", {}),
+    "recorder_mb_per_field_hour": ("idrive.bench_recorder", "bench_mb_per_hour", {}),
     "rpc_estop_to_wire": ("idrive.daemon_bench", "bench_estop", {"samples": 200, "subscribers": 10}),
 }
 

@@ -121,3 +121,19 @@ def test_rotation_by_size(tmp_path: Path) -> None:
                          if s.channels[cid].topic == "/power")
             assert {a.name for a in r.iter_attachments()} >= {"config.json"}
     assert total >= 3000
+
+
+def test_foxglove_layout_names_recorded_topics(straight_log: tuple[Path, dict[str, Any]]) -> None:
+    import json
+    import re
+
+    layout = json.loads((ROOT / "configs" / "foxglove" / "idrive.json").read_text())
+    text = json.dumps(layout["configById"])
+    used = set(re.findall(r'"(/[a-z_]+(?:/[a-z_]+)?)(?=[.{"])', text))
+    with open(straight_log[0], "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    recorded = {ch.topic for ch in summary.channels.values()}
+    optional = {"/position/location", "/fault"}  # geo-referenced grids only; faults only when there are some
+    assert used - optional <= recorded, used - optional - recorded
+    assert {"3D", "Plot", "StateTransitions", "RosOut"} <= {k.split("!")[0] for k in layout["configById"]}
