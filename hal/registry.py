@@ -30,6 +30,7 @@ SIMULATORS: dict[str, tuple[str, str]] = {
     "roboteq": ("sim_backends.roboteq_sim", "RoboteqSimulator"),
     "vn100": ("sim_backends.vn100_sim", "Vn100Simulator"),
     "trimble": ("sim_backends.trimble_sim", "TrimbleSimulator"),
+    "trimble_gsof": ("sim_backends.trimble_sim", "TrimbleGsofSimulator"),
     "la25": ("sim_backends.la25_sim", "La25Simulator"),
 }
 

@@ -45,11 +45,13 @@ class Event(StrEnum):
     SLIDE_AT_BACK = "slide_at_back"
     SLIDE_AT_TARGET = "slide_at_target"
     HEADING_REACHED = "heading_reached"
+    DISTANCE_REACHED = "distance_reached"
     STROKE_TIMEOUT = "stroke_timeout"
     ACTUATOR_TIMEOUT = "actuator_timeout"
     FAULT = "fault"
     # raised by the machine itself after a decision
     BEGIN_STEP = "begin_step"
+    CORRECT = "correct"  # a row's contraction reached the point where one spike is lifted
     NEXT_CYCLE = "next_cycle"
     STEP_DONE = "step_done"
     NEXT_STEP = "next_step"
@@ -62,6 +64,8 @@ class Phase(StrEnum):
     TO_FRONT = "to_front"  # slide to the front with the spikes out: the frame stays put
     SET_CONTRACT = "set_contract"  # spikes to their contraction modes
     CONTRACTING = "contracting"  # slide to the back: gripping spikes pull the frame forward
+    SET_CORRECT = "set_correct"  # a row correction: one spike lifted, the slide stopped
+    CORRECTING = "correcting"  # the rest of the contraction on one spike: the frame turns
     SET_EXPAND = "set_expand"  # spikes to their expansion modes
     EXPANDING = "expanding"  # slide to the front
     CYCLE_END = "cycle_end"
@@ -143,8 +147,10 @@ DEVICE_EVENTS = (
     Event.SLIDE_AT_BACK,
     Event.SLIDE_AT_TARGET,
     Event.HEADING_REACHED,
+    Event.DISTANCE_REACHED,
 )
-SEQUENCE_EVENTS = (*DEVICE_EVENTS, Event.BEGIN_STEP, Event.NEXT_CYCLE, Event.STEP_DONE, Event.NEXT_STEP)
+SEQUENCE_EVENTS = (*DEVICE_EVENTS, Event.BEGIN_STEP, Event.CORRECT, Event.NEXT_CYCLE, Event.STEP_DONE,
+                   Event.NEXT_STEP)
 
 # ---------------------------------------------------------------------------------------------
 # SUPERVISOR
@@ -237,6 +243,14 @@ SEQUENCE: dict[tuple[Phase, Event], Outcome] = {
     (P.CONTRACTING, E.SLIDE_AT_BACK): Go(P.SET_EXPAND, "set_expand"),
     (P.CONTRACTING, E.SLIDE_AT_TARGET): Go(P.SET_EXPAND, "set_expand"),
     (P.CONTRACTING, E.HEADING_REACHED): Go(P.STEP_END, "end_step"),
+    (P.CONTRACTING, E.DISTANCE_REACHED): Go(P.STEP_END, "end_step"),
+    (P.EXPANDING, E.DISTANCE_REACHED): Go(P.STEP_END, "end_step"),  # reversing: gripping spikes push back
+    (P.SET_CONTRACT, E.DISTANCE_REACHED): Go(P.STEP_END, "end_step"),  # already there
+    # row following: straight contraction, one spike lifted, the rest of the stroke on the other
+    (P.CONTRACTING, E.CORRECT): Go(P.SET_CORRECT, "set_correct"),
+    (P.SET_CORRECT, E.ACTUATORS_DONE): Go(P.CORRECTING, "correct"),
+    (P.CORRECTING, E.SLIDE_AT_BACK): Go(P.SET_EXPAND, "set_expand"),
+    (P.CORRECTING, E.SLIDE_AT_TARGET): Go(P.SET_EXPAND, "set_expand"),
     (P.SET_EXPAND, E.ACTUATORS_DONE): Go(P.EXPANDING, "expand"),
     (P.EXPANDING, E.SLIDE_AT_FRONT): Go(P.CYCLE_END, "end_cycle"),
     (P.EXPANDING, E.HEADING_REACHED): Go(P.STEP_END, "end_step"),

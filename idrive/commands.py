@@ -17,6 +17,8 @@ class SlideTo:
     stroke: str  # contraction | expansion | move
     heading_target_deg: float | None = None
     turn_sign: int = 0
+    # stop when the fused pose has advanced ``distance[4]`` from (x0, y0) along (ux, uy)
+    distance: tuple[float, float, float, float, float] | None = None
 
 
 @dataclass(frozen=True, slots=True)

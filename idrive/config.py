@@ -74,6 +74,16 @@ class PowerConfig(_Strict):
     nominal_volts: float = Field(24.0, gt=0)
 
 
+class NavConfig(_Strict):
+    """Row following (see idrive.row)."""
+
+    row_control: bool = Field(True, description="false: straight strokes only (to see what control does)")
+    lookahead_m: float = Field(1.5, gt=0, description="aim at the line this far ahead")
+    deadband_deg: float = Field(0.15, ge=0, description="smaller corrections are not worth a stroke")
+    max_correction_deg: float = Field(8.0, gt=0, le=20)
+    turn_efficiency: float = Field(0.85, gt=0, le=1.5, description="measured / modelled turn of a correction")
+
+
 class DaemonConfig(_Strict):
     tick_hz: float = Field(10.0, gt=0, le=200)
     socket: str | None = None
@@ -85,6 +95,7 @@ class AppConfig(_Strict):
     devices: DevicesConfig = DevicesConfig()
     limits: LimitsConfig = LimitsConfig()
     power: PowerConfig = PowerConfig()
+    nav: NavConfig = NavConfig()
     sim: SimConfig = SimConfig()
     daemon: DaemonConfig = DaemonConfig()
     rpc: RpcConfig = RpcConfig()
@@ -109,6 +120,10 @@ def resolve_backend(
     try:
         settings = cls.Settings.model_validate({**dev.settings, **(overrides or {})})
     except ValidationError as exc:
+        errors = exc.errors(include_url=False)
+        if dev.simulator is not None and overrides is None and all(e["type"] == "missing" for e in errors):
+            # the simulator supplies the endpoint (port, channel...) when it starts
+            return cls, cls.Settings.model_construct(**dev.settings)
         raise InputError("config", format_validation_error(exc, f"devices.{name}.settings")) from None
     return cls, settings
 

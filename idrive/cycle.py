@@ -30,16 +30,18 @@ class CyclePlan:
 
 
 STRAIGHT = CyclePlan(StrokeModes(A, A), StrokeModes(R, R), 0)
+REVERSE = CyclePlan(StrokeModes(R, R), StrokeModes(A, A), 0)  # spikes grip while the slide pushes forward
 TURN_LEFT = CyclePlan(StrokeModes(R, A), StrokeModes(A, R), +1)
 TURN_RIGHT = CyclePlan(StrokeModes(A, R), StrokeModes(R, A), -1)
 
-DEFAULT_TOOL = {"straight": ToolMode.LOWERED, "turn": ToolMode.RAISED}
+DEFAULT_TOOL = {"straight": ToolMode.LOWERED, "turn": ToolMode.RAISED, "row": ToolMode.LOWERED,
+                "advance": ToolMode.RAISED, "headland_turn": ToolMode.RAISED}
 
 
 def plan_for(maneuver: str, direction: str | None = None) -> CyclePlan:
-    if maneuver == "straight":
+    if maneuver in ("straight", "row", "advance"):
         return STRAIGHT
-    if maneuver == "turn":
+    if maneuver in ("turn", "headland_turn"):
         return TURN_LEFT if direction == "left" else TURN_RIGHT
     raise ValueError(f"unknown maneuver {maneuver!r}")
 

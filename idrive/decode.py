@@ -13,6 +13,7 @@ import sys
 import time
 from collections import Counter
 from collections.abc import Callable, Iterator
+from pathlib import Path
 from typing import IO, Any
 
 from idrive.errors import InputError
@@ -42,7 +43,7 @@ def run_decode(name: str, path: str, stats: bool, out: IO[str] | None = None) ->
     out = out or sys.stdout
     fn = decoder_for(name)
     try:
-        data = sys.stdin.buffer.read() if path == "-" else open(path, "rb").read()  # noqa: SIM115
+        data = sys.stdin.buffer.read() if path == "-" else Path(path).read_bytes()
     except OSError as exc:
         raise InputError(path, [f"cannot read: {exc.strerror or exc}"]) from None
     counts: Counter[str] = Counter()

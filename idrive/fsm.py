@@ -9,6 +9,7 @@ the next step?) are made here and fed back as internal events, so they show in t
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
@@ -45,8 +46,11 @@ from idrive.commands import (
     SlideRelease,
     SlideTo,
 )
-from idrive.cycle import DEFAULT_TOOL, CyclePlan, StrokeModes, plan_for
-from idrive.mission import Mission, StraightStep, TurnStep
+from idrive.cycle import DEFAULT_TOOL, REVERSE, CyclePlan, StrokeModes, plan_for
+from idrive.mission import FieldStep, HeadlandStep, Mission, RowStep, StraightStep, TurnStep
+from idrive.nav import AdvanceLeg, HeadlandTurnLeg, Leg, RowLeg, advance_distance, expand, row_line, turn_target_deg
+from idrive.records import LegRecord, PoseRecord
+from idrive.row import Correction, NavGains, RowController, wrap_deg
 
 SIDES = ("left", "right")
 _SPIKE_EV = {SpikeMode.RETRACTED: SpikeEvent.SET_RETRACTED, SpikeMode.PASSIVE: SpikeEvent.SET_PASSIVE,
@@ -74,6 +78,7 @@ class Result:
     commands: list[Command] = field(default_factory=list)
     transitions: list[Transition] = field(default_factory=list)
     refused: str | None = None
+    records: list[LegRecord] = field(default_factory=list)
 
     @property
     def ok(self) -> bool:
@@ -84,6 +89,7 @@ class Result:
 class Limits:
     end_margin_m: float = 0.005
     max_heading_cycles: int = 8
+    nav: NavGains = field(default_factory=NavGains)
 
 
 class Machine:
@@ -109,6 +115,20 @@ class Machine:
         self._slide_target: SlideTo | None = None
         self._queue: deque[tuple[Event, dict[str, Any]]] = deque()
         self._t = 0.0
+        # field work: the legs of the current step, where we are in the field, the row controller
+        self.legs: deque[Any] = deque()  # Leg, or a plain straight/turn step
+        self.leg: StraightStep | TurnStep | Leg | None = None
+        self.leg_index = -1
+        self.nav_row = 0
+        self.nav_dir = 1
+        self.pose: PoseRecord | None = None
+        self.row: RowController | None = None
+        self.imu_offset_deg: float | None = None
+        self._correction: Correction | None = None
+        self._turn_start: tuple[PoseRecord, float] | None = None
+        # the headland advance: (x0, y0, ux, uy, distance, reverse), planned when a cycle starts
+        self._advance: tuple[float, float, float, float, float, bool] | None = None
+        self._records: list[LegRecord] = []
 
     # ---- observations (no transition of the supervisor; they update what the machine knows) ---
     @property
@@ -140,6 +160,16 @@ class Machine:
     def observe_heading(self, heading_deg: float) -> None:
         self.heading_deg = heading_deg
 
+    def observe_pose(self, pose: PoseRecord) -> None:
+        if pose.valid:
+            self.pose = pose
+            if self.row is not None:
+                self.row.on_pose(pose)
+
+    def grid_heading(self) -> float:
+        """The heading in the total station's grid: the IMU corrected by what the rows taught us."""
+        return (self.heading_deg or 0.0) + (self.imu_offset_deg or 0.0)
+
     # ---- the one entry point ------------------------------------------------------------------
     def handle(self, event: Event, t: float = 0.0, **payload: Any) -> Result:
         """Feed one event; internal follow-ups run to completion before it returns."""
@@ -153,6 +183,7 @@ class Machine:
             if first:
                 result.refused = refused
                 first = False
+        result.records, self._records = self._records, []
         return result
 
     def actuator_reached(self, name: str, t: float = 0.0) -> Result:
@@ -170,6 +201,7 @@ class Machine:
                 sub = self.handle(Event.ACTUATORS_DONE, t)
                 result.commands += sub.commands
                 result.transitions += sub.transitions
+                result.records += sub.records
         return result
 
     def slide_arrived(self, where: str, t: float = 0.0) -> Result:
@@ -180,9 +212,12 @@ class Machine:
         self.slide = self._step_table("slide", SLIDE, self.slide, ev, result, SlideState)
         self._slide_target = None
         sup = {"front": Event.SLIDE_AT_FRONT, "back": Event.SLIDE_AT_BACK}.get(where, Event.SLIDE_AT_TARGET)
+        if sup is Event.SLIDE_AT_TARGET and self._correction is not None and self.phase is Phase.CONTRACTING:
+            sup = Event.CORRECT
         sub = self.handle(sup, t)
         result.commands += sub.commands
         result.transitions += sub.transitions
+        result.records += sub.records
         return result
 
     # ---- table interpretation ------------------------------------------------------------------
@@ -238,6 +273,8 @@ class Machine:
     def _a_begin_mission(self, ev: Event, payload: dict[str, Any], result: Result) -> None:
         self.mission = payload["mission"]
         self.step_index = 0
+        self.leg_index = -1
+        self.nav_row, self.nav_dir = 0, 1
         self.phase = Phase.NONE
         self._queue.append((Event.BEGIN_STEP, {}))
 
@@ -263,6 +300,10 @@ class Machine:
     def _clear_mission(self) -> None:
         self.mission = None
         self.phase = Phase.NONE
+        self.legs.clear()
+        self.leg = None
+        self.row = None
+        self._correction = None
         self.pending.clear()
         self.heading_target = None
         self.step_index = -1
@@ -277,10 +318,12 @@ class Machine:
         action = {
             Phase.PREPARE: "prepare", Phase.SET_CONTRACT: "set_contract", Phase.SET_EXPAND: "set_expand",
             Phase.TO_FRONT: "to_front", Phase.CONTRACTING: "contract", Phase.EXPANDING: "expand",
+            Phase.SET_CORRECT: "set_correct", Phase.CORRECTING: "correct",
         }.get(self.phase)
-        if action in ("contract", "expand"):
+        if action in ("contract", "expand", "correct"):
             # reached while it was stopping? then the stroke is over: go on from there
             done = {"contract": (SlideState.AT_BACK, Event.SLIDE_AT_BACK),
+                    "correct": (SlideState.AT_BACK, Event.SLIDE_AT_BACK),
                     "expand": (SlideState.AT_FRONT, Event.SLIDE_AT_FRONT)}[action]
             if self.slide is done[0]:
                 self._queue.append((done[1], {}))
@@ -324,14 +367,62 @@ class Machine:
 
     # ---- sequence actions ---------------------------------------------------------------------------
     @property
-    def step(self) -> StraightStep | TurnStep:
-        assert self.mission is not None
-        return self.mission.steps[self.step_index]
+    def step(self) -> Any:
+        """The leg being driven: a straight or turn step, or a leg of a field step."""
+        assert self.leg is not None
+        return self.leg
 
     @property
     def plan(self) -> CyclePlan:
         s = self.step
-        return plan_for(s.maneuver, getattr(s, "direction", None))
+        if isinstance(s, AdvanceLeg) and self._advance is not None and self._advance[5]:
+            return REVERSE
+        return plan_for(s.maneuver, getattr(s, "direction", None) or getattr(s, "side", None))
+
+    def _begin_leg(self) -> None:
+        """Take the next leg: the step itself, or the next of the legs a field step expands into."""
+        assert self.mission is not None
+        if not self.legs:
+            step = self.mission.steps[self.step_index]
+            if isinstance(step, RowStep | HeadlandStep | FieldStep):
+                self.legs.extend(expand(step, self.nav_row, self.nav_dir))
+            else:
+                self.legs.append(step)
+        self.leg = self.legs.popleft()
+        self.leg_index += 1
+        self.row = None
+        leg, f = self.leg, self.mission.field
+        rec = LegRecord(self._t, self.step_index, self.leg_index, leg.maneuver, "begin")
+        if isinstance(leg, RowLeg) and f is not None:
+            line = row_line(f, leg.row, leg.travel)
+            self.row = RowController(line, leg.length_m, self.geo, self.back_m, self.front_m, self.limits.nav,
+                                     imu_offset_deg=self.imu_offset_deg)
+            if self.pose is not None:
+                self.row.on_pose(self.pose)
+            rec = LegRecord(self._t, self.step_index, self.leg_index, "row", "begin", leg.row, line.ox, line.oy,
+                            line.heading_deg, leg.length_m)
+        elif isinstance(leg, HeadlandTurnLeg) and f is not None:
+            if leg.which == 1 and self.pose is not None:
+                self._turn_start = (self.pose, self.grid_heading())
+        elif isinstance(leg, AdvanceLeg):
+            self.nav_row, self.nav_dir = leg.target_row, leg.travel
+        self._records.append(rec)
+
+    def _heading_goal(self) -> float | None:
+        """The IMU heading this leg's turn must reach, if it is a closed-loop turn."""
+        step = self.step
+        if self.heading_deg is None:
+            return None
+        if isinstance(step, HeadlandTurnLeg) and self.mission is not None and self.mission.field is not None:
+            rel = wrap_deg(turn_target_deg(self.mission.field, step) - self.grid_heading())
+            sign = 1 if step.side == "left" else -1
+            if sign * rel < 0:
+                rel += sign * 360.0
+            return self.heading_deg + rel
+        heading = getattr(step, "heading_deg", None)
+        if heading is not None:
+            return self.heading_deg + self.plan.turn_sign * heading
+        return None
 
     def _set_actuators(self, modes: StrokeModes | None, tool: ToolMode | None, result: Result,
                        resumed: bool = False) -> None:
@@ -356,18 +447,15 @@ class Machine:
     def _s_prepare(self, result: Result, resumed: bool = False) -> None:
         if not resumed:
             self.cycle = self.strokes = 0
-            step = self.step
+            self._begin_leg()
             self.heading_start = self.heading_deg
-            heading = getattr(step, "heading_deg", None)
-            if heading is not None and self.heading_deg is not None:
-                self.heading_target = self.heading_deg + self.plan.turn_sign * heading
-            else:
-                self.heading_target = None
+            self.heading_target = self._heading_goal()
         tool = self.step.tool or DEFAULT_TOOL[self.step.maneuver]
         self._set_actuators(StrokeModes(SpikeMode.RETRACTED, SpikeMode.RETRACTED), tool, result, resumed)
 
     def _send_slide(self, cmd: SlideTo, result: Result) -> None:
-        ev = {"contraction": SlideEvent.CONTRACT, "expansion": SlideEvent.EXPAND}.get(cmd.stroke, SlideEvent.MOVE)
+        ev = {"contraction": SlideEvent.CONTRACT, "correction": SlideEvent.CONTRACT,
+              "expansion": SlideEvent.EXPAND}.get(cmd.stroke, SlideEvent.MOVE)
         before = self.slide
         self.slide = self._step_table("slide", SLIDE, self.slide, ev, result, SlideState)
         outcome = SLIDE[(before, ev)]
@@ -385,6 +473,19 @@ class Machine:
         self._send_slide(SlideTo(self.front_m, "reposition"), result)
 
     def _s_set_contract(self, result: Result, resumed: bool = False) -> None:
+        step = self.step
+        if isinstance(step, AdvanceLeg) and not resumed:
+            self._advance = None
+            if self._turn_start is not None and self.pose is not None:
+                assert self.mission is not None and self.mission.field is not None
+                start, start_heading = self._turn_start
+                heading = self.grid_heading()
+                dist = advance_distance(self.mission.field, step, self.pose, heading, start, start_heading)
+                if abs(dist) <= 0.01:
+                    self._queue.append((Event.DISTANCE_REACHED, {}))
+                    return
+                h = math.radians(heading) + (math.pi if dist < 0 else 0.0)
+                self._advance = (self.pose.x_m, self.pose.y_m, math.cos(h), math.sin(h), abs(dist), dist < 0)
         self._set_actuators(self.plan.contraction, None, result, resumed)
 
     def _s_set_expand(self, result: Result, resumed: bool = False) -> None:
@@ -400,14 +501,40 @@ class Machine:
             self._queue.append((Event.HEADING_REACHED, {}))
             return
         self.strokes += 1
-        self._send_slide(self._stroke_cmd("contraction"), result)
+        cmd = self._stroke_cmd("contraction")
+        step, imu = self.step, self.heading_deg or 0.0
+        if self.row is not None and not resumed:
+            self.row.begin_contraction(imu)
+            self._correction = self.row.plan(imu)
+            if self._correction is not None:
+                cmd = SlideTo(self._correction.at_m, "contraction")
+        elif isinstance(step, AdvanceLeg) and self._advance is not None and not self._advance[5]:
+            cmd = SlideTo(cmd.target_m, "contraction", distance=self._advance[:5])
+        self._send_slide(cmd, result)
+
+    def _s_set_correct(self, result: Result, resumed: bool = False) -> None:
+        assert self._correction is not None
+        keep = "right" if self._correction.lift == "left" else "left"
+        modes = {self._correction.lift: SpikeMode.RETRACTED, keep: SpikeMode.ACTIVE}
+        self._set_actuators(StrokeModes(modes["left"], modes["right"]), None, result, resumed)
+
+    def _s_correct(self, result: Result, resumed: bool = False) -> None:
+        if self.row is not None:
+            self.row.end_straight_part(self.heading_deg or 0.0)  # stationary while the spike lifted
+        self._correction = None
+        self._send_slide(SlideTo(self.back_m, "correction"), result)
 
     def _s_expand(self, result: Result, resumed: bool = False) -> None:
+        if self.row is not None:
+            self.row.end_straight_part(self.heading_deg or 0.0)
         if self._heading_done():
             self._queue.append((Event.HEADING_REACHED, {}))
             return
         self.strokes += 1
-        self._send_slide(self._stroke_cmd("expansion"), result)
+        cmd = self._stroke_cmd("expansion")
+        if isinstance(self.step, AdvanceLeg) and self._advance is not None and self._advance[5]:
+            cmd = SlideTo(cmd.target_m, "expansion", distance=self._advance[:5])
+        self._send_slide(cmd, result)
 
     def _heading_done(self) -> bool:
         if self.heading_target is None or self.heading_deg is None:
@@ -428,6 +555,21 @@ class Machine:
             else:
                 self._queue.append((Event.NEXT_CYCLE, {}))
             return
+        if self.row is not None:
+            if self.row.done():
+                self._queue.append((Event.STEP_DONE, {}))
+            elif self.cycle > self.row.max_cycles():
+                self._queue.append((Event.FAULT, {"reason": f"row not finished after {self.cycle} cycles "
+                                                            f"({self.row.progress():.2f} of {self.row.length_m} m)"}))
+            else:
+                self._queue.append((Event.NEXT_CYCLE, {}))
+            return
+        if isinstance(step, AdvanceLeg):
+            if self.cycle >= 4:
+                self._queue.append((Event.FAULT, {"reason": "headland advance not reached after 4 cycles"}))
+            else:
+                self._queue.append((Event.NEXT_CYCLE, {}))  # not there yet: the distance is re-planned
+            return
         n = step.cycles or 0
         self._queue.append((Event.NEXT_CYCLE if self.cycle < n else Event.STEP_DONE, {}))
 
@@ -436,7 +578,13 @@ class Machine:
             result.commands.append(SlideHalt())
             self.slide = self._step_table("slide", SLIDE, self.slide, SlideEvent.STOP, result, SlideState)
             self._slide_target = None
-        assert self.mission is not None
+        assert self.mission is not None and self.leg is not None
+        if self.row is not None and self.row.imu_offset_deg is not None:
+            self.imu_offset_deg = self.row.imu_offset_deg
+        self._records.append(LegRecord(self._t, self.step_index, self.leg_index, self.leg.maneuver, "end"))
+        if self.legs:
+            self._queue.append((Event.NEXT_STEP, {}))
+            return
         self.step_index += 1
         if self.step_index < len(self.mission.steps):
             self._queue.append((Event.NEXT_STEP, {}))

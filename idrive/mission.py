@@ -39,13 +39,56 @@ class TurnStep(_Step):
         return self
 
 
-Step = Annotated[StraightStep | TurnStep, Field(discriminator="maneuver")]
+class RowStep(_Step):
+    """Follow the current row line for ``length_m`` (tool lowered unless ``tool`` says otherwise)."""
+
+    maneuver: Literal["row"]
+    length_m: float = Field(gt=0, le=10_000)
+
+
+class HeadlandStep(_Step):
+    """Turn into the next row on ``side``: 90°, advance by the row spacing, 90°; tool raised."""
+
+    maneuver: Literal["headland"]
+    side: Literal["left", "right"]
+
+
+class FieldStep(_Step):
+    """Rows back and forth with headland turns between."""
+
+    maneuver: Literal["field"]
+    rows: int = Field(ge=1, le=1000)
+    length_m: float = Field(gt=0, le=10_000)
+    first_turn: Literal["left", "right"] = "left"
+
+
+class FieldSpec(BaseModel):
+    """Rows in the total station's local grid."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    origin: tuple[float, float] = (0.0, 0.0)
+    heading_deg: float = Field(0.0, ge=-360, le=360, description="direction of the rows")
+    row_spacing_m: float = Field(0.75, gt=0, le=20)
+
+
+Step = Annotated[StraightStep | TurnStep | RowStep | HeadlandStep | FieldStep, Field(discriminator="maneuver")]
+NAV_MANEUVERS = ("row", "headland", "field")
 
 
 class Mission(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
     name: str = "mission"
+    field: FieldSpec | None = None
     steps: list[Step] = Field(min_length=1)
+
+    @model_validator(mode="after")
+    def _field_for_rows(self) -> Mission:
+        if self.field is None:
+            for i, st in enumerate(self.steps):
+                if st.maneuver in NAV_MANEUVERS:
+                    raise ValueError(f"steps.{i} ({st.maneuver}) needs a [field] table: origin, heading_deg, "
+                                     "row_spacing_m")
+        return self
 
 
 def parse_mission(data: dict[str, Any], stroke_m: float, source: str = "mission") -> Mission:

@@ -12,6 +12,7 @@ TOPIC_FAULT = "/fault"
 TOPIC_STATUS = "/status"
 TOPIC_STROKE = "/stroke"
 TOPIC_LOG = "/log"
+TOPIC_LEG = "/nav/leg"
 
 
 @dataclass(frozen=True, slots=True)
@@ -89,3 +90,19 @@ class LogRecord:
     level: str
     event: str
     fields: dict[str, str] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, slots=True)
+class LegRecord:
+    """A leg of a field step began or ended (rows carry their line, for cross-track figures)."""
+
+    t: float
+    step: int
+    leg: int
+    kind: str  # row | headland_turn | advance | straight | turn
+    event: str  # begin | end
+    row: int = 0
+    line_ox: float = 0.0
+    line_oy: float = 0.0
+    line_heading_deg: float = 0.0
+    length_m: float = 0.0

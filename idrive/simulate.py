@@ -28,10 +28,19 @@ def simulate(
 ) -> dict[str, Any]:
     """Simulate ``mission``; returns simulate's JSON object. ``setup`` may attach listeners."""
 
+    if mission.field is not None and not {"start_x_m", "start_y_m", "start_heading_deg"} & cfg.sim.model_fields_set:
+        # the operator puts the robot at the start of the first row, facing along it
+        f = mission.field
+        sim = cfg.sim.model_copy(update={"start_x_m": f.origin[0], "start_y_m": f.origin[1],
+                                         "start_heading_deg": f.heading_deg})
+        cfg = cfg.model_copy(update={"sim": sim})
+
     async def main() -> dict[str, Any]:
         clock = Clock(wall_epoch=SIM_EPOCH)
         bus = Bus()
         summary = Summary()
+        if mission.field is not None:
+            summary.row_spacing_m = mission.field.row_spacing_m
         bus.listen(summary.feed)
         sup = Supervisor(cfg, bus, clock)
         if setup is not None:

@@ -37,6 +37,13 @@ def print_summary(result: dict[str, Any], out: Any = None) -> None:
         label = s.get("maneuver", "?") + (f" {s['direction']}" if "direction" in s else "")
         w(f"  step {i + 1} {label:<11} {s['cycles']} cycles {s['duration_s']:6.0f} s  dist {s['distance_m']:5.2f} m"
           f"  hdg {s['heading_change_deg']:+7.1f}°  {s['mean_power_w']:5.1f} W mean, {s['peak_power_w']:5.1f} W peak\n")
+        for r in s.get("rows", []):
+            per_cycle = r["distance_m"] / r["cycles"] if r["cycles"] else 0.0
+            w(f"      row {r['row']:>2}: {r['duration_s']:6.0f} s  {r['energy_wh']:6.2f} Wh  {r['cycles']:>3} cycles "
+              f"({per_cycle:.2f} m/cycle)  cross-track rms {100 * r['cross_track_rms_m']:.1f} cm, "
+              f"max {100 * r['cross_track_max_m']:.1f} cm\n")
+        if "rows_completed" in s:
+            w(f"      {s['rows_completed']} rows, {s['area_m2']:.1f} m² worked\n")
 
 
 def run_demo(cfg: AppConfig, mission: Mission, speed: float) -> int:

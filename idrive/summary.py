@@ -13,7 +13,8 @@ from typing import Any
 from hal.messages import ImuSample, PrismFix
 from idrive.fsm import Transition
 from idrive.pose import YawUnwrapper
-from idrive.records import FaultRecord, PoseRecord, PowerRecord, StrokeRecord
+from idrive.records import FaultRecord, LegRecord, PoseRecord, PowerRecord, StrokeRecord
+from idrive.row import Line
 
 PATH_STEP_M = 0.05  # ignore jitter below this (prism noise is ±4 mm per fix) when adding up the path
 
@@ -37,10 +38,21 @@ class _Span:
     prism: list[tuple[float, float]] = field(default_factory=list)
     strokes: list[StrokeRecord] = field(default_factory=list)
     label: dict[str, Any] = field(default_factory=dict)
+    line: Line | None = None  # a row leg's line: cross-track figures
+    xt_sq: float = 0.0
+    xt_n: int = 0
+    xt_max: float = 0.0
+    rows: list[dict[str, Any]] = field(default_factory=list)
+    area_m2: float = 0.0
 
     def add_pose(self, p: PoseRecord) -> None:
         if not p.valid:
             return
+        if self.line is not None:
+            e = self.line.cross_track(p.x_m, p.y_m)
+            self.xt_sq += e * e
+            self.xt_n += 1
+            self.xt_max = max(self.xt_max, abs(e))
         if self.pose0 is None:
             self.pose0 = p
         self.pose1 = p
@@ -67,8 +79,17 @@ class _Span:
         heading = 0.0
         if self.heading0 is not None and self.heading1 is not None:
             heading = self.heading1 - self.heading0
+        nav: dict[str, Any] = {}
+        if self.xt_n:
+            nav = {"cross_track_rms_m": round(math.sqrt(self.xt_sq / self.xt_n), 4),
+                   "cross_track_max_m": round(self.xt_max, 4)}
+        if self.rows:
+            nav["rows"] = self.rows
+            nav["rows_completed"] = len(self.rows)
+            nav["area_m2"] = round(self.area_m2, 2)
         return {
             **self.label,
+            **nav,
             "distance_m": round(dist, 4),
             "path_m": round(max(self.path_m, dist), 4),
             "heading_change_deg": round(heading, 3),
@@ -103,11 +124,13 @@ class Summary:
         self.steps: list[_Span] = []
         self.faults: list[dict[str, Any]] = []
         self.final_state = "IDLE"
+        self.row: _Span | None = None
+        self.row_spacing_m = 0.75
         self._stroke_start: tuple[float, str, float | None] | None = None
         self._t = 0.0
 
     def spans(self) -> list[_Span]:
-        return [s for s in (self.mission, self.step) if s is not None]
+        return [s for s in (self.mission, self.step, self.row) if s is not None]
 
     def feed(self, topic: str, msg: Any) -> None:
         t = getattr(msg, "t", self._t)
@@ -135,9 +158,35 @@ class Summary:
                 self.step.strokes.append(msg)
             if self.mission is not None:
                 self.mission.strokes.append(msg)
+        elif isinstance(msg, LegRecord):
+            self._on_leg(msg)
         elif isinstance(msg, FaultRecord):
             self.faults.append({"t": round(msg.t, 3), "source": msg.source, "reason": msg.reason,
                                 "state": msg.state})
+
+    def _on_leg(self, rec: LegRecord) -> None:
+        if rec.kind != "row":
+            return
+        if rec.event == "begin":
+            self.row = self._new_span(rec.t)
+            self.row.line = Line(rec.line_ox, rec.line_oy, rec.line_heading_deg)
+            self.row.label = {"row": rec.row, "length_m": rec.length_m}
+            return
+        if self.row is None:
+            return
+        self.row.t1 = rec.t
+        fig = self.row.figures()
+        fig.pop("footprint_m", None)
+        owner = next((s for s in [self.step, *reversed(self.steps)] if s is not None
+                      and s.label.get("index") == rec.step), None)
+        if owner is not None:
+            owner.rows.append(fig)
+            owner.area_m2 += fig["distance_m"] * self.row_spacing_m
+            # a row step's own cross-track figures are those of its row(s)
+            owner.xt_sq += self.row.xt_sq
+            owner.xt_n += self.row.xt_n
+            owner.xt_max = max(owner.xt_max, self.row.xt_max)
+        self.row = None
 
     def _new_span(self, t: float) -> _Span:
         return _Span(t0=t, heading0=self.heading.value, heading1=self.heading.value, t1=t)
@@ -159,6 +208,8 @@ class Summary:
                 if self.mission is not None:
                     self.mission.t1 = tr.t
         elif tr.table == "sequence" and tr.to_state == "prepare" and tr.from_state in ("none", "step_end"):
+            if self.step is not None and self.step.label.get("index") == tr.step:
+                return  # the next leg of the same step (a headland's turn, a field's next row)
             self._close_step(tr.t)
             self.step = self._new_span(tr.t)
             self.step.label = {"index": tr.step}

@@ -51,6 +51,7 @@ from idrive.pose import PoseEstimator
 from idrive.power import PowerMonitor
 from idrive.records import (
     TOPIC_FAULT,
+    TOPIC_LEG,
     TOPIC_POSE,
     TOPIC_POWER,
     TOPIC_REJECTED,
@@ -58,16 +59,18 @@ from idrive.records import (
     TOPIC_STROKE,
     TOPIC_TRANSITION,
     FaultRecord,
+    PoseRecord,
     Rejected,
     StatusRecord,
     StrokeRecord,
 )
+from idrive.row import NavGains
 from idrive.slide import SlideController
 
 log = structlog.get_logger("idrive.supervisor")
 
 FAULT_EVENTS = (Event.FAULT, Event.STROKE_TIMEOUT, Event.ACTUATOR_TIMEOUT)
-STROKE_PHASES = {Phase.CONTRACTING: "contraction", Phase.EXPANDING: "expansion"}
+STROKE_PHASES = {Phase.CONTRACTING: "contraction", Phase.EXPANDING: "expansion", Phase.CORRECTING: "correction"}
 
 
 class MissionFinished(Exception):
@@ -79,7 +82,9 @@ class Supervisor:
         self.cfg = cfg
         self.bus = bus or Bus()
         self._clock = clock
-        self.fsm = Machine(cfg.robot, Limits(cfg.limits.stroke_end_margin_m, cfg.limits.max_heading_cycles))
+        n = cfg.nav
+        gains = NavGains(n.row_control, n.lookahead_m, n.deadband_deg, n.max_correction_deg, n.turn_efficiency)
+        self.fsm = Machine(cfg.robot, Limits(cfg.limits.stroke_end_margin_m, cfg.limits.max_heading_cycles, gains))
         self.ctrl = SlideController(cfg.limits, cfg.robot.stroke_m)
         self.pose = PoseEstimator(cfg.robot.prism)
         self.power = PowerMonitor(cfg.power)
@@ -94,6 +99,7 @@ class Supervisor:
         self._stroke: tuple[float, str, float, float] | None = None
         self._last_status_t = -math.inf
         self.tick_count = 0
+        self._source = "fsm"
         self.on_tick: list[Callable[[Supervisor], None]] = []
 
     # ---- conveniences --------------------------------------------------------------------------
@@ -255,8 +261,25 @@ class Supervisor:
 
     def _on_fix(self, topic: str, msg: PrismFix) -> None:
         self._mark_seen("position")
-        for pose in self.pose.on_fix(msg):
+        poses = self.pose.on_fix(msg)
+        for pose in poses:
             self.bus.publish(TOPIC_POSE, pose)
+            self.fsm.observe_pose(pose)
+        tgt = self.ctrl.target
+        if poses and tgt is not None and tgt.distance is not None and poses[-1].valid:
+            self._check_distance(poses[-1], tgt.distance)
+
+    def _check_distance(self, pose: PoseRecord, goal: tuple[float, float, float, float, float]) -> None:
+        """Closed loop on the fused pose: stop once the frame has advanced far enough. The pose lags
+        by up to a prism period, so lead by the distance the slide covers in that time."""
+        x0, y0, ux, uy, dist = goal
+        progress = (pose.x_m - x0) * ux + (pose.y_m - y0) * uy
+        speed = abs(self.last_slide.speed_mps) if self.last_slide else 0.0
+        if progress + speed * max(0.0, self.now() - pose.t) >= dist:
+            assert self.devices is not None
+            self.ctrl.cancel()
+            self.devices.slide.stop()
+            self._apply(self.fsm.handle(Event.DISTANCE_REACHED, self.now()))
 
     def _on_link(self, topic: str, msg: LinkState) -> None:
         if not msg.up:
@@ -268,10 +291,9 @@ class Supervisor:
     # ---- the executor -------------------------------------------------------------------------------
     def dispatch(self, event: Event, source: str = "", **payload: Any) -> Result:
         """Feed an event to the FSM and execute what it decides."""
-        if event in FAULT_EVENTS:
-            self.bus.publish(TOPIC_FAULT, FaultRecord(self.now(), source or "supervisor",
-                                                      str(payload.get("reason", "")), self.fsm.state.value))
+        self._source = source or "supervisor"
         result = self.fsm.handle(event, self.now(), **payload)
+        self._source = "fsm"
         self._apply(result)
         if result.refused:
             self.bus.publish(TOPIC_REJECTED, Rejected(self.now(), event.value, result.refused, source))
@@ -281,6 +303,11 @@ class Supervisor:
         now = self.now()
         for tr in result.transitions:
             self.bus.publish(TOPIC_TRANSITION, tr)
+            if tr.table == "supervisor" and tr.event in FAULT_EVENTS:
+                # every fault, from a device, a timer or the machine's own decisions, on the record
+                self.bus.publish(TOPIC_FAULT, FaultRecord(tr.t, self._source, tr.reason or tr.event, tr.from_state))
+        for rec in result.records:
+            self.bus.publish(TOPIC_LEG, rec)
             if tr.table == "sequence" and tr.from_state != tr.to_state:
                 self._stroke_bookkeeping(Phase(tr.from_state), Phase(tr.to_state), now)
         for cmd in result.commands:

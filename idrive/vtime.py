@@ -5,14 +5,24 @@ timer instead of sleeping (trio's ``MockClock(autojump_threshold=0)``, looptime 
 still works: the selector polls real file descriptors first, and a wait with no timer blocks on
 them as usual (threads wake the loop through its self-pipe). With ``speed`` set, it sleeps
 ``timeout / speed`` of real time instead, so a person can watch a demo.
+
+Two things keep real I/O honest on virtual time: while a job runs in the executor (a serial port
+opening or closing in a thread) time does not advance at all — the thread's answer is what the
+loop waits for; and with ``io_grace_s`` the kernel gets a moment (microseconds, through
+``select.select``, whose timeout is finer than epoll's millisecond) to deliver bytes just written
+to a pty before the clock jumps ahead.
 """
 
 from __future__ import annotations
 
 import asyncio
+import select
 import selectors
 import time
+from collections.abc import Callable
 from typing import Any
+
+EXECUTOR_POLL_S = 0.05
 
 
 class _VirtualSelector(selectors.DefaultSelector):
@@ -20,20 +30,32 @@ class _VirtualSelector(selectors.DefaultSelector):
         super().__init__()
         self.loop: VirtualTimeLoop | None = None
 
+    def _grace(self, seconds: float) -> bool:
+        """Real wait of ``seconds`` on the registered readers (not the loop's own pipe)."""
+        loop = self.loop
+        assert loop is not None
+        fds = [k.fd for k in self.get_map().values() if k.events & selectors.EVENT_READ and k.fd != loop.ssock_fd]
+        if not fds:
+            return False
+        try:
+            readable, _, _ = select.select(fds, [], [], seconds)
+        except (OSError, ValueError):
+            return True  # a descriptor went bad: let the selector report it
+        return bool(readable)
+
     def select(self, timeout: float | None = None) -> list[Any]:
         loop = self.loop
         assert loop is not None
         ready = super().select(0)
         if ready or timeout == 0:
             return ready
-        if loop.io_grace_s and len(self.get_map()) > 1:
-            # Real devices (ptys, sockets) beside the self-pipe: give the kernel a moment to deliver
-            # what was just written before jumping ahead in time.
-            ready = super().select(loop.io_grace_s)
-            if ready:
-                return ready
         if timeout is None:
             return super().select(None)
+        if loop.inflight:
+            # a thread is doing real work for us: wait for it in real time, do not jump ahead
+            return super().select(min(timeout, EXECUTOR_POLL_S))
+        if loop.io_grace_s and self._grace(loop.io_grace_s):
+            return super().select(0)
         if loop.speed:
             t0 = time.monotonic()
             ready = super().select(timeout / loop.speed)
@@ -50,8 +72,10 @@ class VirtualTimeLoop(asyncio.SelectorEventLoop):
         self._vtime = start
         self.speed = speed
         self.io_grace_s = io_grace_s
+        self.inflight = 0
         super().__init__(selector)
         selector.loop = self
+        self.ssock_fd = self._ssock.fileno()  # type: ignore[attr-defined]
 
     def time(self) -> float:
         return self._vtime
@@ -59,6 +83,18 @@ class VirtualTimeLoop(asyncio.SelectorEventLoop):
     def advance(self, seconds: float) -> None:
         if seconds > 0:
             self._vtime += seconds
+
+    def run_in_executor(  # type: ignore[override]
+        self, executor: Any, func: Callable[..., Any], *args: Any
+    ) -> asyncio.Future[Any]:
+        fut = super().run_in_executor(executor, func, *args)
+        self.inflight += 1
+
+        def done(_: asyncio.Future[Any]) -> None:
+            self.inflight -= 1
+
+        fut.add_done_callback(done)
+        return fut
 
 
 def run_virtual(main: Any, speed: float | None = None, io_grace_s: float = 0.0) -> Any:

@@ -21,7 +21,7 @@ class Soil:
     slip_jitter: float
     castor_gain0: float
     castor_lag_deg: float
-    hard_gain: float = 0.2  # relative change of the slip per unit of soil hardness
+    hard_gain: float = 1.0  # relative change of a spike's slip per unit of hardness above the slide's middle
     hard_wavelength_m: float = 10.0  # size of the patches of harder soil
     slip_event_p: float = 0.03  # chance per grip that the soil gives way under a spike for a while
     slip_event_m: float = 0.08  # longest such slip

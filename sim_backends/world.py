@@ -254,8 +254,12 @@ class World:
                     base = self.soil.slip_pull_m
                 else:
                     base = self.soil.slip_turn_m
-                hard = self.soil.hard_gain * self.hardness(*self.pose.to_world(self.geo.spike_x(self.u),
-                                                                                 g.side * self.geo.spike_lateral_m))
+                # harder soil under one spike than the other: that one slips longer, the frame turns
+                # (relative to the slide's midpoint, so the mean advance per cycle stays the paper's)
+                bx = self.geo.spike_x(self.u)
+                here = self.hardness(*self.pose.to_world(bx, g.side * self.geo.spike_lateral_m))
+                mid = self.hardness(*self.pose.to_world(bx, 0.0))
+                hard = self.soil.hard_gain * (here - mid)
                 jitter = self.soil.slip_jitter * self.rng.gauss(0.0, 1.0)
                 g.slip_need = max(0.0, base * (1.0 + hard + jitter))
             if not g.gripping and direction != 0:

@@ -1,0 +1,93 @@
+"""Row following, headland turns and whole fields on the simulated soil (issue: navigation)."""
+
+from __future__ import annotations
+
+import math
+from concurrent.futures import ProcessPoolExecutor
+from typing import Any
+
+import pytest
+
+from idrive.bus import Bus
+from idrive.config import load_config, validate_config
+from idrive.errors import InputError
+from idrive.mission import parse_mission
+from idrive.nav import row_line
+from idrive.simulate import simulate
+from idrive.supervisor import Supervisor
+from tests.conftest import mission
+
+SEEDS = (3, 4, 5, 6, 7)
+MARGIN_M = 0.10  # 0.75 m rows, 0.55 m robot: 0.1 m a side
+
+
+def row_figures(seed: int, control: bool = True) -> dict[str, Any]:
+    cfg = validate_config({"sim": {"seed": seed}, "nav": {"row_control": control}})
+    step = simulate(cfg, mission("row"))["steps"][0]
+    return {k: step[k] for k in ("cross_track_rms_m", "cross_track_max_m", "cycles", "distance_m")}
+
+
+@pytest.fixture(scope="module")
+def rows() -> dict[tuple[int, bool], dict[str, Any]]:
+    """The 30 m row on every seed, with and without the controller, two at a time."""
+    jobs = [(s, c) for s in SEEDS for c in (True, False)]
+    with ProcessPoolExecutor(max_workers=2) as pool:
+        results = pool.map(row_figures, [s for s, _ in jobs], [c for _, c in jobs])
+        return dict(zip(jobs, results, strict=True))
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_30_m_row_stays_on_the_line(rows: dict[tuple[int, bool], dict[str, Any]], seed: int) -> None:
+    r = rows[(seed, True)]
+    assert r["cross_track_rms_m"] <= 0.03
+    assert r["cross_track_max_m"] <= 0.08
+    assert r["distance_m"] == pytest.approx(30.0, abs=0.6)
+    assert r["distance_m"] / r["cycles"] == pytest.approx(1.0, abs=0.05)  # the paper's ~1 m per cycle
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_without_control_the_same_seeds_leave_the_margin(
+    rows: dict[tuple[int, bool], dict[str, Any]], seed: int
+) -> None:
+    assert rows[(seed, False)]["cross_track_max_m"] > MARGIN_M
+    assert rows[(seed, False)]["cross_track_max_m"] > 2 * rows[(seed, True)]["cross_track_max_m"]
+
+
+def test_headland_ends_on_the_next_row_heading_the_other_way() -> None:
+    m = mission("headland")
+    assert m.field is not None
+    captured: dict[str, float] = {}
+
+    def setup(sup: Supervisor, bus: Bus) -> None:
+        def on_leg(topic: str, rec: Any) -> None:
+            if rec.kind == "headland_turn" and rec.event == "end" and rec.leg == 3:
+                w = sup.devices.slide.backend.world  # type: ignore[union-attr]
+                line = row_line(m.field, 1, -1)  # type: ignore[arg-type]
+                captured["xt"] = line.cross_track(w.pose.x, w.pose.y)
+                captured["hdg"] = (math.degrees(w.pose.theta) - line.heading_deg + 180) % 360 - 180
+        bus.listen(on_leg, ["/nav/leg"])
+
+    r = simulate(load_config(None), m, setup=setup)
+    assert r["final_state"] == "IDLE"
+    assert abs(captured["xt"]) <= 0.05
+    assert abs(captured["hdg"]) <= 3.0
+    back = r["steps"][2]
+    assert back["cross_track_max_m"] <= 0.08
+
+
+def test_six_row_field() -> None:
+    r = simulate(load_config(None), mission("field"))
+    assert r["final_state"] == "IDLE" and r["faults"] == []
+    field = r["steps"][0]
+    assert field["rows_completed"] == 6
+    assert field["area_m2"] == pytest.approx(6 * 30.0 * 0.75, rel=0.05)
+    for row in field["rows"]:
+        assert row["cross_track_max_m"] <= 0.08
+        assert row["distance_m"] / row["cycles"] == pytest.approx(1.0, abs=0.05)
+        assert row["energy_wh"] > 0 and row["duration_s"] > 0
+
+
+def test_rows_need_a_field_table() -> None:
+    with pytest.raises(InputError) as exc:
+        parse_mission({"steps": [{"maneuver": "row", "length_m": 30}]}, 1.12)
+    assert "steps.0 (row) needs a [field] table" in exc.value.errors[0]
