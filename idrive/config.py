@@ -7,7 +7,6 @@ are validated by the backend's own model (looked up by name in the HAL registry)
 
 from __future__ import annotations
 
-import tomllib
 from pathlib import Path
 from typing import Any
 
@@ -17,7 +16,7 @@ from hal.config import RobotGeometry, SimConfig
 from hal.errors import BackendNotFound
 from hal.interfaces import Device
 from hal.registry import backend_class, simulator_class
-from idrive.errors import InputError, format_validation_error
+from idrive.errors import InputError, format_validation_error, read_toml
 from idrive.rpc import RpcConfig
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -146,14 +145,7 @@ def validate_config(data: dict[str, Any], source: str = "config") -> AppConfig:
 
 def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None = None) -> AppConfig:
     p = Path(path) if path is not None else DEFAULT_CONFIG
-    try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InputError(str(p), ["file not found"]) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(str(p), [f"cannot read: {exc}"]) from None
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(str(p), [f"not valid TOML: {exc}"]) from None
+    data = read_toml(p)
     for dotted, value in (overrides or {}).items():
         node = data
         *parents, leaf = dotted.split(".")

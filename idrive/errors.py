@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import tomllib
+from pathlib import Path
+from typing import Any
+
 from pydantic import ValidationError
 
 
@@ -27,3 +31,15 @@ def format_validation_error(exc: ValidationError, prefix: str = "") -> list[str]
         shown = "" if err["type"] in ("missing", "model_type") or isinstance(got, dict) else f" (got {got!r})"
         lines.append(f"{loc or '<top>'}: {msg}{shown}")
     return lines
+
+
+def read_toml(path: Path) -> dict[str, Any]:
+    """A TOML file as a dict, or an ``InputError`` that says why not (missing, unreadable, syntax)."""
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InputError(str(path), ["file not found"]) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(str(path), [f"cannot read: {exc}"]) from None
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(str(path), [f"not valid TOML: {exc}"]) from None

@@ -3,14 +3,13 @@ so every mistake is reported with its path (``steps.1.heading_deg: ...``)."""
 
 from __future__ import annotations
 
-import tomllib
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from hal.messages import ToolMode
-from idrive.errors import InputError, format_validation_error
+from idrive.errors import InputError, format_validation_error, read_toml
 
 
 class _Step(BaseModel):
@@ -109,12 +108,5 @@ def parse_mission(data: dict[str, Any], stroke_m: float, source: str = "mission"
 
 def load_mission(path: str | Path, stroke_m: float) -> Mission:
     p = Path(path)
-    try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InputError(str(p), ["file not found"]) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(str(p), [f"cannot read: {exc}"]) from None
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(str(p), [f"not valid TOML: {exc}"]) from None
+    data = read_toml(p)
     return parse_mission(data, stroke_m, str(p))
