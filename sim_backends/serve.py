@@ -1,0 +1,209 @@
+"""``python -m sim_backends.serve``: the protocol simulators in a process of their own.
+
+Inside the daemon (``devices.<name>.simulator``) a simulator dies with the daemon, so it cannot
+show what the real device does when the daemon is killed. Here the simulated devices live on
+after the daemon: a ``kill -9`` of ``idrive run`` leaves the simulated Roboteq with no setpoints,
+and its ``^RWD`` watchdog has to stop the motor, which the status file shows in the simulator's
+own clock.
+
+The process builds its own World on real time (``hal.clock.Clock`` on the normal asyncio loop),
+starts the requested serial simulators (roboteq, vn100, trimble: their endpoints are ptys any
+process can open; the LA25's virtual CAN bus is in-process only, so the actuators are not served
+here), prints one JSON line::
+
+    {"slide": {"port": "/tmp/roboteq-sim-.../tty-slide", "baud": 115200}, ...,
+     "serve": {"pid": 1234, "monotonic_t0": 8123.4, "tick_s": 0.02, "status": "/tmp/status.jsonl"}}
+
+(``monotonic_t0``: the ``time.monotonic()`` at which the simulator's clock read 0, so another
+process can place its own events on that clock), then serves until SIGTERM or SIGINT.
+
+``--status FILE`` writes one JSON line per world tick: the motor as the controller sees it
+(``due`` the tick's scheduled time, ``t`` when it ran, ``command``, ``setpoint``, ``speed_mps``,
+``position_m``, ``estopped``, ``watchdog_tripped``, ``rwd_ms``, ``last_command_t``), plus the
+frame's pose.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import math
+import os
+import signal
+import sys
+import time
+from collections.abc import Callable, Sequence
+from typing import Any, TextIO
+
+from hal.clock import Clock
+from hal.interfaces import DeviceContext, DeviceSimulator, SharedResources
+from hal.registry import simulator_class
+from idrive.config import AppConfig, load_config
+from idrive.errors import InputError
+from sim_backends.roboteq_sim import RoboteqSimulator
+from sim_backends.world import World, world_for
+
+# Devices this process can serve, with the simulator used unless the config names another.
+SERVABLE: dict[str, str] = {"slide": "roboteq", "imu": "vn100", "position": "trimble"}
+SERIAL_SIMULATORS = {"roboteq", "vn100", "trimble", "trimble_gsof"}
+NOT_SERVABLE = {
+    "spike_left": "the LA25 simulator's virtual CAN bus is in-process only: run the actuators on the "
+                  "daemon's sim backend",
+    "spike_right": "see spike_left",
+    "tool": "see spike_left",
+}
+
+
+def parse_devices(text: str) -> list[str]:
+    """``slide,imu`` -> names; ``InputError`` naming the bad one."""
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    errors = []
+    for n in names:
+        if n in NOT_SERVABLE:
+            errors.append(f"{n}: not servable from another process ({NOT_SERVABLE[n]})")
+        elif n not in SERVABLE:
+            errors.append(f"{n}: unknown device; servable: {', '.join(SERVABLE)}")
+    if not names:
+        errors.append("no device named")
+    if len(set(names)) != len(names):
+        errors.append("a device is named twice")
+    if errors:
+        raise InputError("--devices", errors)
+    return names
+
+
+def simulator_for(cfg: AppConfig, name: str) -> str:
+    configured = getattr(cfg.devices, name).simulator
+    sim = configured or SERVABLE[name]
+    if sim not in SERIAL_SIMULATORS:
+        raise InputError("config", [f"devices.{name}.simulator: {sim!r} cannot be served from another process "
+                                    f"(serial simulators only: {', '.join(sorted(SERIAL_SIMULATORS))})"])
+    return sim
+
+
+class StatusWriter:
+    """One JSON line per world tick: the slide motor as the simulated controller has it."""
+
+    def __init__(self, stream: TextIO, world: World, roboteq: RoboteqSimulator | None) -> None:
+        self.stream = stream
+        self.world = world
+        self.roboteq = roboteq
+
+    def line(self, due: float) -> dict[str, Any]:
+        w = self.world
+        wd = w.watchdog_s
+        out: dict[str, Any] = {
+            "due": round(due, 6),
+            "t": round(w.t, 6),
+            "command": round(w.command, 4),
+            "speed_mps": round(w.v, 5),
+            "position_m": round(w.u, 5),
+            "estopped": w.estopped,
+            "watchdog_tripped": wd is not None and w.t - w.command_t > wd,
+            "last_command_t": None if math.isinf(w.command_t) else round(w.command_t, 6),
+            "x_m": round(w.pose.x, 4),
+            "y_m": round(w.pose.y, 4),
+            "heading_deg": round(math.degrees(w.pose.theta), 3),
+        }
+        if self.roboteq is not None:
+            out["setpoint"] = self.roboteq.setpoint
+            out["rwd_ms"] = self.roboteq.rwd_ms
+        return out
+
+    def __call__(self, due: float) -> None:
+        self.stream.write(json.dumps(self.line(due)) + "\n")
+        self.stream.flush()
+
+
+async def tick_world(world: World, clock: Clock, on_tick: Callable[[float], None] | None) -> None:
+    """``World.run`` with a hook after each step (given the tick's scheduled time)."""
+    tick = world.cfg.tick_s
+    next_t = clock.now()
+    while True:
+        next_t += tick
+        await clock.sleep_until(next_t)
+        world.step(tick)
+        if on_tick is not None:
+            on_tick(next_t)
+
+
+async def serve(cfg: AppConfig, devices: Sequence[str], status_path: str | None = None,
+                out: TextIO = sys.stdout, stop: asyncio.Event | None = None) -> int:
+    """Start the simulators, announce their endpoints, serve until ``stop`` (or a signal)."""
+    loop = asyncio.get_running_loop()
+    stop = stop or asyncio.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
+            loop.add_signal_handler(sig, stop.set)
+    clock = Clock()
+    monotonic_t0 = time.monotonic() - clock.now()
+    resources = SharedResources()
+    ctx = DeviceContext(clock, lambda _msg: None, cfg.robot, cfg.sim, resources)
+    world = world_for(clock, cfg.robot, cfg.sim, resources)
+    sims: list[DeviceSimulator] = []
+    endpoints: dict[str, Any] = {}
+    status: TextIO | None = None
+    code = 0
+    try:
+        for name in devices:
+            sim = simulator_class(simulator_for(cfg, name))(name, ctx)
+            sims.append(sim)
+            endpoints[name] = await sim.start()
+        roboteq = next((s for s in sims if isinstance(s, RoboteqSimulator)), None)
+        writer: StatusWriter | None = None
+        if status_path is not None:
+            status = open(status_path, "w", encoding="utf-8")  # noqa: SIM115 — closed below
+            writer = StatusWriter(status, world, roboteq)
+        endpoints["serve"] = {"pid": os.getpid(), "monotonic_t0": monotonic_t0, "tick_s": cfg.sim.tick_s,
+                              "status": status_path}
+        out.write(json.dumps(endpoints) + "\n")
+        out.flush()
+        try:
+            async with asyncio.TaskGroup() as tg:
+                ticker = tg.create_task(tick_world(world, clock, writer))
+                runs = [tg.create_task(s.run()) for s in sims]
+                runs += [tg.create_task(r.run()) for r in resources.runnables() if r is not world]
+                await stop.wait()
+                for task in (ticker, *runs):
+                    task.cancel()
+        except* Exception as eg:  # a simulator died: say which, exit non-zero
+            for exc in eg.exceptions:
+                print(f"simulator failed: {type(exc).__name__}: {exc}", file=sys.stderr)
+            code = 1
+    finally:
+        for sim in sims:
+            with contextlib.suppress(Exception):
+                await asyncio.wait_for(sim.close(), 2.0)
+        await resources.aclose()
+        if status is not None:
+            status.close()
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            with contextlib.suppress(Exception):
+                loop.remove_signal_handler(sig)
+    return code
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m sim_backends.serve", description=__doc__.split("\n\n")[0])
+    p.add_argument("--config", default=None, help="TOML config: its [robot] and [sim] (default configs/sim.toml)")
+    p.add_argument("--devices", default="slide", help="comma-separated: slide, imu, position (default slide)")
+    p.add_argument("--status", default=None, help="write the motor state here, one JSON line per world tick")
+    args = p.parse_args(argv)
+    try:
+        cfg = load_config(args.config)
+        devices = parse_devices(args.devices)
+        for name in devices:
+            simulator_for(cfg, name)
+        return asyncio.run(serve(cfg, devices, args.status))
+    except InputError as exc:
+        print(exc.report(), file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
