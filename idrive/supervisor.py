@@ -45,6 +45,8 @@ from idrive.commands import (
 )
 from idrive.config import AppConfig
 from idrive.devices import ROLE_OF, Devices, build_devices, mode_at, spike_mm, start_simulators, tool_mm
+from idrive.failsafe import RULES, Action, ActuatorInput, Decision, Failsafe, Inputs, Report, SlideInput
+from idrive.failsafe import Limits as FailsafeLimits
 from idrive.fsm import Limits, Machine, Result
 from idrive.mission import Mission
 from idrive.pose import PoseEstimator
@@ -54,6 +56,7 @@ from idrive.records import (
     TOPIC_LEG,
     TOPIC_POSE,
     TOPIC_POWER,
+    TOPIC_POWER_STATUS,
     TOPIC_REJECTED,
     TOPIC_STATUS,
     TOPIC_STROKE,
@@ -101,6 +104,17 @@ class Supervisor:
         self.tick_count = 0
         self._source = "fsm"
         self.on_tick: list[Callable[[Supervisor], None]] = []
+        # the failsafe table (idrive.failsafe) and what it is fed
+        self.failsafe = Failsafe(FailsafeLimits.from_config(cfg))
+        self.failsafe_log: list[Decision] = []  # every decision, onsets and clears (bounded)
+        self.sims: list[Any] = []  # the protocol simulators (fault injection reaches them here)
+        self.resources: SharedResources | None = None
+        self._last_seen: dict[str, float] = {}
+        self._links_down: dict[str, str] = {}
+        self._reports: list[Report] = []
+        self._last_act: dict[str, ActuatorState] = {}
+        self._from_failsafe = False
+        self._fs_source = ""
 
     # ---- conveniences --------------------------------------------------------------------------
     @property
@@ -129,9 +143,10 @@ class Supervisor:
         """Start the devices, run the mission (if any), and stop safely whatever happens."""
         if self._clock is None:
             self._clock = Clock(wall_epoch=None)
-        resources = SharedResources()
+        resources = self.resources = SharedResources()
         ctx = DeviceContext(self.clock, self._publish_device, self.cfg.robot, self.cfg.sim, resources)
         sims, overrides = await start_simulators(self.cfg, ctx)
+        self.sims = list(sims)
         self.devices = build_devices(self.cfg, ctx, self.bus, overrides)
         self._listen()
         try:
@@ -196,6 +211,7 @@ class Supervisor:
         self.bus.listen(self._on_link, [f"/{n}/link" for n in type(c).model_fields])
         self.bus.listen(self._on_device_fault, [f"/{n}/fault" for n in type(c).model_fields])
         self.bus.on_error = self._on_listener_error
+        self.bus.listen(self._on_rpc_client, ["/rpc/client"])
 
     def _on_listener_error(self, exc: BaseException, topic: str) -> None:
         log.error("listener_failed", topic=topic, error=repr(exc))
@@ -211,10 +227,8 @@ class Supervisor:
         self.last_slide = msg
         self.fsm.observe_slide(msg.position_m)
         self._mark_seen("slide")
+        self._last_seen["slide"] = msg.t
         self.bus.publish(TOPIC_POWER, self.power.on_slide(msg))
-        if msg.motor_amps > self.cfg.limits.motor_current_limit_a:
-            self.dispatch(Event.FAULT, reason=f"slide motor current {msg.motor_amps:.1f} A over the limit "
-                                              f"{self.cfg.limits.motor_current_limit_a} A", source="slide")
         if self.ctrl.target is not None:
             self._control_slide(msg.position_m)
 
@@ -233,9 +247,10 @@ class Supervisor:
         self.power.on_actuator(msg)
         self._mark_seen(role)
         self.fsm.observe_actuator(role, mode_at(self.cfg, role, msg.position_mm))
+        self._last_seen[msg.device] = msg.t
+        self._last_act[msg.device] = msg
         if msg.current_a > self.cfg.limits.actuator_current_limit_a:
-            self.dispatch(Event.FAULT, source=msg.device,
-                          reason=f"{msg.device}: current {msg.current_a:.2f} A over the limit")
+            self._evaluate_failsafe()  # over-current stops at once, not on the next tick
         assert self.devices is not None
         act = self.devices.actuators[role]
         if act.target_mm is None or role not in self._actuator_t0:
@@ -250,6 +265,7 @@ class Supervisor:
         self.heading = heading
         self.fsm.observe_heading(heading)
         self._mark_seen("imu")
+        self._last_seen[msg.device] = msg.t
         tgt = self.ctrl.target
         if tgt is not None and tgt.heading_target_deg is not None and tgt.turn_sign:
             lead = self.yaw_rate_dps * self.cfg.limits.heading_lead_s
@@ -261,6 +277,8 @@ class Supervisor:
 
     def _on_fix(self, topic: str, msg: PrismFix) -> None:
         self._mark_seen("position")
+        if msg.valid:
+            self._last_seen[msg.device] = msg.t
         poses = self.pose.on_fix(msg)
         for pose in poses:
             self.bus.publish(TOPIC_POSE, pose)
@@ -282,40 +300,124 @@ class Supervisor:
             self._apply(self.fsm.handle(Event.DISTANCE_REACHED, self.now()))
 
     def _on_link(self, topic: str, msg: LinkState) -> None:
-        if not msg.up:
-            self.dispatch(Event.FAULT, reason=f"{msg.device}: link down: {msg.reason}", source=msg.device)
+        if msg.up:
+            self._links_down.pop(msg.device, None)
+            self._last_seen.pop(msg.device, None)  # staleness re-arms with the first new message
+            return
+        self._links_down[msg.device] = msg.reason
+        self._evaluate_failsafe()
 
     def _on_device_fault(self, topic: str, msg: DeviceFault) -> None:
-        self.dispatch(Event.FAULT, reason=f"{msg.device}: {msg.kind} {msg.detail}".strip(), source=msg.device)
+        self._reports.append(Report(msg.device, msg.kind, msg.detail, dict(msg.values)))
+        self._evaluate_failsafe()
+
+    def _on_rpc_client(self, topic: str, msg: Any) -> None:
+        if getattr(msg, "event", "") == "lease_expired":
+            # the RPC server pauses the motion itself; the table records why
+            self._reports.append(Report(f"rpc:{msg.client}", "lease_expired", "lease expired"))
+            self._evaluate_failsafe(execute=False)
+
+    # ---- the failsafe table ---------------------------------------------------------------------------
+    def failsafe_inputs(self, tick_late_s: float = 0.0) -> Inputs:
+        s = self.last_slide
+        slide = SlideInput(s.motor_amps, s.command, s.encoder_count, s.fault_flags) if s is not None else None
+        acts = {n: ActuatorInput(a.current_a, a.overcurrent, a.error_code) for n, a in self._last_act.items()}
+        have_power = self.power.soc0 is not None
+        inp = Inputs(dict(self._last_seen), dict(self._links_down), slide, acts,
+                     self.power.soc if have_power else None, self.power.volts if have_power else None,
+                     tick_late_s, self._reports)
+        self._reports = []
+        return inp
+
+    def _evaluate_failsafe(self, tick_late_s: float = 0.0, *, execute: bool = True) -> None:
+        decisions = self.failsafe.evaluate(self.now(), self.failsafe_inputs(tick_late_s))
+        for d in decisions:
+            self._failsafe_decide(d, execute)
+
+    def _failsafe_decide(self, d: Decision, execute: bool = True) -> None:
+        self.failsafe_log = [*self.failsafe_log[-999:], d]
+        if d.cleared:
+            log.info("failsafe_cleared", cause=d.cause, device=d.device, action=d.action.label)
+            return
+        log.warning("failsafe", cause=d.cause, device=d.device, action=d.action.label, reason=d.reason)
+        self.bus.publish(TOPIC_FAULT, FaultRecord(d.t, d.device, d.reason, self.fsm.state.value, dict(d.values),
+                                                  d.cause, d.action.label, d.onset_t, d.bound_s))
+        if not execute:
+            return
+        event = {Action.PAUSE: Event.PAUSE, Action.SAFE_STOP: Event.FAULT, Action.ESTOP: Event.ESTOP}.get(d.action)
+        if event is None or (event is Event.PAUSE and self.fsm.state is not State.RUNNING):
+            return  # warnings are recorded only; a pause pauses a running mission only
+        self._from_failsafe = True
+        try:
+            self.dispatch(event, source=d.device, reason=d.reason)
+        finally:
+            self._from_failsafe = False
 
     # ---- the executor -------------------------------------------------------------------------------
     def dispatch(self, event: Event, source: str = "", **payload: Any) -> Result:
-        """Feed an event to the FSM and execute what it decides."""
+        """Feed an event to the FSM and execute what it decides.
+
+        A reset is refused while a condition that latched a stop is still present, and a resume
+        while a failsafe pause still holds; a reset clears the latched conditions that are gone."""
+        held = self._failsafe_holds(event)
+        if held:
+            self.bus.publish(TOPIC_REJECTED, Rejected(self.now(), event.value, held, source))
+            return Result(refused=held)
         self._source = source or "supervisor"
         result = self.fsm.handle(event, self.now(), **payload)
         self._source = "fsm"
+        if event is Event.RESET and result.ok:
+            self.failsafe.reset()
+            self._actuator_t0.clear()  # re-seeded from what is measured: nothing moves without a command
         self._apply(result)
         if result.refused:
             self.bus.publish(TOPIC_REJECTED, Rejected(self.now(), event.value, result.refused, source))
         return result
 
+    def _failsafe_holds(self, event: Event) -> str:
+        if event is Event.RESET and self.fsm.state in (State.FAULT, State.ESTOP):
+            blockers = self.failsafe.reset_blockers()
+        elif event is Event.RESUME and self.fsm.state is State.PAUSED:
+            blockers = self.failsafe.holding_pause()
+        else:
+            return ""
+        if not blockers:
+            return ""
+        return f"cannot {event.value}: {'; '.join(d.reason for d in blockers)} (still present)"
+
     def _apply(self, result: Result) -> None:
         now = self.now()
         for tr in result.transitions:
             self.bus.publish(TOPIC_TRANSITION, tr)
-            if tr.table == "supervisor" and tr.event in FAULT_EVENTS:
+            if tr.table == "supervisor" and tr.event in FAULT_EVENTS and not self._from_failsafe:
                 # every fault, from a device, a timer or the machine's own decisions, on the record
-                self.bus.publish(TOPIC_FAULT, FaultRecord(tr.t, self._source, tr.reason or tr.event, tr.from_state))
-        for rec in result.records:
-            self.bus.publish(TOPIC_LEG, rec)
+                cause = {Event.STROKE_TIMEOUT.value: "stroke_timeout",
+                         Event.ACTUATOR_TIMEOUT.value: "actuator_not_reached"}.get(tr.event, "")
+                rule = RULES.get(cause)
+                self.bus.publish(TOPIC_FAULT, FaultRecord(
+                    tr.t, self._source, tr.reason or tr.event, tr.from_state, {}, cause,
+                    rule.action.label if rule else "safe_stop", tr.t,
+                    self.failsafe.limits.bound_s(cause) if rule else 0.0))
             if tr.table == "sequence" and tr.from_state != tr.to_state:
                 self._stroke_bookkeeping(Phase(tr.from_state), Phase(tr.to_state), now)
+                self._power_bookkeeping(tr.from_state, tr.to_state)
+            elif tr.table == "supervisor" and tr.from_state == State.RUNNING and tr.to_state != State.PAUSED \
+                    and tr.from_state != tr.to_state:
+                self.power.on_maneuver(None)
+        for rec in result.records:
+            self.bus.publish(TOPIC_LEG, rec)
         for cmd in result.commands:
             self._execute(cmd, now)
         if self.fsm.state in (State.IDLE, State.FAULT, State.ESTOP) and self.fsm.mission is None:
             self._idle.set()
         else:
             self._idle.clear()
+
+    def _power_bookkeeping(self, before: str, after: str) -> None:
+        if after == Phase.PREPARE and before in (Phase.NONE, Phase.STEP_END):
+            self.power.on_maneuver(self.fsm.step_index)
+        elif after == Phase.CYCLE_END:
+            self.power.on_cycle_end()
 
     def _stroke_bookkeeping(self, before: Phase, after: Phase, now: float) -> None:
         pos = self.last_slide.position_m if self.last_slide else 0.0
@@ -358,9 +460,14 @@ class Supervisor:
     async def _tick(self) -> None:
         period = 1.0 / self.cfg.daemon.tick_hz
         lim = self.cfg.limits
+        due = self.now()
         while True:
-            await asyncio.sleep(period)
+            due += period
+            await self.clock.sleep_until(due)
             now = self.now()
+            late = now - due
+            if late > period:
+                due = now  # catch up: one late tick, not a burst
             self.tick_count += 1
             if self.ctrl.target is not None and now - self.ctrl.started_t > lim.stroke_timeout_s:
                 pos = self.last_slide.position_m if self.last_slide else float("nan")
@@ -373,8 +480,12 @@ class Supervisor:
                     self.dispatch(Event.ACTUATOR_TIMEOUT,
                                   reason=f"{role}: position not reached in {lim.actuator_timeout_s:.0f} s",
                                   source=role)
+            if self.ready:
+                self._evaluate_failsafe(late)
             if now - self._last_status_t >= 1.0:
                 self._last_status_t = now
+                if self.power.soc0 is not None:
+                    self.bus.publish(TOPIC_POWER_STATUS, self.power.status(now))
                 self.bus.publish(TOPIC_STATUS, self.status_record())
             for fn in self.on_tick:
                 fn(self)
@@ -386,4 +497,11 @@ class Supervisor:
             self.last_slide.position_m if self.last_slide else float("nan"),
             p.x_m if p else float("nan"), p.y_m if p else float("nan"), self.heading or 0.0,
             self.power.power_w, self.power.energy_wh, tuple(self.fsm.reasons),
+            self.power.soc if self.power.soc0 is not None else float("nan"),
+            self._autonomy[0], self._autonomy[1], self.failsafe.level.label,
         )
+
+    @property
+    def _autonomy(self) -> tuple[float, float]:
+        last = self.power.last_status  # the 1 Hz record
+        return (last.autonomy_h, last.autonomy_cycles) if last is not None else (float("nan"), float("nan"))
