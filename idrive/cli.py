@@ -59,7 +59,15 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
     cfg = load_config(args.config, _overrides(args))
     mission = load_mission(args.mission, cfg.robot.stroke_m)
-    result = simulate(cfg, mission, speed=args.speed, log_path=args.log)
+    faults = None
+    if getattr(args, "faults", None):
+        from sim_backends.faults import FaultScheduleError, load_faults
+
+        try:
+            faults = load_faults(args.faults)
+        except FaultScheduleError as exc:
+            raise InputError(exc.source, exc.errors) from None
+    result = simulate(cfg, mission, speed=args.speed, log_path=args.log, faults=faults)
     if args.json:
         print(json.dumps(result, sort_keys=True))
     else:
@@ -84,12 +92,9 @@ def cmd_decode(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from idrive.bench import run_bench
+    from idrive.bench import main as bench_main
 
-    figures = run_bench(quick=args.quick)
-    if args.json:
-        print(json.dumps(figures, sort_keys=True))
-    return 0
+    return bench_main(args)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -113,6 +118,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.add_argument("--log", default=None, metavar="FILE.mcap", help="record every message to MCAP")
     s.add_argument("--speed", type=float, default=None, help="simulated seconds per wall second (default: max)")
+    s.add_argument("--faults", default=None, metavar="FILE.toml", help="inject the [[fault]] schedule of this file")
     s.set_defaults(fn=cmd_simulate)
 
     d = sub.add_parser("demo", help="watch the simulated robot drive demo.toml")
