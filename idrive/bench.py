@@ -149,11 +149,13 @@ def bench_field(mission: str = "field") -> dict[str, Any]:
     return out
 
 
+def _maxrss_mb(who: int = resource.RUSAGE_SELF) -> float:
+    return round(resource.getrusage(who).ru_maxrss / 1024, 1)  # ru_maxrss is in kB on Linux
+
+
 def peak_rss() -> dict[str, Any]:
     """Peak resident set size of this process (everything above ran in it), and of children."""
-    self_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # kB on Linux
-    child_kb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    return {"mb": round(self_kb / 1024, 1), "children_mb": round(child_kb / 1024, 1)}
+    return {"mb": _maxrss_mb(), "children_mb": _maxrss_mb(resource.RUSAGE_CHILDREN)}
 
 
 # ---- driving the figures ---------------------------------------------------------------------------
@@ -235,6 +237,8 @@ def run_bench(quick: bool = False, out: Callable[[str], None] = print) -> dict[s
     m = figures["machine"]
     out(f"machine: {m['nproc']} CPUs ({m['cpu']}), Python {m['python']}, load {m['loadavg_1m_at_start']}")
 
+    rss_after: dict[str, float] = {}  # peak RSS after each figure: which one needed the memory
+
     def add(name: str, fn: Callable[[], dict[str, Any] | None]) -> None:
         try:
             value = fn()
@@ -242,6 +246,7 @@ def run_bench(quick: bool = False, out: Callable[[str], None] = print) -> dict[s
             value = {"error": f"{type(exc).__name__}: {exc}"}
         if value is not None:
             figures[name] = value
+            rss_after[name] = _maxrss_mb()
             out(_line(name, value))
 
     mission = "one-cycle" if quick else "demo"
@@ -255,7 +260,7 @@ def run_bench(quick: bool = False, out: Callable[[str], None] = print) -> dict[s
         if quick and name not in QUICK:
             continue
         add(name, functools.partial(_run_extra, name, QUICK[name] if quick else kwargs))
-    add("peak_rss", peak_rss)
+    add("peak_rss", lambda: {**peak_rss(), "after": dict(rss_after)})
     figures["headline"] = headline(figures)
     return figures
 
