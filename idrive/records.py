@@ -13,6 +13,8 @@ TOPIC_STATUS = "/status"
 TOPIC_STROKE = "/stroke"
 TOPIC_LOG = "/log"
 TOPIC_LEG = "/nav/leg"
+TOPIC_POWER_STATUS = "/power/status"
+TOPIC_FAULT_INJECTED = "/sim/fault"
 
 
 @dataclass(frozen=True, slots=True)
@@ -58,6 +60,11 @@ class FaultRecord:
     reason: str
     state: str
     values: dict[str, float] = field(default_factory=dict)
+    # from the failsafe table (idrive.failsafe): which rule, what it did, how fast it had to be
+    cause: str = ""
+    action: str = ""  # warn | pause | safe_stop | estop
+    onset_t: float = 0.0
+    bound_s: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -82,6 +89,10 @@ class StatusRecord:
     power_w: float
     energy_wh: float
     reasons: tuple[str, ...] = ()
+    soc: float = float("nan")
+    autonomy_h: float = float("nan")
+    autonomy_cycles: float = float("nan")
+    failsafe: str = "none"  # the most severe failsafe action in force
 
 
 @dataclass(frozen=True, slots=True)
@@ -106,3 +117,36 @@ class LegRecord:
     line_oy: float = 0.0
     line_heading_deg: float = 0.0
     length_m: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class PowerStatus:
+    """The power monitor at 1 Hz: what is drawn, what was used, what is left (idrive.power)."""
+
+    t: float
+    volts: float
+    amps: float
+    power_w: float
+    energy_wh: float  # since start
+    charge_ah: float
+    soc: float  # coulomb counted, corrected by the rested voltage
+    rested: bool  # the pack has been at rest long enough for its voltage to tell the charge
+    cycle_wh: float  # the last completed cycle
+    wh_per_cycle: float  # recent mean (nan before a cycle completed)
+    maneuver_wh: float  # the maneuver under way (or the last one)
+    mean_power_w: float  # recent mean
+    autonomy_h: float  # to the critical level at the recent mean power
+    autonomy_cycles: float  # to the critical level at the recent Wh per cycle
+    cycles: int
+
+
+@dataclass(frozen=True, slots=True)
+class FaultInjected:
+    """Fault injection (sim_backends.faults) began or ended: the summary pairs it with the reaction."""
+
+    t: float
+    device: str
+    kind: str
+    event: str  # begin | end
+    at_s: float = 0.0
+    duration_s: float = -1.0  # -1: until the end of the run

@@ -9,6 +9,7 @@ with the machine's own reason ("not allowed in ESTOP: reset first").
 from __future__ import annotations
 
 import importlib.util
+import math
 import platform
 from importlib.metadata import PackageNotFoundError
 from importlib.metadata import version as pkg_version
@@ -123,6 +124,26 @@ def _start(srv: RpcServer, call: Call, data: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def _finite(v: float) -> float | None:
+    return v if math.isfinite(v) else None
+
+
+def power_of(pm: Any) -> dict[str, Any]:
+    """The power monitor's figures (idrive.power), JSON-safe (unknown figures are null)."""
+    st = pm.last_status
+    out: dict[str, Any] = {"volts": pm.volts, "amps": pm.amps, "power_w": pm.power_w, "peak_w": pm.peak_w,
+                           "energy_wh": pm.energy_wh, "charge_ah": pm.charge_ah, "soc": pm.soc,
+                           "rested": pm.rested, "battery_ah": pm.cfg.battery_ah,
+                           "actuator_amps": dict(pm.actuator_amps), "cycles": pm.cycles,
+                           "wh_per_cycle": _finite(pm.wh_per_cycle), "last_cycle_wh": _finite(pm.last_cycle_wh),
+                           "maneuver_wh": pm.maneuver_wh, "mean_power_w": None, "autonomy_h": None,
+                           "autonomy_cycles": None}
+    if st is not None:
+        out.update(mean_power_w=_finite(st.mean_power_w), autonomy_h=_finite(st.autonomy_h),
+                   autonomy_cycles=_finite(st.autonomy_cycles))
+    return out
+
+
 def status_of(srv: RpcServer) -> dict[str, Any]:
     sup = srv.sup
     st = sup.status_record()
@@ -138,6 +159,7 @@ def status_of(srv: RpcServer) -> dict[str, Any]:
         "x_m": st.x_m, "y_m": st.y_m, "heading_deg": st.heading_deg,
         "power_w": st.power_w, "energy_wh": st.energy_wh,
         "rpc": srv.summary(), "bus_dropped": sup.bus.dropped,
+        "power": power_of(sup.power), "failsafe": st.failsafe,
     }
 
 
@@ -236,10 +258,7 @@ async def m_estop_reset(call: Call, p: NoParams) -> Any:
 
 async def m_power(call: Call, p: NoParams) -> Any:
     """Battery volts and amps, power, energy used, state of charge."""
-    pm = _server(call).sup.power
-    return {"volts": pm.volts, "amps": pm.amps, "power_w": pm.power_w, "peak_w": pm.peak_w,
-            "energy_wh": pm.energy_wh, "charge_ah": pm.charge_ah, "soc": pm.soc,
-            "actuator_amps": dict(pm.actuator_amps)}
+    return power_of(_server(call).sup.power)
 
 
 async def m_log_rotate(call: Call, p: NoParams) -> Any:

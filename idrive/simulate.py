@@ -25,8 +25,14 @@ def simulate(
     extra_tasks: list[Callable[[Supervisor], Any]] | None = None,
     until_done: bool = True,
     log_path: str | None = None,
+    faults: list[Any] | None = None,
 ) -> dict[str, Any]:
-    """Simulate ``mission``; returns simulate's JSON object. ``setup`` may attach listeners."""
+    """Simulate ``mission``; returns simulate's JSON object. ``setup`` may attach listeners;
+    ``faults`` (``sim_backends.faults.FaultSpec``) are injected on schedule (``idrive.inject``)."""
+    if faults:
+        from idrive.inject import fault_task
+
+        extra_tasks = [*(extra_tasks or []), fault_task(faults)]
 
     if mission.field is not None and not {"start_x_m", "start_y_m", "start_heading_deg"} & cfg.sim.model_fields_set:
         # the operator puts the robot at the start of the first row, facing along it

@@ -13,7 +13,7 @@ from typing import Any
 from hal.messages import ImuSample, PrismFix
 from idrive.fsm import Transition
 from idrive.pose import YawUnwrapper
-from idrive.records import FaultRecord, LegRecord, PoseRecord, PowerRecord, StrokeRecord
+from idrive.records import FaultInjected, FaultRecord, LegRecord, PoseRecord, PowerRecord, PowerStatus, StrokeRecord
 from idrive.row import Line
 
 PATH_STEP_M = 0.05  # ignore jitter below this (prism noise is ±4 mm per fix) when adding up the path
@@ -127,6 +127,10 @@ class Summary:
         self.row: _Span | None = None
         self.row_spacing_m = 0.75
         self._stroke_start: tuple[float, str, float | None] | None = None
+        self.injected: list[dict[str, Any]] = []  # fault injection (sim_backends.faults), with reactions
+        self.power0: PowerStatus | None = None
+        self.power1: PowerStatus | None = None
+        self.min_volts = math.inf
         self._t = 0.0
 
     def spans(self) -> list[_Span]:
@@ -161,8 +165,54 @@ class Summary:
         elif isinstance(msg, LegRecord):
             self._on_leg(msg)
         elif isinstance(msg, FaultRecord):
-            self.faults.append({"t": round(msg.t, 3), "source": msg.source, "reason": msg.reason,
-                                "state": msg.state})
+            rec: dict[str, Any] = {"t": round(msg.t, 3), "source": msg.source, "reason": msg.reason,
+                                   "state": msg.state}
+            if msg.action:
+                rec.update(cause=msg.cause, action=msg.action, latency_s=round(msg.t - msg.onset_t, 3),
+                           bound_s=round(msg.bound_s, 3))
+            self.faults.append(rec)
+            self._pair(msg)
+        elif isinstance(msg, FaultInjected):
+            if msg.event == "begin":
+                self.injected.append({"at_s": round(msg.t, 3), "device": msg.device, "kind": msg.kind,
+                                      "duration_s": msg.duration_s if msg.duration_s >= 0 else None,
+                                      "reaction": None, "cause": None, "latency_s": None, "bound_s": None,
+                                      "reactions": []})
+        elif isinstance(msg, PowerStatus):
+            if self.power0 is None:
+                self.power0 = msg
+            self.power1 = msg
+            self.min_volts = min(self.min_volts, msg.volts)
+
+    def _pair(self, msg: FaultRecord) -> None:
+        """A fault record answers the open injections on its device (a CAN fault: any actuator)."""
+        for inj in self.injected:
+            devs = ("spike_left", "spike_right", "tool") if inj["device"] == "can" else (inj["device"],)
+            if msg.source not in devs or msg.t < inj["at_s"] - 1e-6:
+                continue
+            end = inj["at_s"] + inj["duration_s"] if inj["duration_s"] is not None else math.inf
+            if msg.t > end + msg.bound_s:
+                continue
+            inj["reactions"].append({"action": msg.action, "cause": msg.cause,
+                                     "latency_s": round(msg.t - inj["at_s"], 3), "bound_s": round(msg.bound_s, 3)})
+            if inj["reaction"] is None:
+                inj.update(reaction=msg.action, cause=msg.cause, latency_s=round(msg.t - inj["at_s"], 3),
+                           bound_s=round(msg.bound_s, 3))
+
+    def power_figures(self) -> dict[str, Any]:
+        p0, p1 = self.power0, self.power1
+        if p0 is None or p1 is None:
+            return {}
+
+        def num(v: float, nd: int = 3) -> float | None:
+            return round(v, nd) if math.isfinite(v) else None
+
+        return {"soc_start": num(p0.soc, 4), "soc_end": num(p1.soc, 4), "energy_wh": num(p1.energy_wh - p0.energy_wh),
+                "charge_ah": num(p1.charge_ah - p0.charge_ah, 4), "volts_min": num(self.min_volts, 2),
+                "wh_per_cycle": num(p1.wh_per_cycle, 4), "last_cycle_wh": num(p1.cycle_wh, 4),
+                "maneuver_wh": num(p1.maneuver_wh, 4), "mean_power_w": num(p1.mean_power_w),
+                "autonomy_h": num(p1.autonomy_h), "autonomy_cycles": num(p1.autonomy_cycles, 1),
+                "cycles": p1.cycles}
 
     def _on_leg(self, rec: LegRecord) -> None:
         if rec.kind != "row":
@@ -236,5 +286,8 @@ class Summary:
         out.pop("index", None)
         out["final_state"] = self.final_state
         out["faults"] = self.faults
+        out["power"] = self.power_figures()
+        if self.injected:
+            out["injected_faults"] = self.injected
         out["steps"] = steps
         return out

@@ -54,6 +54,7 @@ from idrive.power import PowerMonitor
 from idrive.records import (
     TOPIC_FAULT,
     TOPIC_LEG,
+    TOPIC_LOG,
     TOPIC_POSE,
     TOPIC_POWER,
     TOPIC_POWER_STATUS,
@@ -62,6 +63,7 @@ from idrive.records import (
     TOPIC_STROKE,
     TOPIC_TRANSITION,
     FaultRecord,
+    LogRecord,
     PoseRecord,
     Rejected,
     StatusRecord,
@@ -336,10 +338,10 @@ class Supervisor:
 
     def _failsafe_decide(self, d: Decision, execute: bool = True) -> None:
         self.failsafe_log = [*self.failsafe_log[-999:], d]
-        if d.cleared:
-            log.info("failsafe_cleared", cause=d.cause, device=d.device, action=d.action.label)
+        if d.cleared:  # on the record, not on stdout (simulate --json prints one object)
+            self.bus.publish(TOPIC_LOG, LogRecord(d.t, "info", "failsafe_cleared", {
+                "cause": d.cause, "device": d.device, "action": d.action.label, "reason": d.reason}))
             return
-        log.warning("failsafe", cause=d.cause, device=d.device, action=d.action.label, reason=d.reason)
         self.bus.publish(TOPIC_FAULT, FaultRecord(d.t, d.device, d.reason, self.fsm.state.value, dict(d.values),
                                                   d.cause, d.action.label, d.onset_t, d.bound_s))
         if not execute:
@@ -404,6 +406,8 @@ class Supervisor:
             elif tr.table == "supervisor" and tr.from_state == State.RUNNING and tr.to_state != State.PAUSED \
                     and tr.from_state != tr.to_state:
                 self.power.on_maneuver(None)
+                if self.power.soc0 is not None:  # the mission's final figures, not a second old
+                    self.bus.publish(TOPIC_POWER_STATUS, self.power.status(now))
         for rec in result.records:
             self.bus.publish(TOPIC_LEG, rec)
         for cmd in result.commands:
@@ -482,7 +486,7 @@ class Supervisor:
                                   source=role)
             if self.ready:
                 self._evaluate_failsafe(late)
-            if now - self._last_status_t >= 1.0:
+            if now - self._last_status_t >= 1.0 - period / 2:  # 1 Hz, not every 1.1 s by rounding
                 self._last_status_t = now
                 if self.power.soc0 is not None:
                     self.bus.publish(TOPIC_POWER_STATUS, self.power.status(now))

@@ -47,6 +47,8 @@ class SimSlide(SlideDrive, _SimDevice):
 
     def _emit(self, t: float) -> None:
         w = self.world
+        if self.name in w.muted:
+            return
         noise = self.ctx.sim.current_noise_a
         counts = round(w.u * self.ctx.geometry.counts_per_m)
         motor = max(0.0, w.motor_amps + (self._rng.gauss(0.0, noise) if w.motor_amps else 0.0))
@@ -54,7 +56,8 @@ class SimSlide(SlideDrive, _SimDevice):
         self.ctx.publish(
             SlideTelemetry(
                 t, self.name, counts, counts / self.ctx.geometry.counts_per_m, w.v, motor, batt,
-                round(w.battery.volts, 2), fault_flags=16 if w.estopped else 0, command=w.command,
+                round(w.battery.volts - w.battery_sag_v, 2),
+                fault_flags=(16 if w.estopped else 0) | w.slide_fault_flags, command=w.command,
             )
         )
 
@@ -88,11 +91,13 @@ class SimActuator(Actuator, _SimDevice):
 
     def _emit(self, t: float) -> None:
         a = self.act
+        if self.name in self.world.muted:
+            return
         cur = a.current_a + (self._rng.gauss(0.0, 0.02) if a.current_a else 0.0)
         self.ctx.publish(
             ActuatorState(
                 t, self.name, round(a.position_mm, 1), max(0.0, cur), a.moving, a.target_mm,
-                overcurrent=a.current_a > 1.5,
+                overcurrent=a.current_a > 1.5, error_code=a.error_code,
             )
         )
 
@@ -114,6 +119,8 @@ class SimImu(Imu, _SimDevice):
 
     def _emit(self, t: float) -> None:
         w, sim, g = self.world, self.ctx.sim, self._rng.gauss
+        if self.name in w.muted:
+            return
         yaw = math.degrees(w.pose.theta) + self._bias * t + g(0.0, sim.imu_yaw_noise_deg)
         yaw = (yaw + 180.0) % 360.0 - 180.0
         pitch = math.degrees(w.pitch) + g(0.0, sim.imu_tilt_noise_deg)
@@ -137,7 +144,12 @@ class SimPosition(PositionSensor, _SimDevice):
         self.ctx.publish(LinkState(self.ctx.clock.now(), self.name, True, "simulated"))
 
     def _emit(self, t: float) -> None:
+        if self.name in self.world.muted:
+            return
         x, y, z = self.world.prism_position()
         n = self.ctx.sim.prism_noise_m
         g = self._rng.gauss
+        if self.world.prism_lost:  # no lock: a no-fix output, never an old position
+            self.ctx.publish(PrismFix(t, self.name, 0.0, 0.0, 0.0, 0, 0.0, valid=False))
+            return
         self.ctx.publish(PrismFix(t, self.name, x + g(0.0, n), y + g(0.0, n), z + g(0.0, n), 3, n))

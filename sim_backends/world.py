@@ -51,6 +51,8 @@ class ActuatorSim:
         self.moving = False
         self.current_a = 0.0
         self.stalled = False  # held against something it cannot move (fault injection)
+        self.extra_current_a = 0.0  # fault injection: a short in the motor
+        self.error_code = 0  # fault injection: what the actuator reports (0 = none)
 
     def move_to(self, position_mm: float, speed_pct: float) -> None:
         self.target_mm = position_mm
@@ -111,6 +113,13 @@ class World:
         self.motor_amps = 0.0
         self.battery_amps_ctrl = 0.0
         self.slide_jammed = False  # fault injection: the slide cannot move
+        # more fault-injection hooks (sim_backends.faults)
+        self.default_stall_amps = self.stall_amps = STALL_AMPS  # motor amps against a jam
+        self.extra_motor_a = 0.0
+        self.slide_fault_flags = 0  # extra Roboteq ?FF bits in the slide's telemetry
+        self.battery_sag_v = 0.0
+        self.prism_lost = False
+        self.muted: set[str] = set()  # devices whose frames are lost (silent, garbage, bad checksum)
         # actuators and spikes
         pos = geometry.actuators
         self.actuators: dict[str, ActuatorSim] = {
@@ -331,7 +340,9 @@ class World:
 
     def _actuator_current(self, role: str, act: ActuatorSim, travel: float) -> float:
         cfg = self.cfg
-        if act.stalled and abs(act.target_mm - act.position_mm) > 1e-6:
+        if act.extra_current_a:
+            act.current_a = act.extra_current_a + (cfg.actuator_move_a if travel else 0.0)
+        elif act.stalled and abs(act.target_mm - act.position_mm) > 1e-6:
             act.current_a = 2.0 * cfg.actuator_dig_a
         elif not travel:
             act.current_a = 0.0
@@ -346,7 +357,7 @@ class World:
         n_grip = sum(1 for g in self.grips.values() if g.gripping)
         slipping = any(g.capable and not g.gripping for g in self.grips.values())
         if self.stalled:
-            motor = STALL_AMPS
+            motor = self.stall_amps
         elif abs(self.v) < 1e-5:
             motor = 0.0
         elif n_grip == 2:
@@ -357,7 +368,7 @@ class World:
             motor = 0.5 * (cfg.motor_return_a + cfg.motor_pull_tool_a)
         else:
             motor = cfg.motor_return_a
-        self.motor_amps = motor
+        self.motor_amps = motor + self.extra_motor_a
         self.battery_amps_ctrl = motor * max(abs(self.command), abs(self.v) / cfg.slide_speed_mps)
         self.battery.step(self.battery_amps_ctrl + act_current + cfg.electronics_a, dt)
 
