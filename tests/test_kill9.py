@@ -122,10 +122,12 @@ def test_kill9_daemon_simulated_roboteq_stops_within_rwd(tmp_path: Path) -> None
     # up to the kill the daemon drove the motor, its setpoints feeding the watchdog
     assert last["command"] < -0.1 and last["speed_mps"] < -0.1 and not last["watchdog_tripped"]
     assert not last["estopped"]
-    last_cmd = last["last_command_t"]
-    assert kill_t - 0.2 < last_cmd < kill_t  # setpoints were arriving at 20 Hz until the kill
-    assert all(x["last_command_t"] == last_cmd for x in after)  # nothing after the kill
-    stop = next(x for x in after if x["command"] == 0.0)
+    # the last setpoint the controller ever got: bytes the daemon wrote just before it died may be
+    # read a moment after the kill, then nothing more arrives
+    last_cmd = lines[-1]["last_command_t"]
+    assert kill_t - 0.2 < last_cmd < kill_t + 0.1  # setpoints were arriving at 20 Hz until the kill
+    assert all(x["last_command_t"] == last_cmd for x in lines if x["t"] >= last_cmd)
+    stop = next(x for x in lines if x["t"] >= last_cmd and x["command"] == 0.0)
     i = lines.index(stop)
     prev = lines[i - 1]
     assert prev["command"] != 0.0 and not prev["watchdog_tripped"]
@@ -135,7 +137,7 @@ def test_kill9_daemon_simulated_roboteq_stops_within_rwd(tmp_path: Path) -> None
           f"tick {tick * 1000:.0f} ms), {(stop['t'] - kill_t) * 1000:.0f} ms after the kill")
     # the first tick past the RWD stopped the motor: within RWD + one world tick of the last setpoint
     assert stop["due"] - last_cmd <= rwd_s + tick + 1e-6
-    assert stop["t"] - kill_t <= rwd_s + tick + (stop["t"] - stop["due"]) + 1e-6
+    assert stop["t"] - kill_t <= rwd_s + tick + (stop["t"] - stop["due"]) + max(0.0, last_cmd - kill_t) + 1e-6
     assert stop["t"] - last_cmd > rwd_s  # and not before: the controller waited out its watchdog
     # the motor ramps down and stays stopped; the slide stays where it came to rest
     rest = [x for x in after if x["t"] > stop["t"] + 0.3]
