@@ -116,6 +116,7 @@ class Limits:
     motor_limit_a: float = 10.0
     stall_a: float = 9.0
     stall_still_s: float = 0.25
+    stall_stop_s: float = 0.25  # a jammed slide's chain and motor still turn while they decelerate
     stall_command: float = 0.05
     actuator_limit_a: float = 2.0
     warn_soc: float = 0.25
@@ -148,7 +149,7 @@ class Limits:
         if cause.startswith("stale_"):
             window = self.stale_after(device)
         elif cause == "slide_stall":
-            window = self.stall_still_s + self.tick_s  # the encoder is read at the tick
+            window = self.stall_stop_s + self.stall_still_s + self.tick_s  # the encoder is read at the tick
         elif cause == "tick_stalled":
             window = self.stall_s
         return window + rule.debounce_s + period + self.tick_s + 1e-6

@@ -26,7 +26,7 @@ import os
 import random
 import tempfile
 import time
-from collections import Counter
+from collections import Counter, deque
 from pathlib import Path
 from typing import Any
 
@@ -68,6 +68,7 @@ class Monitor:
         self.violations: list[str] = []
         self.stopped_since: float | None = None
         self.drive_start: float | None = None  # start of the current slide drive segment
+        self.drive_starts: deque[float] = deque(maxlen=1000)  # recent segment starts
         self.last_move: dict[str, float] = {}
         self.faults: list[FaultRecord] = []
         self.internal_errors = 0
@@ -85,6 +86,7 @@ class Monitor:
             if msg.kind == "drive" and msg.value != 0.0:
                 if self.drive_start is None:
                     self.drive_start = msg.t
+                    self.drive_starts.append(msg.t)
                 if self.stopped_since is not None:
                     self._violate(f"{msg.t:.2f}: slide drive {msg.value:+.2f} in {self.sup.state.value}")
             else:
@@ -110,8 +112,8 @@ class Monitor:
         """When the fault could first be seen: a stall only once the device was driven."""
         if not needs_command(spec):
             return t0
-        if spec.device == "slide":
-            return max(t0, self.drive_start if self.drive_start is not None else t0)
+        if spec.device == "slide":  # the drive under way when it reacted
+            return max([t0, *(s for s in self.drive_starts if s <= reaction_t)])
         return max(t0, self.last_move.get(spec.device, t0))
 
 

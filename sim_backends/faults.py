@@ -42,7 +42,7 @@ VALID: dict[str, tuple[str, ...]] = {
     "battery": ("sag",),
     "can": ("busoff", "silent"),
 }
-SAG_V = 2.5  # a failing cell or a loose terminal under load
+SAG_V = 3.0  # a failing cell or a loose terminal: below the critical 22.6 V even at rest
 ACTUATOR_OVERCURRENT_A = 3.0
 ACTUATOR_OVERTEMP_CODE = 0x0B
 ROBOTEQ_OVERHEAT = 1  # ?FF bit
