@@ -15,6 +15,18 @@ def _cell(outcome: object) -> str:
     return "?"
 
 
+def failsafe_markdown() -> str:
+    """The failsafe table (``idrive.failsafe``): each condition, its bound, its action, how it clears."""
+    from idrive.failsafe import table
+
+    out = ["## failsafe\n", "| cause | action | detection | debounce s | clears | clear after s |",
+           "| --- | --- | --- | --- | --- | --- |"]
+    for r in table():
+        out.append(f"| {r['cause']} | {r['action']} | {r['detect']} | {r['debounce_s']:g} | {r['clear']} | "
+                   f"{r['clear_s']:g} |")
+    return "\n".join(out) + "\n"
+
+
 def markdown() -> str:
     out = []
     for name, (table, states, events) in TABLES.items():
@@ -25,6 +37,7 @@ def markdown() -> str:
             for ev in events:
                 out.append(f"| {st.value} | {ev.value} | {_cell(table[(st, ev)])} |")
         out.append("")
+    out.append(failsafe_markdown())
     return "\n".join(out)
 
 
