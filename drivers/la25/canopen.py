@@ -20,7 +20,7 @@ from __future__ import annotations
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, replace
 from enum import IntEnum
-from typing import Any, Self
+from typing import Self
 
 from pydantic import Field, model_validator
 
@@ -30,10 +30,9 @@ from .protocol import (
     BusError,
     Command,
     Feedback,
+    FrameDecoder,
     Ignored,
     Rejected,
-    classify_error_frame,
-    coerce_data,
     decode_feedback,
     encode_command,
 )
@@ -233,12 +232,15 @@ CanOpenEvent = Feedback | Heartbeat | Emergency | SdoResponse | BusError | Ignor
 # -------------------------------------------------------------------------------------------- decoder
 
 
-class CanOpenDecoder:
+class CanOpenDecoder(FrameDecoder):
     """Classify received CANopen frames into events. :meth:`decode` never raises.
 
     ``nodes``: CanOpenNode models, or a mapping node id -> device name (pre-defined COB-IDs).
     Frames from nodes not listed are Ignored.
     """
+
+    EXTENDED = False
+    PROFILE = "CANopen"
 
     def __init__(
         self,
@@ -268,57 +270,7 @@ class CanOpenDecoder:
         if clash:
             raise La25Error(f"tpdo_cob_id 0x{min(clash):X} collides with another node's EMCY/SDO/heartbeat")
 
-    def decode_message(self, msg: Any) -> CanOpenEvent:
-        """Decode a python-can ``Message`` (or anything with the same attributes), used as plain data."""
-        try:
-            return self.decode(
-                getattr(msg, "arbitration_id", None),  # type: ignore[arg-type]
-                getattr(msg, "data", b""),
-                bool(getattr(msg, "is_error_frame", False)),
-                is_extended_id=bool(getattr(msg, "is_extended_id", False)),
-                is_remote_frame=bool(getattr(msg, "is_remote_frame", False)),
-            )
-        except Exception as exc:
-            return Rejected(f"unreadable message object: {type(exc).__name__}")
-
-    def decode(
-        self,
-        arbitration_id: int,
-        data: bytes,
-        is_error_frame: bool = False,
-        *,
-        is_extended_id: bool = False,
-        is_remote_frame: bool = False,
-    ) -> CanOpenEvent:
-        try:
-            return self._decode(arbitration_id, data, is_error_frame, is_extended_id, is_remote_frame)
-        except Exception as exc:  # last line of defence: the bus reader must never die on a frame
-            return Rejected(f"decoder fault: {type(exc).__name__}: {exc}")
-
-    def _decode(
-        self,
-        arbitration_id: object,
-        data_in: object,
-        is_error_frame: bool,
-        is_extended_id: bool,
-        is_remote_frame: bool,
-    ) -> CanOpenEvent:
-        if isinstance(arbitration_id, bool) or not isinstance(arbitration_id, int):
-            return Rejected(f"arbitration_id must be an int, got {type(arbitration_id).__name__}")
-        data = coerce_data(data_in)
-        if isinstance(data, str):
-            return Rejected(data)
-        if is_error_frame:
-            return classify_error_frame(arbitration_id, data)
-        if is_remote_frame:
-            return Ignored("remote frame")
-        if is_extended_id:
-            return Ignored("29-bit frame (CANopen uses 11-bit ids)")
-        if not 0 <= arbitration_id <= _SFF_MASK:
-            return Rejected(f"arbitration_id 0x{arbitration_id:X} is not an 11-bit id")
-        if len(data) > 8:
-            return Rejected(f"{len(data)} data bytes (classic CAN carries at most 8)")
-
+    def _frame(self, arbitration_id: int, data: bytes) -> CanOpenEvent:
         tpdo_node = self._tpdo.get(arbitration_id)
         if tpdo_node is not None:
             if len(data) < self.layout.min_length:

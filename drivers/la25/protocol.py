@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field, replace
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 from . import j1939
 from .j1939 import La25Error
@@ -431,8 +431,69 @@ def _is_valid_address(value: object) -> bool:
     return isinstance(value, int) and not isinstance(value, bool) and 0 <= value <= 0xFD
 
 
+class FrameDecoder:
+    """What every received frame goes through before a profile looks at it: a foreign object, bad
+    data, an error frame, a remote frame, the wrong id width, more than 8 bytes. Never raises: the
+    bus reader must not die on a frame. Subclasses set ``EXTENDED`` and implement ``_frame``."""
+
+    EXTENDED: ClassVar[bool] = True
+    PROFILE: ClassVar[str] = "J1939"
+
+    def decode_message(self, msg: Any) -> Any:
+        """Decode a python-can ``Message`` (or anything with the same attributes), used as plain data."""
+        try:
+            return self.decode(
+                getattr(msg, "arbitration_id", None),  # type: ignore[arg-type]
+                getattr(msg, "data", b""),
+                bool(getattr(msg, "is_error_frame", False)),
+                is_extended_id=bool(getattr(msg, "is_extended_id", self.EXTENDED)),
+                is_remote_frame=bool(getattr(msg, "is_remote_frame", False)),
+            )
+        except Exception as exc:  # attribute access on a foreign object may raise anything
+            return Rejected(f"unreadable message object: {type(exc).__name__}")
+
+    def decode(
+        self,
+        arbitration_id: int,
+        data: bytes,
+        is_error_frame: bool = False,
+        *,
+        is_extended_id: bool | None = None,
+        is_remote_frame: bool = False,
+    ) -> Any:
+        ext = self.EXTENDED if is_extended_id is None else is_extended_id
+        try:
+            return self._checked(arbitration_id, data, is_error_frame, ext, is_remote_frame)
+        except Exception as exc:  # last line of defence: the bus reader must never die on a frame
+            return Rejected(f"decoder fault: {type(exc).__name__}: {exc}")
+
+    def _checked(self, arbitration_id: object, data_in: object, is_error_frame: bool, is_extended_id: bool,
+                 is_remote_frame: bool) -> Any:
+        if isinstance(arbitration_id, bool) or not isinstance(arbitration_id, int):
+            return Rejected(f"arbitration_id must be an int, got {type(arbitration_id).__name__}")
+        data = coerce_data(data_in)
+        if isinstance(data, str):
+            return Rejected(data)
+        if is_error_frame:
+            return classify_error_frame(arbitration_id, data)
+        if is_remote_frame:
+            return Ignored("remote frame")
+        bits = 29 if self.EXTENDED else 11
+        if is_extended_id != self.EXTENDED:
+            other = 11 if self.EXTENDED else 29
+            return Ignored(f"{other}-bit frame ({self.PROFILE} uses {bits}-bit ids)")
+        if not 0 <= arbitration_id <= (j1939.ID_MASK if self.EXTENDED else 0x7FF):
+            return Rejected(f"arbitration_id 0x{arbitration_id:X} is not a {bits}-bit id")
+        if len(data) > 8:
+            return Rejected(f"{len(data)} data bytes (classic CAN carries at most 8)")
+        return self._frame(arbitration_id, data)
+
+    def _frame(self, arbitration_id: int, data: bytes) -> Any:
+        raise NotImplementedError
+
+
 @dataclass(slots=True)
-class Decoder:
+class Decoder(FrameDecoder):
     """Classify received J1939 frames into events. :meth:`decode` never raises.
 
     ``own_address``: our source address (requests/claims addressed to it are ours).
@@ -479,56 +540,7 @@ class Decoder:
         self._devices.pop(address, None)
         self.devices = dict(self._devices)
 
-    def decode_message(self, msg: Any) -> Event:
-        """Decode a python-can ``Message`` (or anything with the same attributes), used as plain data."""
-        try:
-            return self.decode(
-                getattr(msg, "arbitration_id", None),  # type: ignore[arg-type]
-                getattr(msg, "data", b""),
-                bool(getattr(msg, "is_error_frame", False)),
-                is_extended_id=bool(getattr(msg, "is_extended_id", True)),
-                is_remote_frame=bool(getattr(msg, "is_remote_frame", False)),
-            )
-        except Exception as exc:  # attribute access on a foreign object may raise anything
-            return Rejected(f"unreadable message object: {type(exc).__name__}")
-
-    def decode(
-        self,
-        arbitration_id: int,
-        data: bytes,
-        is_error_frame: bool = False,
-        *,
-        is_extended_id: bool = True,
-        is_remote_frame: bool = False,
-    ) -> Event:
-        try:
-            return self._decode(arbitration_id, data, is_error_frame, is_extended_id, is_remote_frame)
-        except Exception as exc:  # last line of defence: the bus reader must never die on a frame
-            return Rejected(f"decoder fault: {type(exc).__name__}: {exc}")
-
-    def _decode(
-        self,
-        arbitration_id: object,
-        data_in: object,
-        is_error_frame: bool,
-        is_extended_id: bool,
-        is_remote_frame: bool,
-    ) -> Event:
-        if isinstance(arbitration_id, bool) or not isinstance(arbitration_id, int):
-            return Rejected(f"arbitration_id must be an int, got {type(arbitration_id).__name__}")
-        data = coerce_data(data_in)
-        if isinstance(data, str):
-            return Rejected(data)
-        if is_error_frame:
-            return classify_error_frame(arbitration_id, data)
-        if is_remote_frame:
-            return Ignored("remote frame")
-        if not is_extended_id:
-            return Ignored("11-bit frame (J1939 uses 29-bit ids)")
-        if not 0 <= arbitration_id <= j1939.ID_MASK:
-            return Rejected(f"arbitration_id 0x{arbitration_id:X} is not a 29-bit id")
-        if len(data) > 8:
-            return Rejected(f"{len(data)} data bytes (classic CAN carries at most 8)")
+    def _frame(self, arbitration_id: int, data: bytes) -> Event:
         jid = j1939.unpack_id(arbitration_id)
         pgn = jid.pgn
         if pgn == j1939.PGN_ADDRESS_CLAIMED:
