@@ -41,6 +41,7 @@ class ConfigGetParams(Params):
 
 class MissionStartParams(Params):
     name: str = Field("rpc", max_length=200)
+    field: dict[str, Any] | None = Field(None, description="as in a mission file's [field]: rows in the grid")
     steps: list[dict[str, Any]] = Field(min_length=1, max_length=1000,
                                         description="as in a mission file's [[steps]]")
 
@@ -191,7 +192,10 @@ async def m_config_get(call: Call, p: ConfigGetParams) -> Any:
 
 async def m_mission_start(call: Call, p: MissionStartParams) -> Any:
     """Start a mission (steps as in a mission file); only from IDLE."""
-    return _start(_server(call), call, {"name": p.name, "steps": p.steps})
+    mission: dict[str, Any] = {"name": p.name, "steps": p.steps}
+    if p.field is not None:
+        mission["field"] = p.field
+    return _start(_server(call), call, mission)
 
 
 async def m_pause(call: Call, p: PauseParams) -> Any:

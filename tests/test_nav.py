@@ -8,13 +8,14 @@ from typing import Any
 
 import pytest
 
+from idrive._state import Event
 from idrive.bus import Bus
 from idrive.config import load_config, validate_config
 from idrive.errors import InputError
 from idrive.mission import parse_mission
 from idrive.nav import row_line
 from idrive.simulate import simulate
-from idrive.supervisor import Supervisor
+from idrive.supervisor import MissionFinished, Supervisor
 from tests.conftest import mission
 
 SEEDS = (3, 4, 5, 6, 7)
@@ -91,3 +92,44 @@ def test_rows_need_a_field_table() -> None:
     with pytest.raises(InputError) as exc:
         parse_mission({"steps": [{"maneuver": "row", "length_m": 30}]}, 1.12)
     assert "steps.0 (row) needs a [field] table" in exc.value.errors[0]
+
+
+def test_pause_and_resume_a_row_resumes_on_the_line() -> None:
+    """Paused mid-row and pushed 6 cm aside and 3° off while paused: it steers back to the line."""
+    m = parse_mission({"field": {"origin": [0.0, 0.0], "heading_deg": 0.0},
+                       "steps": [{"maneuver": "row", "length_m": 12.0}]}, 1.12)
+    seen: dict[str, float] = {}
+
+    async def nudge(sup: Supervisor) -> None:
+        import asyncio
+
+        from sim_backends.kinematics import Pose
+
+        while not (sup.fsm.phase.value == "contracting" and sup.fsm.cycle >= 3):
+            await asyncio.sleep(0.5)
+        await asyncio.sleep(10.0)
+        assert sup.dispatch(Event.PAUSE, reason="operator").ok
+        await asyncio.sleep(5.0)
+        w = sup.devices.slide.backend.world  # type: ignore[union-attr]
+        w.pose = Pose(w.pose.x, w.pose.y + 0.06, w.pose.theta + math.radians(3.0))
+        await asyncio.sleep(30.0)
+        seen["paused_xt"] = w.pose.y
+        assert sup.dispatch(Event.RESUME).ok
+        while sup.fsm.mission is not None:
+            await asyncio.sleep(1.0)
+        seen["end_xt"] = w.pose.y
+        seen["end_hdg"] = math.degrees(w.pose.theta)
+        raise MissionFinished
+
+    r = simulate(load_config(None), m, extra_tasks=[nudge], until_done=False)
+    assert r["final_state"] == "IDLE"
+    assert seen["paused_xt"] > 0.05
+    assert abs(seen["end_xt"]) < 0.03 and abs(seen["end_hdg"]) < 2.0
+
+
+def test_rpc_mission_start_takes_a_field() -> None:
+    from idrive.rpc_methods import MissionStartParams
+
+    p = MissionStartParams.model_validate({"field": {"heading_deg": 90.0},
+                                           "steps": [{"maneuver": "row", "length_m": 5.0}]})
+    assert p.field == {"heading_deg": 90.0}
