@@ -133,6 +133,13 @@ class Summary:
         self.min_volts = math.inf
         self._t = 0.0
 
+    def topics(self, cfg: Any = None) -> list[str]:
+        """The topics the figures come from (everything else need not reach ``feed``)."""
+        from idrive import records as r
+
+        return [self.imu_topic, self.fix_topic, r.TOPIC_POSE, r.TOPIC_POWER, r.TOPIC_POWER_STATUS,
+                r.TOPIC_TRANSITION, r.TOPIC_STROKE, r.TOPIC_FAULT, r.TOPIC_FAULT_INJECTED, r.TOPIC_LEG]
+
     def spans(self) -> list[_Span]:
         return [s for s in (self.mission, self.step, self.row) if s is not None]
 

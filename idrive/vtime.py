@@ -46,6 +46,11 @@ class _VirtualSelector(selectors.DefaultSelector):
     def select(self, timeout: float | None = None) -> list[Any]:
         loop = self.loop
         assert loop is not None
+        if timeout and not loop.speed and not loop.inflight and len(self.get_map()) <= 1:
+            # only the loop's own wake-up pipe is registered: nothing real can be ready that a
+            # thread has not already queued a callback for, so skip the poll and jump ahead
+            loop.advance(timeout)
+            return []
         ready = super().select(0)
         if ready or timeout == 0:
             return ready

@@ -16,6 +16,7 @@ the paper's robot rather than an ideal one:
 
 from __future__ import annotations
 
+import asyncio
 import math
 import random
 import zlib
@@ -169,12 +170,33 @@ class World:
 
     # ---- the tick ----------------------------------------------------------------------------
     async def run(self) -> None:
+        """Step every ``tick_s`` from a timer callback rather than a sleeping task: a simulated day is
+        millions of ticks, and a bare timer costs a fraction of a task wake-up. A failing step
+        fails this task, so it still reaches the supervisor's TaskGroup and its safe-stop path."""
+        loop = asyncio.get_running_loop()
+        failed: asyncio.Future[None] = loop.create_future()
         tick = self.cfg.tick_s
-        next_t = self.clock.now()
-        while True:
+        offset = loop.time() - self.clock.now()  # clock time -> loop time
+        next_t = self.clock.now() + tick
+        handle: asyncio.TimerHandle | None = None
+
+        def on_tick() -> None:
+            nonlocal next_t, handle
+            try:
+                self.step(tick)
+            except BaseException as exc:  # handed to the awaiting task, so the group sees it
+                if not failed.done():
+                    failed.set_exception(exc)
+                return
             next_t += tick
-            await self.clock.sleep_until(next_t)
-            self.step(tick)
+            handle = loop.call_at(next_t + offset, on_tick)
+
+        handle = loop.call_at(next_t + offset, on_tick)
+        try:
+            await failed
+        finally:
+            if handle is not None:
+                handle.cancel()
 
     def step(self, dt: float) -> None:
         self.t = now = self.clock.now()
