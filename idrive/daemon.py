@@ -151,9 +151,8 @@ class Daemon:
         if self.recorder is not None:
             server.extra["recorder"] = self.recorder
             rec = self.recorder
-            # the writer thread alive, unless the recorder stopped on purpose (disk full: a fault)
-            self.notifier.add_check("recorder alive", lambda: not getattr(rec, "accepting", True) or (
-                getattr(rec, "_thread", None) is None or rec._thread.is_alive()))
+            # the writer thread alive, unless the recorder stopped on purpose (disk full: a fault, published)
+            self.notifier.add_check("recorder alive", lambda: rec.alive() or rec.failed is not None)
         for sig in (signal.SIGTERM, signal.SIGINT):
             with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):  # ValueError: not main thread
                 loop.add_signal_handler(sig, self.request_stop, sig.name)

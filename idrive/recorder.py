@@ -7,7 +7,9 @@ drops the message and counts it (the count is itself recorded on ``/recorder/sta
 on the control loop's timing. The thread closes the chunk about once a second (``Writer.flush``),
 so a SIGKILL loses at most about a second; ``idrive log recover`` salvages the rest.
 
-Files rotate by size and by age. A write that fails (ENOSPC, EIO...) or a free-space check under
+Files rotate by size and by age, and on request (``rotate()``, the daemon's ``log.rotate``): the
+writer thread finishes the file it has open (summary, indexes) and opens the next, in queue order,
+so no message falls between the two files. A write that fails (ENOSPC, EIO...) or a free-space check under
 the limit stops recording, publishes a ``FaultRecord`` on ``/fault`` (source ``recorder``) and
 calls ``on_fault``: it never raises into the daemon.
 
@@ -22,48 +24,36 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import errno
 import json
-import os
 import queue
-import shutil
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
 import structlog
-from mcap.well_known import MessageEncoding, SchemaEncoding
-from mcap.writer import CompressionType, IndexType, Writer
+from mcap.writer import IndexType
 
 from hal.clock import Clock
 from hal.messages import PrismFix
 from idrive import foxglove
 from idrive.rec_codec import TypeCodec, codec_for
+from idrive.rec_writer import (  # noqa: F401 (TOPIC_STATS, RecorderStats: the recorder's public names)
+    _STOP,
+    PROFILE,
+    TOPIC_STATS,
+    RecorderError,
+    RecorderStats,
+    _FileWriter,
+    _RotateRequest,
+)
 from idrive.records import TOPIC_FAULT, TOPIC_LOG, TOPIC_POSE, FaultRecord, LogRecord, PoseRecord
 
 log = structlog.get_logger("idrive.recorder")
 
-TOPIC_STATS = "/recorder/stats"
 TOPIC_TF = "/tf"
 TOPIC_POSE_INVALID = "/pose/invalid"
-PROFILE = "idrive"
-_STOP = object()
-
-
-@dataclass(frozen=True, slots=True)
-class RecorderStats:
-    """Written by the recorder itself at every flush: what it wrote and what it had to drop."""
-
-    t: float  # clock time of the last message written
-    wall_unix: float  # wall time of this flush (to relate a crash's loss to the kill time)
-    file_index: int
-    written: int  # messages written to this file
-    dropped: int  # messages dropped since the start (queue full)
-    queue_depth: int
-    bytes: int
 
 
 def software_version() -> str:
@@ -129,6 +119,7 @@ class Recorder:
         self._undo_logs: Callable[[], None] | None = None
         self._tf_period_ns = int(1e9 / tf_hz) - 1_000_000  # a transform for the 3D panel; /pose has them all
         self._last_tf_ns = -(2**62)
+        self._current: Path | None = None
 
     # ---- constructors ------------------------------------------------------------------------
     @classmethod
@@ -247,6 +238,37 @@ class Recorder:
                                      rotation=pose.pose.orientation)
         self._put(TOPIC_TF, "foxglove.FrameTransform", tf.model_dump_json().encode(), now_ns, pub_ns, seq)
 
+    def alive(self) -> bool:
+        """Health: the writer thread runs and records. False before ``start()``, after ``close()``,
+        and once recording stopped on a fault (``failed`` says why; the fault was published)."""
+        t = self._thread
+        return t is not None and t.is_alive() and self.failed is None
+
+    @property
+    def current_file(self) -> Path | None:
+        """The file being written, or None between files (before the first message, after a close)."""
+        return self._current
+
+    def rotate(self, timeout: float = 30.0) -> Path:
+        """Finish the file being written and open the next; return the path of the one closed.
+
+        Thread-safe, and blocking until the writer thread has done it (a few ms: the last chunk,
+        the summary and the indexes), so call it off the event loop (``asyncio.to_thread``). Every
+        message published before the call is in the closed file, every later one in the next.
+        Raises ``RecorderError`` if the recorder is not recording or has nothing to close yet.
+        """
+        if not self.accepting or self._thread is None:
+            raise RecorderError(f"not recording: {self.failed}" if self.failed else "not recording")
+        req = _RotateRequest()
+        self._q.put(req)
+        deadline = time.monotonic() + timeout
+        while not req.done.wait(0.05):
+            if self._thread is None or not self._thread.is_alive() or time.monotonic() > deadline:
+                raise RecorderError(f"the writer thread did not rotate: {self.failed or 'no answer'}")
+        if req.error is not None or req.closed is None:
+            raise RecorderError(req.error or "nothing to close")
+        return req.closed
+
     def close(self, timeout: float = 30.0) -> None:
         """Write what is queued, finish the file (summary, indexes) and stop the thread."""
         self.accepting = False
@@ -293,154 +315,6 @@ class Recorder:
                 loop.call_soon_threadsafe(report)
                 return
         report()
-
-
-class _FileWriter:
-    """The writer thread's state: the open file, its channels and schemas, flush and rotation."""
-
-    def __init__(self, rec: Recorder) -> None:
-        self.rec = rec
-        self.index = -1
-        self.stream: IO[bytes] | None = None
-        self.writer: Writer | None = None
-        self.path: Path | None = None
-        self.schemas: dict[str, int] = {}
-        self.channels: dict[str, int] = {}
-        self.written = 0
-        self.first_ns: int | None = None
-        self.last_ns = 0
-
-    def run(self) -> None:
-        rec = self.rec
-        q = rec._q
-        next_flush = time.monotonic() + rec.flush_s
-        while True:
-            timeout = max(0.0, next_flush - time.monotonic())
-            try:
-                item = q.get(timeout=timeout)
-            except queue.Empty:
-                item = None
-            if item is _STOP:
-                break
-            if rec.failed is not None:
-                continue  # drain and forget until close
-            try:
-                if item is not None:
-                    if self.writer is None:
-                        self.open(item[3])
-                    self.write(item)
-                if time.monotonic() >= next_flush:
-                    next_flush = time.monotonic() + rec.flush_s
-                    if self.writer is not None:
-                        self.tick()
-            except OSError as exc:
-                rec._fail(_disk_reason(exc, self.path))
-        if rec.failed is None and self.writer is not None:
-            try:
-                self.finish()
-            except OSError as exc:
-                rec._fail(_disk_reason(exc, self.path))
-
-    def open(self, unix_ns: int) -> None:
-        rec = self.rec
-        self.index += 1
-        self.path = rec._path_for(self.index, unix_ns)
-        self.check_free()
-        self.stream = rec._open_stream(self.path)
-        rec.files.append(self.path)
-        w = Writer(self.stream, chunk_size=rec.chunk_size, compression=CompressionType.ZSTD,
-                   index_types=rec.index_types)
-        w.start(profile=PROFILE, library=f"idrive {rec.version}")
-        self.writer = w
-        self.schemas, self.channels = {}, {}
-        self.written, self.first_ns = 0, None
-        w.add_metadata("idrive", {
-            "version": rec.version, "file_index": str(self.index), "wall_start_unix": f"{time.time():.6f}",
-            "clock_wall_epoch": f"{rec.clock.wall_epoch:.6f}", "flush_s": str(rec.flush_s), **rec.extra_metadata,
-        })
-        w.add_attachment(unix_ns, unix_ns, "config.json", "application/json", rec.config_json.encode())
-        if rec.mission_json is not None:
-            w.add_attachment(unix_ns, unix_ns, "mission.json", "application/json", rec.mission_json.encode())
-        self.stream.flush()
-
-    def channel(self, topic: str, schema: TypeCodec | str) -> int:
-        cid = self.channels.get(topic)
-        if cid is not None:
-            return cid
-        assert self.writer is not None
-        if isinstance(schema, str):
-            name, data, meta = schema, foxglove.schema_bytes(schema), {}
-        else:
-            name, data, meta = schema.schema_name, schema.schema, {"python_type": schema.type_path}
-        sid = self.schemas.get(name)
-        if sid is None:
-            sid = self.schemas[name] = self.writer.register_schema(name, SchemaEncoding.JSONSchema, data)
-        cid = self.channels[topic] = self.writer.register_channel(topic, MessageEncoding.JSON, sid, meta)
-        return cid
-
-    def write(self, item: tuple[Any, ...]) -> None:
-        assert self.writer is not None
-        topic = item[0]
-        if topic == "__attach__":
-            _, name, data, ns = item
-            self.writer.add_attachment(ns, ns, name, "application/json", data)
-            return
-        _, schema, data, log_ns, pub_ns, seq = item
-        self.writer.add_message(self.channel(topic, schema), log_ns, data, pub_ns, seq)
-        self.written += 1
-        self.last_ns = log_ns
-        if self.first_ns is None:
-            self.first_ns = log_ns
-
-    def tick(self) -> None:
-        """Once a second: record the stats, close the chunk, check the disk, maybe rotate."""
-        rec = self.rec
-        assert self.writer is not None and self.stream is not None
-        size = self.stream.tell()
-        stats = RecorderStats(self.last_ns / 1e9 - rec.clock.wall_epoch, time.time(), self.index, self.written,
-                              rec.dropped, rec._q.qsize(), size)
-        codec = codec_for(RecorderStats)
-        self.writer.add_message(self.channel(TOPIC_STATS, codec), self.last_ns, codec.dump(stats), self.last_ns, 0)
-        self.writer.flush()
-        if rec.fsync:
-            with contextlib.suppress(OSError, AttributeError, ValueError):
-                os.fsync(self.stream.fileno())
-        self.check_free()
-        age = (self.last_ns - (self.first_ns or self.last_ns)) / 1e9
-        if (rec.rotate_bytes is not None and size >= rec.rotate_bytes) or (
-                rec.rotate_s is not None and age >= rec.rotate_s):
-            self.finish()
-
-    def check_free(self) -> None:
-        rec = self.rec
-        if not rec.min_free_bytes or self.path is None:
-            return
-        try:
-            free = shutil.disk_usage(self.path.parent).free
-        except OSError:
-            return
-        if free < rec.min_free_bytes:
-            raise OSError(errno.ENOSPC, f"only {free / 1e6:.1f} MB free, under the {rec.min_free_bytes / 1e6:.0f} "
-                                        f"MB limit")
-
-    def finish(self) -> None:
-        if self.writer is not None:
-            self.writer.finish()
-        if self.stream is not None:
-            self.stream.close()
-        self.writer = self.stream = None
-
-    def abandon(self) -> None:
-        """After a failure: close the descriptor, leave the file as it is (``idrive log recover``)."""
-        if self.stream is not None:
-            with contextlib.suppress(Exception):
-                self.stream.close()
-        self.writer = self.stream = None
-
-
-def _disk_reason(exc: OSError, path: Path | None) -> str:
-    what = "disk full" if exc.errno in (errno.ENOSPC, errno.EDQUOT) else "write failed"
-    return f"recording stopped: {what}: {path}: {exc.strerror or exc}"
 
 
 def _dump_json(obj: Any) -> str:

@@ -8,6 +8,7 @@ with the machine's own reason ("not allowed in ESTOP: reset first").
 
 from __future__ import annotations
 
+import asyncio
 import importlib.util
 import math
 import platform
@@ -266,7 +267,7 @@ async def m_power(call: Call, p: NoParams) -> Any:
 
 
 async def m_log_rotate(call: Call, p: NoParams) -> Any:
-    """Close the current recording and start a new file (maintainer)."""
+    """Close the current recording and start a new file (maintainer): {closed, current} paths."""
     srv = _server(call)
     rec = srv.extra.get("recorder")
     if rec is None:
@@ -274,10 +275,14 @@ async def m_log_rotate(call: Call, p: NoParams) -> Any:
             raise RpcError(AppError.UNAVAILABLE, "log.rotate unavailable: this build has no recorder "
                                                  "(idrive.recorder is not installed)")
         raise RpcError(AppError.UNAVAILABLE, "log.rotate unavailable: recording is off (set daemon.log_dir)")
-    rotate = getattr(rec, "rotate", None)
-    if rotate is None:
-        raise RpcError(AppError.UNAVAILABLE, "log.rotate unavailable: this recorder cannot rotate its file")
-    return {"file": str(rotate())}
+    if not rec.alive():
+        raise RpcError(AppError.UNAVAILABLE, f"log.rotate unavailable: recording stopped ({rec.failed or 'closed'})")
+    try:  # the writer thread finishes the file (ms): off the loop, so the control loop keeps its timing
+        closed = await asyncio.to_thread(rec.rotate)
+    except RuntimeError as exc:  # RecorderError: not recording, nothing recorded yet, no answer
+        raise RpcError(AppError.UNAVAILABLE, f"log.rotate failed: {exc}") from None
+    current = rec.current_file
+    return {"closed": str(closed), "current": str(current) if current is not None else None}
 
 
 async def m_subscribe(call: Call, p: SubscribeParams) -> Any:
