@@ -1,8 +1,10 @@
-"""Crash and disk-full behaviour: a SIGKILL loses about a second at most; a full disk is a fault, not a crash."""
+"""Crash and disk-full behaviour: a SIGKILL (of `idrive simulate` or of the daemon) loses about a second at most;
+a full disk is a fault, not a crash."""
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import errno
 import json
 import os
@@ -19,6 +21,7 @@ from mcap.reader import make_reader
 from hal.clock import Clock
 from idrive.bus import Bus
 from idrive.config import ROOT, load_config
+from idrive.ctl import Client
 from idrive.logreview import check, recover
 from idrive.mission import load_mission
 from idrive.recorder import Recorder
@@ -26,6 +29,7 @@ from idrive.records import TOPIC_FAULT, FaultRecord
 from idrive.summary import Summary
 from idrive.supervisor import Supervisor
 from idrive.vtime import run_virtual
+from tests.daemon_helpers import DaemonProcess, fast_config
 
 MISSION = ROOT / "configs" / "missions" / "paper-straight.toml"
 SPEED = 20.0
@@ -72,6 +76,51 @@ def test_sigkill_mid_mission_loses_at_most_1_5_s(tmp_path: Path) -> None:
     assert t_last >= t_flush - 1e-6
     sim_at_kill_max = (kill_wall - float(meta["idrive"]["wall_start_unix"])) * SPEED
     assert sim_at_kill_max - t_last <= 1.5 * SPEED + 1.0 * SPEED  # ≤ 1.5 s lost + the first chunk's start-up
+
+
+def test_sigkill_of_the_daemon_mid_mission_recovers_all_but_the_last_1_5_s(tmp_path: Path) -> None:
+    logs = tmp_path / "logs"
+    sock = tmp_path / "idrive.sock"
+    d = DaemonProcess(fast_config(tmp_path, f"[daemon]\nlog_dir = {json.dumps(str(logs))}\n"), sock)
+
+    async def mission_then_kill() -> tuple[float, str]:
+        c = await Client.connect(sock)
+        try:
+            for _ in range(200):  # the daemon runs on real time: poll its readiness
+                if (await c.call("status"))["ready"]:
+                    break
+                await asyncio.sleep(0.05)
+            await c.call("mission.start", {"name": "killed", "steps": [{"maneuver": "straight", "cycles": 20}]})
+            for _ in range(8):  # ~4 s under way, keeping the motion lease
+                await asyncio.sleep(0.5)
+                await c.call("heartbeat")
+            state = (await c.call("status"))["state"]
+            kill_wall = time.time()
+            d.proc.send_signal(signal.SIGKILL)
+            await asyncio.to_thread(d.proc.wait, 10)
+        finally:
+            with contextlib.suppress(Exception):
+                await c.close()
+        return kill_wall, state
+
+    try:
+        d.wait_socket()
+        kill_wall, state = asyncio.run(mission_then_kill())
+    finally:
+        d.stop()
+    assert state == "RUNNING" and d.proc.returncode == -signal.SIGKILL
+    [killed] = sorted(logs.glob("*.mcap"))
+    assert check(killed)["truncated"]
+    with open(killed, "rb") as f, pytest.raises(Exception):  # noqa: B017 (what users meet unrecovered)
+        list(make_reader(f).iter_messages())
+    fixed = tmp_path / "fixed.mcap"
+    assert recover(killed, fixed)["lossy"] and check(fixed)["ok"]
+    with open(fixed, "rb") as f:
+        times = [(ch.topic, m.log_time) for _s, ch, m in make_reader(f).iter_messages()]
+    topics = {t for t, _ in times}
+    assert {"/slide/telemetry", "/imu/imu", "/fsm/transition", "/rpc/request"} <= topics
+    last_wall = max(ns for _, ns in times) / 1e9  # the daemon's log times are wall clock
+    assert 0 <= kill_wall - last_wall <= 1.5, kill_wall - last_wall
 
 
 class FullDisk:
