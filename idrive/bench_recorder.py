@@ -3,8 +3,8 @@
 - ``bench_throughput``: the recorder (listener + queue + writer thread) against the bare mcap
   ``Writer`` fed the same messages, serialized the same way, in the same run; the ratio is the
   recorder's overhead (aim ≤ 1.5×).
-- ``bench_mb_per_hour``: a simulated mission at full sensor rates recorded to a temporary file;
-  MB per simulated field hour (aim ≤ 20 MB), with and without message indexes.
+- ``bench_mb_per_hour``: a simulated mission recorded to a temporary file, at the simulator's
+  default rates and at full sensor rates; MB per simulated field hour (aim ≤ 20 MB at full rates).
 """
 
 from __future__ import annotations
@@ -77,39 +77,48 @@ def bench_throughput(n: int = 100_000) -> dict[str, Any]:
 
 
 def bench_mb_per_hour(mission: str = "demo") -> dict[str, Any]:
+    """MB per simulated field hour of the demo mission: at the simulator's default rates (the
+    headline, comparable with earlier figures) and at full sensor rates (IMU 400 Hz, prism 20 Hz:
+    the aim), as recorded (chunk indexes, no message indexes), and with message indexes beside."""
+    from idrive.bench import FULL_RATES
     from idrive.config import ROOT, load_config
+    from idrive.logreview import info
     from idrive.mission import load_mission
     from idrive.simulate import simulate
 
-    cfg = load_config(None)
-    m = load_mission(ROOT / "configs" / "missions" / f"{mission}.toml", cfg.robot.stroke_m)
+    out: dict[str, Any] = {"mission": mission, "aim_mb_per_hour": 20}
     with tempfile.TemporaryDirectory() as d:
-        path = Path(d) / "run.mcap"
-        result = simulate(cfg, m, log_path=str(path))
-        size = path.stat().st_size
-        from idrive.logreview import info
+        for label, overrides in (("", {}), ("_full_rates", FULL_RATES)):
+            cfg = load_config(None, overrides)
+            m = load_mission(ROOT / "configs" / "missions" / f"{mission}.toml", cfg.robot.stroke_m)
+            path = Path(d) / f"run{label}.mcap"
+            result = simulate(cfg, m, log_path=str(path))  # on virtual time the recorder never drops
+            hours = result["duration_s"] / 3600.0
+            rec = info(path)
+            n = rec["messages"]
+            out[f"mb_per_field_hour{label}"] = round(path.stat().st_size / 1e6 / hours, 1)
+            out[f"messages{label}"] = n
+            out[f"msg_per_s{label}"] = round(n / result["duration_s"], 1)
+            out[f"dropped{label}"] = rec["dropped"]
+            out[f"rates_hz{label}"] = {"imu": cfg.sim.imu_rate_hz, "slide": cfg.sim.slide_rate_hz,
+                                       "actuators": cfg.sim.actuator_rate_hz, "prism": cfg.sim.prism_rate_hz}
+            if not label:
+                out["simulated_s"] = result["duration_s"]
+                indexed = Path(d) / "indexed.mcap"  # the same messages with message indexes
+                copy_recording(path, indexed, message_index=True)
+                out["mb_per_field_hour_with_message_index"] = round(indexed.stat().st_size / 1e6 / hours, 1)
+    return out
 
-        n = info(path)["messages"]
-        lean = Path(d) / "lean.mcap"  # the same messages without message indexes (chunk indexes only)
-        recover_lean(path, lean)
-        lean_size = lean.stat().st_size
-    hours = result["duration_s"] / 3600.0
-    return {"mission": mission, "simulated_s": result["duration_s"], "messages": n,
-            "msg_per_s": round(n / result["duration_s"], 1), "mb": round(size / 1e6, 3),
-            "mb_per_field_hour": round(size / 1e6 / hours, 1),
-            "mb_per_field_hour_no_message_index": round(lean_size / 1e6 / hours, 1), "aim_mb_per_hour": 20,
-            "rates_hz": {"imu": cfg.sim.imu_rate_hz, "slide": cfg.sim.slide_rate_hz,
-                         "actuators": cfg.sim.actuator_rate_hz, "prism": cfg.sim.prism_rate_hz}}
 
-
-def recover_lean(src: Path, dst: Path) -> None:
-    """Copy a recording without message indexes (what ``Recorder(message_index=False)`` writes)."""
+def copy_recording(src: Path, dst: Path, message_index: bool = False) -> None:
+    """Copy a recording's messages, with or without message indexes (the size they cost)."""
     from mcap.reader import make_reader
     from mcap.writer import IndexType
 
     with open(src, "rb") as f, open(dst, "wb") as out:
         r = make_reader(f)
-        w = Writer(out, compression=CompressionType.ZSTD, index_types=IndexType.ALL & ~IndexType.MESSAGE)
+        w = Writer(out, compression=CompressionType.ZSTD,
+                   index_types=IndexType.ALL if message_index else IndexType.ALL & ~IndexType.MESSAGE)
         w.start()
         ids: dict[int, int] = {}
         sids: dict[int, int] = {}

@@ -2,7 +2,8 @@
 
 The listener runs inside ``Bus.publish`` on the control loop, so it only stamps the message,
 turns it to JSON (cached pydantic serializer per type, ~3 µs) and puts it on a queue; a full queue
-drops the message and counts it (the count is itself recorded on ``/recorder/stats``). The mcap
+drops the message and counts it (the count is itself recorded on ``/recorder/stats``); on
+virtual time (a simulation) it makes the loop wait for the writer instead, time standing still. The mcap
 ``Writer`` runs in its own thread: closing a zstd chunk takes 2–9 ms, which on the loop would land
 on the control loop's timing. The thread closes the chunk about once a second (``Writer.flush``),
 so a SIGKILL loses at most about a second; ``idrive log recover`` salvages the rest.
@@ -53,6 +54,7 @@ from idrive.records import TOPIC_FAULT, TOPIC_LOG, TOPIC_POSE, FaultRecord, LogR
 log = structlog.get_logger("idrive.recorder")
 
 TOPIC_TF = "/tf"
+VIRTUAL_QUEUE_MAX = 20_000  # the queue's bound on virtual time, where a full queue waits instead of dropping
 TOPIC_POSE_INVALID = "/pose/invalid"
 
 
@@ -84,7 +86,7 @@ class Recorder:
                  on_fault: Callable[[FaultRecord], None] | None = None,
                  open_stream: Callable[[Path], IO[bytes]] | None = None,
                  extra_metadata: dict[str, str] | None = None, tf_hz: float = 10.0,
-                 message_index: bool = True) -> None:
+                 message_index: bool = False, backpressure: bool | None = None) -> None:
         self._path_for = path_for
         self.clock = clock
         self.config_json = config_json
@@ -100,9 +102,13 @@ class Recorder:
         self.on_fault = on_fault
         self._open_stream = open_stream or (lambda p: open(p, "wb"))  # noqa: SIM115
         self.extra_metadata = extra_metadata or {}
-        # Message indexes are 16 uncompressed bytes per message (a third of a file at full rates);
-        # readers fall back to the chunk indexes without them.
+        # Message indexes are 16 uncompressed bytes per message (a third of a file at full rates), off
+        # by default: readers (make_reader, idrive log) find messages through the chunk indexes, which
+        # stay, and decompress each chunk they need whole anyway.
         self.index_types = IndexType.ALL if message_index else IndexType.ALL & ~IndexType.MESSAGE
+        # A full queue drops (real time: the control loop never waits for the disk), except on virtual
+        # time (None: decided at start), where the simulation waits for the writer instead.
+        self.backpressure = backpressure
         self.version = software_version()
         self._q: queue.SimpleQueue[Any] = queue.SimpleQueue()
         self._codecs: dict[type, TypeCodec] = {}
@@ -172,6 +178,10 @@ class Recorder:
     def start(self) -> None:
         with contextlib.suppress(RuntimeError):
             self._loop = asyncio.get_running_loop()
+        from idrive.vtime import VirtualTimeLoop
+
+        if self.backpressure is None:
+            self.backpressure = isinstance(self._loop, VirtualTimeLoop)
         self.accepting = True
         self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
         self._thread.start()
@@ -188,7 +198,8 @@ class Recorder:
     def _on_message(self, topic: str, msg: Any) -> None:
         if not self.accepting:
             return
-        if self._q.qsize() >= self.queue_max:
+        if self._q.qsize() >= (VIRTUAL_QUEUE_MAX if self.backpressure else self.queue_max) and not (
+                self.backpressure and self._wait_for_writer()):
             self.dropped += 1
             return
         now_ns = self.clock.to_unix_ns(self.clock.now())
@@ -217,6 +228,18 @@ class Recorder:
             fix = foxglove.location_fix(msg.x_m, msg.y_m, msg.z_m, msg.sigma_m, self.geo_origin, pub_ns)
             self._put(f"/{msg.device}/location", "foxglove.LocationFix", fix.model_dump_json().encode(),
                       now_ns, pub_ns, seq)
+
+    def _wait_for_writer(self) -> bool:
+        """On virtual time: hold the simulated control loop until the writer has caught up (half the
+        queue). Time stands still meanwhile, so nothing is late; a simulation that outruns its
+        recorder (it does: the loop thread never waits on I/O and starves the writer of the GIL)
+        would otherwise drop messages, or queue the whole run in memory. False: no writer to wait for."""
+        t = self._thread
+        while self._q.qsize() >= VIRTUAL_QUEUE_MAX // 2:
+            if not self.accepting or t is None or not t.is_alive():
+                return False
+            time.sleep(0.0005)
+        return True
 
     def _put(self, topic: str, schema: str, data: bytes, now_ns: int, pub_ns: int, seq: int) -> None:
         self._q.put((topic, schema, data, now_ns, pub_ns, seq))

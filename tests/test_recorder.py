@@ -137,3 +137,34 @@ def test_foxglove_layout_names_recorded_topics(straight_log: tuple[Path, dict[st
     optional = {"/position/location", "/fault"}  # geo-referenced grids only; faults only when there are some
     assert used - optional <= recorded, used - optional - recorded
     assert {"3D", "Plot", "StateTransitions", "RosOut"} <= {k.split("!")[0] for k in layout["configById"]}
+
+
+def test_floats_written_at_their_quantitys_precision() -> None:
+    import json
+    from dataclasses import dataclass
+
+    from hal.messages import ActuatorState, ImuSample, SlideTelemetry
+    from idrive.rec_codec import codec_for
+
+    imu = json.loads(codec_for(ImuSample).dump(ImuSample(500.93999999983436, "imu", 90.14686960197389,
+                                                         0.283264051745629, -1.4620955915262288, 0.0, 0.0,
+                                                         0.059871181783923706, 0.0666223, -0.25602737, 9.8030810814)))
+    assert imu == {"t": 500.94, "device": "imu", "yaw_deg": 90.147, "pitch_deg": 0.283, "roll_deg": -1.462,
+                   "rate_x": 0.0, "rate_y": 0.0, "rate_z": 0.05987, "accel_x": 0.0666, "accel_y": -0.256,
+                   "accel_z": 9.8031}
+    slide = json.loads(codec_for(SlideTelemetry).dump(SlideTelemetry(1.0000004, "slide", 7, 0.123456, 0.0415123,
+                                                                      1.97061059, 2.1, 24.98765, command=0.812345)))
+    assert (slide["t"], slide["position_m"], slide["speed_mps"], slide["motor_amps"], slide["battery_volts"],
+            slide["command"]) == (1.0, 0.1235, 0.0415, 1.971, 24.988, 0.8123)
+    act = codec_for(ActuatorState)
+    assert json.loads(act.dump(ActuatorState(2.0, "tool", float("nan"), 0.12345, True, 99.96)))[
+        "position_mm"] is None
+    assert json.loads(act.dump(ActuatorState(2.0, "tool", 12.34, 0.12345, True, 99.96)))["target_mm"] == 100.0
+    assert json.loads(act.schema)["properties"]["current_a"]["description"] == "rounded to 0.001"
+
+    @dataclass(frozen=True)
+    class Odd:  # a float the table does not name is written exactly
+        t: float
+        gain: float
+
+    assert json.loads(codec_for(Odd).dump(Odd(0.1234567891, 0.1234567891))) == {"t": 0.123457, "gain": 0.1234567891}

@@ -41,7 +41,7 @@ def test_sigkill_mid_mission_loses_at_most_1_5_s(tmp_path: Path) -> None:
                              "--speed", str(SPEED)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
         deadline = time.monotonic() + 60
-        while (not out.exists() or out.stat().st_size < 200_000) and time.monotonic() < deadline:
+        while (not out.exists() or out.stat().st_size < 80_000) and time.monotonic() < deadline:
             time.sleep(0.05)  # a real process on wall time: nothing to advance here
         assert proc.poll() is None, proc.stderr.read() if proc.stderr else ""
         time.sleep(1.3)  # mid-flush-period, so the open chunk is not empty
@@ -74,8 +74,12 @@ def test_sigkill_mid_mission_loses_at_most_1_5_s(tmp_path: Path) -> None:
     t_last = last_log_ns / 1e9 - epoch
     t_flush = stats[-1]["t"]
     assert t_last >= t_flush - 1e-6
-    sim_at_kill_max = (kill_wall - float(meta["idrive"]["wall_start_unix"])) * SPEED
-    assert sim_at_kill_max - t_last <= 1.5 * SPEED + 1.0 * SPEED  # ≤ 1.5 s lost + the first chunk's start-up
+    # The run's pace (sim s per wall s, at most SPEED) from its last two flushes, extrapolated to the kill.
+    pace = (stats[-1]["t"] - stats[-2]["t"]) / (stats[-1]["wall_unix"] - stats[-2]["wall_unix"])
+    assert 0 < pace <= SPEED * 1.1
+    sim_at_kill = t_flush + (kill_wall - stats[-1]["wall_unix"]) * pace
+    assert sim_at_kill - t_last <= 1.5 * pace
+    assert float(meta["idrive"]["wall_start_unix"]) < stats[0]["wall_unix"]
 
 
 def test_sigkill_of_the_daemon_mid_mission_recovers_all_but_the_last_1_5_s(tmp_path: Path) -> None:
