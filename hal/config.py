@@ -8,6 +8,7 @@ the simulator reproduces the paper's measured turns (see ``sim_backends.kinemati
 
 from __future__ import annotations
 
+import math
 from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -25,6 +26,18 @@ class PrismMount(Strict):
     x_m: float = -0.10
     y_m: float = -0.20
     z_m: float = 0.80
+
+    def offset_world(self, yaw: float, pitch: float, roll: float) -> tuple[float, float, float]:
+        """The mount vector in the local grid, R_z(yaw) R_y(pitch) R_x(roll) (radians): the lever arm
+        both the simulator (where the prism is) and the fusion (where the robot is) need."""
+        cr, sr = math.cos(roll), math.sin(roll)
+        cp, sp = math.cos(pitch), math.sin(pitch)
+        y1 = cr * self.y_m - sr * self.z_m
+        z1 = sr * self.y_m + cr * self.z_m
+        x2 = cp * self.x_m + sp * z1
+        z2 = -sp * self.x_m + cp * z1
+        cy, sy = math.cos(yaw), math.sin(yaw)
+        return cy * x2 - sy * y1, sy * x2 + cy * y1, z2
 
 
 class ActuatorPositions(Strict):

@@ -84,6 +84,12 @@ class Result:
     def ok(self) -> bool:
         return self.refused is None
 
+    def extend(self, other: Result) -> None:
+        """Take in what a follow-up event decided (its refusal stays its own)."""
+        self.commands += other.commands
+        self.transitions += other.transitions
+        self.records += other.records
+
 
 @dataclass(frozen=True, slots=True)
 class Limits:
@@ -198,10 +204,7 @@ class Machine:
         if name in self.pending:
             self.pending.discard(name)
             if not self.pending:
-                sub = self.handle(Event.ACTUATORS_DONE, t)
-                result.commands += sub.commands
-                result.transitions += sub.transitions
-                result.records += sub.records
+                result.extend(self.handle(Event.ACTUATORS_DONE, t))
         return result
 
     def slide_arrived(self, where: str, t: float = 0.0) -> Result:
@@ -214,10 +217,7 @@ class Machine:
         sup = {"front": Event.SLIDE_AT_FRONT, "back": Event.SLIDE_AT_BACK}.get(where, Event.SLIDE_AT_TARGET)
         if sup is Event.SLIDE_AT_TARGET and self._correction is not None and self.phase is Phase.CONTRACTING:
             sup = Event.CORRECT
-        sub = self.handle(sup, t)
-        result.commands += sub.commands
-        result.transitions += sub.transitions
-        result.records += sub.records
+        result.extend(self.handle(sup, t))
         return result
 
     # ---- table interpretation ------------------------------------------------------------------

@@ -34,18 +34,6 @@ class YawUnwrapper:
         return self.value
 
 
-def mount_offset_world(m: PrismMount, yaw: float, pitch: float, roll: float) -> tuple[float, float, float]:
-    """The mount vector in the local grid: R_z(yaw) R_y(pitch) R_x(roll) (radians)."""
-    cr, sr = math.cos(roll), math.sin(roll)
-    cp, sp = math.cos(pitch), math.sin(pitch)
-    y1 = cr * m.y_m - sr * m.z_m
-    z1 = sr * m.y_m + cr * m.z_m
-    x2 = cp * m.x_m + sp * z1
-    z2 = -sp * m.x_m + cp * z1
-    cy, sy = math.cos(yaw), math.sin(yaw)
-    return cy * x2 - sy * y1, sy * x2 + cy * y1, z2
-
-
 class PoseEstimator:
     """Feed IMU samples and prism fixes in time order; both return the poses that became ready."""
 
@@ -69,7 +57,7 @@ class PoseEstimator:
 
     def _pose(self, t: float, x: float, y: float, z: float, heading: float, pitch: float, roll: float,
               valid: bool = True) -> PoseRecord:
-        ox, oy, oz = mount_offset_world(self.mount, math.radians(heading), math.radians(pitch), math.radians(roll))
+        ox, oy, oz = self.mount.offset_world(math.radians(heading), math.radians(pitch), math.radians(roll))
         return PoseRecord(t, x - ox, y - oy, z - oz, heading, roll, pitch, valid)
 
     def on_fix(self, msg: PrismFix) -> list[PoseRecord]:

@@ -397,16 +397,8 @@ class World:
     # ---- what the sensors see ----------------------------------------------------------------
     def prism_position(self) -> tuple[float, float, float]:
         """The prism in the world, through yaw, pitch and roll of the frame (the lever arm)."""
-        m = self.geo.prism
-        cr, sr = math.cos(self.roll), math.sin(self.roll)
-        cp, sp = math.cos(self.pitch), math.sin(self.pitch)
-        # R_y(pitch) R_x(roll) applied to the mount, then yaw.
-        y1 = cr * m.y_m - sr * m.z_m
-        z1 = sr * m.y_m + cr * m.z_m
-        x2 = cp * m.x_m + sp * z1
-        z2 = -sp * m.x_m + cp * z1
-        wx, wy = self.pose.to_world(x2, y1)
-        return wx, wy, z2
+        ox, oy, oz = self.geo.prism.offset_world(self.pose.theta, self.pitch, self.roll)
+        return self.pose.x + ox, self.pose.y + oy, oz
 
 
 def world_for(clock: Clock, geometry: RobotGeometry, sim: SimConfig, resources: SharedResources) -> World:

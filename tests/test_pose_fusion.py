@@ -11,7 +11,7 @@ from hal.config import PrismMount
 from hal.messages import ImuSample, PrismFix
 from idrive.bus import Bus
 from idrive.config import validate_config
-from idrive.pose import PoseEstimator, mount_offset_world
+from idrive.pose import PoseEstimator
 from idrive.records import PoseRecord
 from idrive.simulate import simulate
 from idrive.supervisor import Supervisor
@@ -71,9 +71,9 @@ def test_interpolates_between_fixes_and_never_passes_a_lost_fix_as_fresh() -> No
 
 def test_mount_offset_rotations() -> None:
     m = PrismMount(x_m=1.0, y_m=0.0, z_m=0.0)
-    assert mount_offset_world(m, math.pi / 2, 0.0, 0.0) == pytest.approx((0.0, 1.0, 0.0))
+    assert m.offset_world(math.pi / 2, 0.0, 0.0) == pytest.approx((0.0, 1.0, 0.0))
     up = PrismMount(x_m=0.0, y_m=0.0, z_m=1.0)
     # roll about the forward axis tips the mast to the right (-y) for positive roll
-    assert mount_offset_world(up, 0.0, 0.0, math.radians(90))[1] == pytest.approx(-1.0)
+    assert up.offset_world(0.0, 0.0, math.radians(90))[1] == pytest.approx(-1.0)
 
 
