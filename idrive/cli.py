@@ -13,8 +13,8 @@ from typing import Any
 
 from hal.errors import HalError
 from idrive.config import ROOT, load_config
+from idrive.control.mission import load_mission
 from idrive.errors import InputError
-from idrive.mission import load_mission
 
 EXIT_INPUT = 2
 EXIT_DEVICE = 1
@@ -22,9 +22,9 @@ EXIT_DEVICE = 1
 # Modules that add their own subcommands: each has ``add_commands(subparsers)``. One line per
 # capability, so the CLI grows without every feature editing this file.
 PLUGINS = [
-    "idrive.log_cli",  # idrive log ..., idrive calibrate
-    "idrive.daemon_cli",  # idrive run, idrive ctl
-    "idrive.soak_cli",  # idrive soak
+    "idrive.review.cli",  # idrive log ..., idrive calibrate
+    "idrive.daemon.cli",  # idrive run, idrive ctl
+    "idrive.bench.soak_cli",  # idrive soak
 ]
 
 
@@ -42,7 +42,7 @@ def cmd_config_check(args: argparse.Namespace) -> int:
 
 
 def cmd_fsm(args: argparse.Namespace) -> int:
-    from idrive import fsm_doc
+    from idrive.control import fsm_doc
 
     if args.format in ("markdown", "both"):
         print(fsm_doc.markdown())
@@ -55,7 +55,7 @@ def cmd_fsm(args: argparse.Namespace) -> int:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from idrive.simulate import simulate
+    from idrive.bench.simulate import simulate
 
     cfg = load_config(args.config, _overrides(args))
     mission = load_mission(args.mission, cfg.robot.stroke_m)
@@ -71,14 +71,14 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(result, sort_keys=True))
     else:
-        from idrive.status import print_summary
+        from idrive.bench.demo import print_summary
 
         print_summary(result)
     return 0 if result["final_state"] == "IDLE" and not result["faults"] else 3
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from idrive.status import run_demo
+    from idrive.bench.demo import run_demo
 
     cfg = load_config(args.config, _overrides(args))
     mission = load_mission(args.mission, cfg.robot.stroke_m)
@@ -86,13 +86,13 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def cmd_decode(args: argparse.Namespace) -> int:
-    from idrive.decode import run_decode
+    from idrive.review.decode import run_decode
 
     return run_decode(args.device, args.file, args.stats)
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from idrive.bench import main as bench_main
+    from idrive.bench.figures import main as bench_main
 
     return bench_main(args)
 

@@ -8,7 +8,7 @@ are validated by the backend's own model (looked up by name in the HAL registry)
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
@@ -17,7 +17,6 @@ from hal.errors import BackendNotFound
 from hal.interfaces import Device
 from hal.registry import backend_class, simulator_class
 from idrive.errors import InputError, format_validation_error, read_toml
-from idrive.rpc import RpcConfig
 
 ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_CONFIG = ROOT / "configs" / "sim.toml"
@@ -74,7 +73,7 @@ class PowerConfig(_Strict):
 
 
 class NavConfig(_Strict):
-    """Row following (see idrive.row)."""
+    """Row following (see idrive.control.row)."""
 
     row_control: bool = Field(True, description="false: straight strokes only (to see what control does)")
     lookahead_m: float = Field(1.5, gt=0, description="aim at the line this far ahead")
@@ -87,6 +86,40 @@ class DaemonConfig(_Strict):
     tick_hz: float = Field(10.0, gt=0, le=200)
     socket: str | None = None
     log_dir: str | None = None
+
+
+Role = Literal["viewer", "operator", "maintainer"]
+ROLE_RANK: dict[str, int] = {"none": 0, "viewer": 1, "operator": 2, "maintainer": 3}
+
+
+class RpcConfig(BaseModel):
+    """``[rpc]``: the socket's limits, client leases, and who may do what."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    socket_mode: int = Field(0o660, ge=0, le=0o777, description="file mode of the socket (0660: owner and group)")
+    max_request_bytes: int = Field(65536, ge=1024, le=16 * 1024 * 1024, description="longest request line")
+    max_clients: int = Field(16, ge=1, le=1024)
+    lease_s: float = Field(2.0, ge=0.05, le=60.0, description="a motion owner must call something this often")
+    max_subscriptions: int = Field(8, ge=1, le=64, description="per client")
+    subscription_queue: int = Field(256, ge=8, le=100_000, description="messages buffered per subscription")
+    max_write_buffer: int = Field(1 << 20, ge=4096, description="bytes queued to a client before telemetry drops")
+    slow_subscriber_s: float = Field(2.0, gt=0, description="a subscriber not reading for this long is dropped")
+    max_rate_hz: float = Field(200.0, gt=0, le=10_000, description="highest telemetry rate a client may ask for")
+    uid_roles: dict[int, Role] = Field(default_factory=dict, description="peer uid -> role (wins over gid_roles)")
+    gid_roles: dict[int, Role] = Field(default_factory=dict, description="peer gid or supplementary gid -> role")
+    default_role: Role | Literal["none"] = Field("viewer", description="role of a peer matched by no mapping")
+    owner_role: Role = Field("maintainer", description="role of root and of the daemon's own uid, if unmapped")
+
+    def role_for(self, uid: int, gids: tuple[int, ...], own_uid: int) -> str:
+        """uid mapping first; else the highest role among the peer's groups; else owner/default."""
+        if uid in self.uid_roles:
+            return self.uid_roles[uid]
+        best = max((self.gid_roles[g] for g in gids if g in self.gid_roles), key=ROLE_RANK.__getitem__, default=None)
+        if best is not None:
+            return best
+        if uid in (0, own_uid):
+            return self.owner_role
+        return self.default_role
 
 
 class AppConfig(_Strict):

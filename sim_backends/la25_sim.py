@@ -1,6 +1,6 @@
 """Protocol-level simulator of the three LINAK LA25 actuators on one python-can ``virtual`` bus.
 
-Speaks J1939 with the codec's own encoders/decoders (``drivers.la25.protocol``/``j1939``), driven by the
+Speaks J1939 with the codec's own encoders/decoders (``drivers.la25.commands``/``feedback``/``j1939``), driven by the
 shared World: each device name (spike_left, spike_right, tool) is one simulated actuator moving
 ``world.actuators[role]``. The three share one virtual channel, created once through
 ``ctx.resources`` under a name unique to this process and run, so parallel tests never cross-talk.
@@ -25,18 +25,11 @@ from typing import Any
 import can
 
 from drivers.la25 import j1939
+from drivers.la25.commands import ClearError, MoveTo, RunIn, RunOut, Stop, decode_command
+from drivers.la25.errorframe import CAN_ERR_BUSOFF
+from drivers.la25.feedback import encode_feedback
 from drivers.la25.j1939 import La25Error
 from drivers.la25.layout import CommandLayout, FeedbackLayout
-from drivers.la25.protocol import (
-    CAN_ERR_BUSOFF,
-    ClearError,
-    MoveTo,
-    RunIn,
-    RunOut,
-    Stop,
-    decode_command,
-    encode_feedback,
-)
 from hal.interfaces import DeviceContext, DeviceSimulator
 from sim_backends.world import ROLES, ActuatorSim, World, rng_for, world_for
 

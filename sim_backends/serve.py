@@ -1,4 +1,4 @@
-"""``python -m sim_backends.serve``: the protocol simulators in a process of their own.
+"""The protocol simulators in a process of their own (``python -m idrive.bench.serve`` starts them).
 
 Inside the daemon (``devices.<name>.simulator``) a simulator dies with the daemon, so it cannot
 show what the real device does when the daemon is killed. Here the simulated devices live on
@@ -25,7 +25,6 @@ frame's pose.
 
 from __future__ import annotations
 
-import argparse
 import asyncio
 import contextlib
 import json
@@ -34,14 +33,13 @@ import os
 import signal
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping
 from typing import Any, TextIO
 
 from hal.clock import Clock
+from hal.config import RobotGeometry, SimConfig
 from hal.interfaces import DeviceContext, DeviceSimulator, SharedResources
 from hal.registry import simulator_class
-from idrive.config import AppConfig, load_config
-from idrive.errors import InputError
 from sim_backends.roboteq_sim import RoboteqSimulator
 from sim_backends.world import World, world_for
 
@@ -54,33 +52,6 @@ NOT_SERVABLE = {
     "spike_right": "see spike_left",
     "tool": "see spike_left",
 }
-
-
-def parse_devices(text: str) -> list[str]:
-    """``slide,imu`` -> names; ``InputError`` naming the bad one."""
-    names = [n.strip() for n in text.split(",") if n.strip()]
-    errors = []
-    for n in names:
-        if n in NOT_SERVABLE:
-            errors.append(f"{n}: not servable from another process ({NOT_SERVABLE[n]})")
-        elif n not in SERVABLE:
-            errors.append(f"{n}: unknown device; servable: {', '.join(SERVABLE)}")
-    if not names:
-        errors.append("no device named")
-    if len(set(names)) != len(names):
-        errors.append("a device is named twice")
-    if errors:
-        raise InputError("--devices", errors)
-    return names
-
-
-def simulator_for(cfg: AppConfig, name: str) -> str:
-    configured = getattr(cfg.devices, name).simulator
-    sim = configured or SERVABLE[name]
-    if sim not in SERIAL_SIMULATORS:
-        raise InputError("config", [f"devices.{name}.simulator: {sim!r} cannot be served from another process "
-                                    f"(serial simulators only: {', '.join(sorted(SERIAL_SIMULATORS))})"])
-    return sim
 
 
 class StatusWriter:
@@ -129,9 +100,13 @@ async def tick_world(world: World, clock: Clock, on_tick: Callable[[float], None
             on_tick(next_t)
 
 
-async def serve(cfg: AppConfig, devices: Sequence[str], status_path: str | None = None,
-                out: TextIO = sys.stdout, stop: asyncio.Event | None = None) -> int:
-    """Start the simulators, announce their endpoints, serve until ``stop`` (or a signal)."""
+async def serve(robot: RobotGeometry, sim_cfg: SimConfig, simulators: Mapping[str, str],
+                status_path: str | None = None, out: TextIO = sys.stdout, stop: asyncio.Event | None = None) -> int:
+    """Start ``simulators`` (device name -> simulator name), announce their endpoints, serve until ``stop``.
+
+    Takes the HAL's own config types, not the daemon's: this package never imports ``idrive``
+    (``idrive.bench.serve`` reads and checks the daemon's config file, then calls this).
+    """
     loop = asyncio.get_running_loop()
     stop = stop or asyncio.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
@@ -140,15 +115,15 @@ async def serve(cfg: AppConfig, devices: Sequence[str], status_path: str | None 
     clock = Clock()
     monotonic_t0 = time.monotonic() - clock.now()
     resources = SharedResources()
-    ctx = DeviceContext(clock, lambda _msg: None, cfg.robot, cfg.sim, resources)
-    world = world_for(clock, cfg.robot, cfg.sim, resources)
+    ctx = DeviceContext(clock, lambda _msg: None, robot, sim_cfg, resources)
+    world = world_for(clock, robot, sim_cfg, resources)
     sims: list[DeviceSimulator] = []
     endpoints: dict[str, Any] = {}
     status: TextIO | None = None
     code = 0
     try:
-        for name in devices:
-            sim = simulator_class(simulator_for(cfg, name))(name, ctx)
+        for name, sim_name in simulators.items():
+            sim = simulator_class(sim_name)(name, ctx)
             sims.append(sim)
             endpoints[name] = await sim.start()
         roboteq = next((s for s in sims if isinstance(s, RoboteqSimulator)), None)
@@ -156,7 +131,7 @@ async def serve(cfg: AppConfig, devices: Sequence[str], status_path: str | None 
         if status_path is not None:
             status = open(status_path, "w", encoding="utf-8")  # noqa: SIM115 — closed below
             writer = StatusWriter(status, world, roboteq)
-        endpoints["serve"] = {"pid": os.getpid(), "monotonic_t0": monotonic_t0, "tick_s": cfg.sim.tick_s,
+        endpoints["serve"] = {"pid": os.getpid(), "monotonic_t0": monotonic_t0, "tick_s": sim_cfg.tick_s,
                               "status": status_path}
         out.write(json.dumps(endpoints) + "\n")
         out.flush()
@@ -183,27 +158,3 @@ async def serve(cfg: AppConfig, devices: Sequence[str], status_path: str | None 
             with contextlib.suppress(Exception):
                 loop.remove_signal_handler(sig)
     return code
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m sim_backends.serve", description=__doc__.split("\n\n")[0])
-    p.add_argument("--config", default=None, help="TOML config: its [robot] and [sim] (default configs/sim.toml)")
-    p.add_argument("--devices", default="slide", help="comma-separated: slide, imu, position (default slide)")
-    p.add_argument("--status", default=None, help="write the motor state here, one JSON line per world tick")
-    args = p.parse_args(argv)
-    try:
-        cfg = load_config(args.config)
-        devices = parse_devices(args.devices)
-        for name in devices:
-            simulator_for(cfg, name)
-        return asyncio.run(serve(cfg, devices, args.status))
-    except InputError as exc:
-        print(exc.report(), file=sys.stderr)
-        return 2
-    except OSError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -30,18 +30,11 @@ import tempfile
 import tty
 from typing import Any
 
-from drivers.vn100.fields import field_defs, fits_baud
-from drivers.vn100.protocol import (
-    BINARY_OUTPUT_REGISTERS,
-    IMU_RATE_HZ,
-    AsciiSentence,
-    BinaryOutputConfig,
-    Decoder,
-    RegisterReply,
-    Rejected,
-    Vn100Error,
-    encode_binary_packet,
-)
+from drivers.vn100.binary import encode_binary_packet
+from drivers.vn100.fields import Vn100Error, field_defs, fits_baud
+from drivers.vn100.outputconfig import BINARY_OUTPUT_REGISTERS, IMU_RATE_HZ, BinaryOutputConfig
+from drivers.vn100.sentences import AsciiSentence, RegisterReply
+from drivers.vn100.stream import Decoder, Rejected
 from hal.interfaces import DeviceContext, DeviceSimulator
 from sim_backends.world import World, rng_for, world_for
 

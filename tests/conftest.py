@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from idrive.config import AppConfig, load_config
-from idrive.mission import Mission, load_mission
+from idrive.control.mission import Mission, load_mission
 
 ROOT = Path(__file__).resolve().parent.parent
 MISSIONS = ROOT / "configs" / "missions"

@@ -13,8 +13,8 @@ from pathlib import Path
 from typing import Any
 
 from idrive.config import AppConfig, load_config
-from idrive.ctl import Client
-from idrive.daemon import Daemon
+from idrive.daemon.ctl import Client
+from idrive.daemon.service import Daemon
 from idrive.vtime import run_virtual
 
 ROOT = Path(__file__).resolve().parent.parent

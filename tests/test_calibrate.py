@@ -9,11 +9,11 @@ from pathlib import Path
 import pytest
 
 from hal.config import RobotGeometry
-from idrive.calibrate import PARAMS, StrokeData, calibrate_files, predicted
+from idrive.bench.simulate import simulate
 from idrive.cli import main
 from idrive.config import DEFAULT_CONFIG, ROOT, validate_config
-from idrive.mission import load_mission
-from idrive.simulate import simulate
+from idrive.control.mission import load_mission
+from idrive.review.calibrate import PARAMS, StrokeData, calibrate_files, predicted
 
 TRUE = {"y1_m": 0.20, "y2_m": 0.36}  # the nominal config says 0.25, 0.30
 

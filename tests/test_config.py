@@ -8,8 +8,8 @@ import pytest
 
 from idrive.cli import main
 from idrive.config import load_config, validate_config
+from idrive.control.mission import parse_mission
 from idrive.errors import InputError
-from idrive.mission import parse_mission
 from tests.conftest import ROOT
 
 

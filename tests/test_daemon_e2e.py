@@ -13,8 +13,8 @@ from typing import Any
 import pytest
 
 from idrive.config import AppConfig, DeviceConfig, DevicesConfig
-from idrive.ctl import Client, CtlError
-from idrive.daemon import run_daemon
+from idrive.daemon.ctl import Client, CtlError
+from idrive.daemon.service import run_daemon
 from idrive.errors import InputError
 from tests.daemon_helpers import ROOT, DaemonProcess, fast_config
 
@@ -126,7 +126,7 @@ def test_ctl_exit_codes_and_sigint(tmp_path: Path) -> None:
         unknown = ctl(sock, "fly")
         usage = ctl(sock, "estop", "oops")
         watch = subprocess.run([sys.executable, "-c", (
-            "import asyncio, io, sys; from idrive.ctl import Client, watch\n"
+            "import asyncio, io, sys; from idrive.daemon.ctl import Client, watch\n"
             "async def m():\n"
             f"    c = await Client.connect({str(sock)!r}); out = io.StringIO()\n"
             "    await watch(c, out, once=True); print(out.getvalue()); await c.close()\n"

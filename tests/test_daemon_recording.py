@@ -8,8 +8,8 @@ from typing import Any
 
 from mcap.reader import make_reader
 
-from idrive.ctl import Client
-from idrive.daemon import Daemon
+from idrive.daemon.ctl import Client
+from idrive.daemon.service import Daemon
 from tests.daemon_helpers import run_in_process, sim_cfg
 
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 
 from idrive.config import load_config
-from idrive.failsafe import (
+from idrive.control.failsafe import (
     FAULT_KINDS,
     ROBOTEQ_BITS,
     RULES,

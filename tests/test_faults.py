@@ -9,13 +9,13 @@ from typing import Any
 import pytest
 
 from hal.messages import SlideCommand
+from idrive.bench.inject import EXPECTED, FIRST_REACTION
+from idrive.bench.simulate import simulate
 from idrive.bus import Bus
 from idrive.cli import main
 from idrive.config import load_config
-from idrive.failsafe import Action
-from idrive.inject import EXPECTED, FIRST_REACTION
-from idrive.simulate import simulate
-from idrive.supervisor import Supervisor
+from idrive.control.failsafe import Action
+from idrive.control.supervisor import Supervisor
 from sim_backends.faults import VALID, FaultScheduleError, FaultSpec, parse_faults
 from tests.conftest import mission
 

@@ -8,7 +8,7 @@ import pytest
 
 from hal.config import RobotGeometry
 from hal.messages import SpikeMode, ToolMode
-from idrive._state import (
+from idrive.control._state import (
     SEQUENCE_EVENTS,
     SLIDE,
     SUPERVISOR,
@@ -22,9 +22,9 @@ from idrive._state import (
     SlideState,
     State,
 )
-from idrive.commands import HoldActuators, SetSpike, SetTool, SlideEstop, SlideHalt, SlideRelease, SlideTo
-from idrive.fsm import Machine
-from idrive.mission import Mission, StraightStep, TurnStep
+from idrive.control.commands import HoldActuators, SetSpike, SetTool, SlideEstop, SlideHalt, SlideRelease, SlideTo
+from idrive.control.fsm import Machine
+from idrive.control.mission import Mission, StraightStep, TurnStep
 
 MOTION_EVENTS = (Event.START, Event.RESUME, Event.MANUAL)
 

@@ -1,6 +1,6 @@
 """kill -9 of ``idrive run`` mid-stroke: the simulated Roboteq's own watchdog stops the motor.
 
-The Roboteq simulator runs in a process of its own (``python -m sim_backends.serve``), so it lives
+The Roboteq simulator runs in a process of its own (``python -m idrive.bench.serve``), so it lives
 on after the daemon; the daemon runs the real Roboteq driver on the simulator's pty. Real time is
 unavoidable here (two processes); every wait is bounded and the run takes a few seconds.
 """
@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from idrive.ctl import Client
+from idrive.daemon.ctl import Client
 from tests.daemon_helpers import FAST_SIM, ROOT, DaemonProcess
 
 # a stroke long enough (~4 s at the fast sim's 0.15 m/s) to be killed in the middle of
@@ -26,14 +26,14 @@ STEPS = [{"maneuver": "straight", "cycles": 1, "stroke_m": 0.6}]
 
 
 class SimServer:
-    """``python -m sim_backends.serve`` as a subprocess; its endpoints from its first stdout line."""
+    """``python -m idrive.bench.serve`` as a subprocess; its endpoints from its first stdout line."""
 
     def __init__(self, config: Path, status: Path, devices: str = "slide") -> None:
         self.status = status
         self.err_path = status.with_suffix(".err")
         with open(self.err_path, "wb") as err:
             self.proc = subprocess.Popen(
-                [sys.executable, "-m", "sim_backends.serve", "--config", str(config), "--devices", devices,
+                [sys.executable, "-m", "idrive.bench.serve", "--config", str(config), "--devices", devices,
                  "--status", str(status)],
                 cwd=ROOT, stdout=subprocess.PIPE, stderr=err,
             )

@@ -10,14 +10,14 @@ from typing import Any
 
 import pytest
 
-from idrive import _state
-from idrive._state import Event, Go, Phase
+from idrive.bench.simulate import simulate
 from idrive.cli import main
 from idrive.config import ROOT, load_config
-from idrive.logreplay import replay
-from idrive.logreview import check, export_csv, info, recover
-from idrive.mission import load_mission
-from idrive.simulate import simulate
+from idrive.control import _state
+from idrive.control._state import Event, Go, Phase
+from idrive.control.mission import load_mission
+from idrive.review.logs import check, export_csv, info, recover
+from idrive.review.replay import replay
 
 
 @pytest.fixture(scope="module")
@@ -86,7 +86,7 @@ def test_export_csv(demo_log: tuple[Path, dict[str, Any]], tmp_path: Path) -> No
 
 def test_plot_writes_the_four_figures(demo_log: tuple[Path, dict[str, Any]], tmp_path: Path) -> None:
     pytest.importorskip("matplotlib")
-    from idrive.logplot import plot
+    from idrive.review.plot import plot
 
     files = plot(demo_log[0], tmp_path / "figs")
     assert [f.name for f in files] == ["fig6_track.png", "fig7_yaw.png", "fig8_actuators.png", "fig9_power.png"]

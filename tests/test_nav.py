@@ -8,14 +8,14 @@ from typing import Any
 
 import pytest
 
-from idrive._state import Event
+from idrive.bench.simulate import simulate
 from idrive.bus import Bus
 from idrive.config import load_config, validate_config
+from idrive.control._state import Event
+from idrive.control.mission import parse_mission
+from idrive.control.nav import row_line
+from idrive.control.supervisor import MissionFinished, Supervisor
 from idrive.errors import InputError
-from idrive.mission import parse_mission
-from idrive.nav import row_line
-from idrive.simulate import simulate
-from idrive.supervisor import MissionFinished, Supervisor
 from tests.conftest import mission
 
 SEEDS = (3, 4, 5, 6, 7)
@@ -128,7 +128,7 @@ def test_pause_and_resume_a_row_resumes_on_the_line() -> None:
 
 
 def test_rpc_mission_start_takes_a_field() -> None:
-    from idrive.rpc_methods import MissionStartParams
+    from idrive.daemon.methods import MissionStartParams
 
     p = MissionStartParams.model_validate({"field": {"heading_deg": 90.0},
                                            "steps": [{"maneuver": "row", "length_m": 5.0}]})

@@ -8,9 +8,9 @@ from typing import Any
 
 import pytest
 
+from idrive.bench.simulate import simulate
 from idrive.config import load_config
-from idrive.mission import Mission, TurnStep, parse_mission
-from idrive.simulate import simulate
+from idrive.control.mission import Mission, TurnStep, parse_mission
 from tests.conftest import mission
 
 

@@ -9,12 +9,12 @@ import pytest
 
 from hal.config import PrismMount
 from hal.messages import ImuSample, PrismFix
+from idrive.bench.simulate import simulate
 from idrive.bus import Bus
 from idrive.config import validate_config
-from idrive.pose import PoseEstimator
-from idrive.records import PoseRecord
-from idrive.simulate import simulate
-from idrive.supervisor import Supervisor
+from idrive.control.pose import PoseEstimator
+from idrive.control.records import PoseRecord
+from idrive.control.supervisor import Supervisor
 from tests.conftest import mission
 
 

@@ -11,12 +11,12 @@ from typing import Any
 import pytest
 
 from hal.messages import SlideTelemetry
+from idrive.bench.simulate import simulate
 from idrive.bus import Bus
 from idrive.config import PowerConfig, load_config
-from idrive.power import PACK_RESISTANCE_OHM, REST_S, PowerMonitor, soc_from_rested_volts
-from idrive.records import TOPIC_POWER_STATUS, PowerStatus
-from idrive.simulate import simulate
-from idrive.supervisor import Supervisor
+from idrive.control.power import PACK_RESISTANCE_OHM, REST_S, PowerMonitor, soc_from_rested_volts
+from idrive.control.records import TOPIC_POWER_STATUS, PowerStatus
+from idrive.control.supervisor import Supervisor
 from sim_backends.battery import open_circuit_volts
 from tests.conftest import mission
 
@@ -100,7 +100,7 @@ def test_low_battery_warns_then_stops_each_once_with_the_figures_in_the_status()
 
 
 def test_status_rpc_carries_power(tmp_path: Any) -> None:
-    from idrive.rpc_methods import power_of
+    from idrive.daemon.methods import power_of
 
     pm = PowerMonitor(PowerConfig())
     pm.on_slide(telemetry(0.0, 2.0, 25.0))

@@ -10,9 +10,9 @@ import pytest
 import structlog
 from mcap.reader import make_reader
 
+from idrive.bench.simulate import simulate
 from idrive.config import ROOT, load_config
-from idrive.mission import load_mission
-from idrive.simulate import simulate
+from idrive.control.mission import load_mission
 
 EXPECTED_HZ = {
     "/imu/imu": 50.0, "/slide/telemetry": 20.0, "/spike_left/state": 10.0, "/spike_right/state": 10.0,
@@ -93,8 +93,8 @@ def test_log_event_recorded_as_foxglove_log(straight_log: tuple[Path, dict[str, 
 def test_rotation_by_size(tmp_path: Path) -> None:
     from hal.clock import Clock
     from idrive.bus import Bus
-    from idrive.recorder import Recorder
-    from idrive.records import PowerRecord
+    from idrive.control.records import PowerRecord
+    from idrive.recording.recorder import Recorder
 
     async def main() -> list[Path]:
         clock = Clock(wall_epoch=1_750_000_000.0)
@@ -144,7 +144,7 @@ def test_floats_written_at_their_quantitys_precision() -> None:
     from dataclasses import dataclass
 
     from hal.messages import ActuatorState, ImuSample, SlideTelemetry
-    from idrive.rec_codec import codec_for
+    from idrive.recording.codec import codec_for
 
     imu = json.loads(codec_for(ImuSample).dump(ImuSample(500.93999999983436, "imu", 90.14686960197389,
                                                          0.283264051745629, -1.4620955915262288, 0.0, 0.0,

@@ -21,13 +21,13 @@ from mcap.reader import make_reader
 from hal.clock import Clock
 from idrive.bus import Bus
 from idrive.config import ROOT, load_config
-from idrive.ctl import Client
-from idrive.logreview import check, recover
-from idrive.mission import load_mission
-from idrive.recorder import Recorder
-from idrive.records import TOPIC_FAULT, FaultRecord
-from idrive.summary import Summary
-from idrive.supervisor import Supervisor
+from idrive.control.mission import load_mission
+from idrive.control.records import TOPIC_FAULT, FaultRecord
+from idrive.control.summary import Summary
+from idrive.control.supervisor import Supervisor
+from idrive.daemon.ctl import Client
+from idrive.recording.recorder import Recorder
+from idrive.review.logs import check, recover
 from idrive.vtime import run_virtual
 from tests.daemon_helpers import DaemonProcess, fast_config
 

@@ -1,4 +1,4 @@
-"""idrive.foxglove's models against Foxglove's published JSON Schemas (tests/data/foxglove)."""
+"""idrive.recording.foxglove's models against Foxglove's published JSON Schemas (tests/data/foxglove)."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from idrive import foxglove
-from idrive.records import LogRecord, PoseRecord
+from idrive.control.records import LogRecord, PoseRecord
+from idrive.recording import foxglove
 
 jsonschema = pytest.importorskip("jsonschema")
 DATA = Path(__file__).parent / "data" / "foxglove"

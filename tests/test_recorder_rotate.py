@@ -12,10 +12,10 @@ from mcap.reader import make_reader
 
 from hal.clock import Clock
 from idrive.bus import Bus
-from idrive.ctl import Client
-from idrive.daemon import Daemon
-from idrive.recorder import Recorder, RecorderError
-from idrive.records import PowerRecord
+from idrive.control.records import PowerRecord
+from idrive.daemon.ctl import Client
+from idrive.daemon.service import Daemon
+from idrive.recording.recorder import Recorder, RecorderError
 from tests.daemon_helpers import run_in_process, sim_cfg
 
 RECORDER_OWN = {"/recorder/stats", "/tf"}  # written by the recorder, not published on the bus

@@ -12,10 +12,10 @@ from typing import Any
 
 import pytest
 
-from idrive.ctl import Client, CtlError
-from idrive.daemon import Daemon
-from idrive.records import TOPIC_TRANSITION
-from idrive.rpc import TOPIC_RPC_REPLY, TOPIC_RPC_REQUEST
+from idrive.control.records import TOPIC_TRANSITION
+from idrive.daemon.ctl import Client, CtlError
+from idrive.daemon.protocol import TOPIC_RPC_REPLY, TOPIC_RPC_REQUEST
+from idrive.daemon.service import Daemon
 from tests.daemon_helpers import raw_call, run_in_process, sim_cfg
 
 UID = str(os.getuid())

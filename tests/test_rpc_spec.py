@@ -8,7 +8,7 @@ from typing import Any
 
 from pydantic import Field
 
-from idrive.rpc import (
+from idrive.daemon.protocol import (
     TOPIC_RPC_REPLY,
     TOPIC_RPC_REQUEST,
     AppError,

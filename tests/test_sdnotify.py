@@ -14,9 +14,9 @@ from typing import Any
 
 import pytest
 
-from idrive._state import Event
-from idrive.daemon import Daemon
-from idrive.sdnotify import Notifier, sd_notify, watchdog_interval
+from idrive.control._state import Event
+from idrive.daemon.sdnotify import Notifier, sd_notify, watchdog_interval
+from idrive.daemon.service import Daemon
 from tests.daemon_helpers import run_in_process, sim_cfg
 
 

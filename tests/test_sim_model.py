@@ -9,7 +9,7 @@ import time
 import pytest
 
 from hal.config import RobotGeometry
-from idrive.cycle import predicted_turn_deg
+from idrive.control.cycle import predicted_turn_deg
 from idrive.vtime import run_virtual
 from sim_backends.battery import Battery, open_circuit_volts
 from sim_backends.kinematics import Pose, grip, single_spike_pose, turn_angle

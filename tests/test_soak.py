@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from idrive.soak import run_soak
+from idrive.bench.soak import run_soak
 
 
 def test_one_simulated_hour_with_random_faults_is_clean() -> None:
@@ -17,13 +17,13 @@ def test_one_simulated_hour_with_random_faults_is_clean() -> None:
 
 def test_soak_catches_a_broken_invariant(monkeypatch) -> None:  # type: ignore[no-untyped-def]
     """The monitor can fail: a supervisor that ignores safe stops is caught moving in FAULT."""
-    import idrive.supervisor as sv
+    import idrive.control.supervisor as sv
 
     def no_halt(self, *a, **k):  # type: ignore[no-untyped-def]
         return None
 
     monkeypatch.setattr(sv.Supervisor, "safe_stop", no_halt)
-    import idrive.fsm as fsm
+    import idrive.control.fsm as fsm
 
     monkeypatch.setattr(fsm.Machine, "_a_safe_stop", lambda self, ev, payload, result: None)
     r = run_soak(0.3, seed=3, faults="random", record=False)

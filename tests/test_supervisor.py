@@ -8,11 +8,11 @@ from typing import Any
 import pytest
 
 from hal.messages import LinkState, SlideCommand
-from idrive._state import Event, State
+from idrive.bench.simulate import simulate
 from idrive.bus import Bus
 from idrive.config import load_config
-from idrive.simulate import simulate
-from idrive.supervisor import MissionFinished, Supervisor
+from idrive.control._state import Event, State
+from idrive.control.supervisor import MissionFinished, Supervisor
 from tests.conftest import mission
 
 

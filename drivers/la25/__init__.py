@@ -3,8 +3,12 @@
 Two profiles (``Profile = Literal["j1939", "canopen"]``):
 
 * :mod:`drivers.la25.j1939` — 29-bit id pack/unpack, NAME, Address Claimed / Request, Proprietary A/B ids.
-* :mod:`drivers.la25.protocol` — :func:`encode_command`, :func:`decode_feedback`, the J1939
-  :class:`Decoder` and the event types.
+* :mod:`drivers.la25.j1939_profile` — :func:`command_frame`, the J1939 :class:`Decoder` and its
+  address-claim events.
+* :mod:`drivers.la25.commands` / :mod:`drivers.la25.feedback` — the payloads both profiles carry:
+  :func:`encode_command`, :func:`decode_feedback` and their inverses.
+* :mod:`drivers.la25.errorframe` — SocketCAN error frames -> :class:`BusError`;
+  :mod:`drivers.la25.framedecoder` — the receive screening both profile decoders share.
 * :mod:`drivers.la25.canopen` — RPDO/TPDO, NMT, heartbeat, EMCY, expedited SDO; :class:`CanOpenDecoder`.
 * :mod:`drivers.la25.layout` — pydantic layouts. The LA25 CAN byte tables are NOT public: every
   position, scale and code comes from :class:`CommandLayout` / :class:`FeedbackLayout`
@@ -28,6 +32,10 @@ from .canopen import (
     rpdo_frame,
     sdo_download_frame,
 )
+from .commands import ClearError, Command, MoveTo, RunIn, RunOut, Stop, encode_command
+from .errorframe import BusError, classify_error_frame
+from .feedback import Feedback, decode_feedback
+from .framedecoder import Ignored, Rejected
 from .j1939 import (
     J1939Id,
     J1939Name,
@@ -39,27 +47,8 @@ from .j1939 import (
     request_address_claim_frame,
     unpack_id,
 )
+from .j1939_profile import AddressClaimed, AddressClaimRequest, Decoder, Event, command_frame
 from .layout import CommandLayout, FeedbackLayout, FieldSpec, Profile
-from .protocol import (
-    AddressClaimed,
-    AddressClaimRequest,
-    BusError,
-    ClearError,
-    Command,
-    Decoder,
-    Event,
-    Feedback,
-    Ignored,
-    MoveTo,
-    Rejected,
-    RunIn,
-    RunOut,
-    Stop,
-    classify_error_frame,
-    command_frame,
-    decode_feedback,
-    encode_command,
-)
 
 __all__ = [
     "AddressClaimRequest",

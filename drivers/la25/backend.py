@@ -1,6 +1,6 @@
 """LINAK LA25 actuator backend over python-can: one ``Actuator`` per spike/tool, one shared bus.
 
-The codec (:mod:`drivers.la25.protocol`, :mod:`.j1939`, :mod:`.canopen`) does the bytes; this module
+The codec (:mod:`.j1939_profile`, :mod:`.canopen`, :mod:`.commands`, :mod:`.feedback`) does the bytes; this module
 only keeps the command stream going and turns feedback into HAL messages:
 
 * The command (a target position, or Stop) is repeated every ``command_period_s`` by :meth:`run`, an
@@ -31,9 +31,11 @@ from hal.messages import ActuatorState, DeviceFault, LinkState, RawFrame
 
 from . import canopen, j1939
 from .canbus import BusParams, ReaderMode, SharedCanBus
+from .commands import Command, MoveTo, Stop, encode_command
+from .feedback import Feedback
 from .j1939 import La25Error
+from .j1939_profile import Decoder
 from .layout import CommandLayout, FeedbackLayout, Profile
-from .protocol import Command, Decoder, Feedback, MoveTo, Stop, encode_command
 
 # Defaults per device name, so a config only names what differs (protocols.md §4.2: actuator 0x20).
 DEFAULT_ADDRESSES = {"spike_left": 0x20, "spike_right": 0x21, "tool": 0x22}

@@ -1,11 +1,11 @@
-"""Micro-benchmark of the J1939 :class:`~drivers.la25.protocol.Decoder` (no I/O, no printing at import)."""
+"""Micro-benchmark of the J1939 :class:`~drivers.la25.j1939_profile.Decoder` (no I/O, no printing at import)."""
 
 from __future__ import annotations
 
 import time
 
 from . import j1939
-from .protocol import Decoder
+from .j1939_profile import Decoder
 
 
 def _frames() -> list[tuple[int, bytes, bool]]:

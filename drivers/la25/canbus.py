@@ -41,7 +41,7 @@ from hal.interfaces import Publish
 from hal.messages import RawFrame
 
 from . import j1939
-from .protocol import classify_error_frame
+from .errorframe import classify_error_frame
 
 ReaderMode = Literal["auto", "notifier", "poll"]
 

@@ -9,9 +9,9 @@ UNCONFIRMED: the TPDO content (position/current/status) — decoded with a confi
 :class:`~drivers.la25.layout.FeedbackLayout` whose defaults are the LA25 IO-Link input layout — and the
 COB-IDs beyond the CiA 301 pre-defined connection set (both configurable per node).
 
-Events are the same types as the J1939 profile (:class:`~drivers.la25.protocol.Feedback`,
-:class:`~drivers.la25.protocol.BusError`, :class:`~drivers.la25.protocol.Ignored`,
-:class:`~drivers.la25.protocol.Rejected`) plus :class:`Heartbeat`, :class:`Emergency` and
+Events are the same types as the J1939 profile (:class:`~drivers.la25.feedback.Feedback`,
+:class:`~drivers.la25.errorframe.BusError`, :class:`~drivers.la25.framedecoder.Ignored`,
+:class:`~drivers.la25.framedecoder.Rejected`) plus :class:`Heartbeat`, :class:`Emergency` and
 :class:`SdoResponse`.
 """
 
@@ -24,18 +24,12 @@ from typing import Self
 
 from pydantic import Field, model_validator
 
+from .commands import Command, encode_command
+from .errorframe import BusError
+from .feedback import Feedback, decode_feedback
+from .framedecoder import FrameDecoder, Ignored, Rejected
 from .j1939 import La25Error
 from .layout import CommandLayout, FeedbackLayout, _LayoutBase
-from .protocol import (
-    BusError,
-    Command,
-    Feedback,
-    FrameDecoder,
-    Ignored,
-    Rejected,
-    decode_feedback,
-    encode_command,
-)
 
 __all__ = [
     "COB_EMCY",

@@ -18,9 +18,11 @@ from dataclasses import dataclass
 from typing import Any
 
 from . import canopen, j1939
+from .commands import decode_command
+from .errorframe import classify_error_frame
+from .feedback import decode_feedback
 from .j1939 import La25Error
 from .layout import CommandLayout, FeedbackLayout
-from .protocol import classify_error_frame, decode_command, decode_feedback
 
 CAN_EFF_FLAG = 0x80000000
 CAN_RTR_FLAG = 0x40000000

@@ -50,6 +50,8 @@ __all__ = [
     "FieldSpec",
     "La25Error",
     "Profile",
+    "get_field",
+    "put_field",
 ]
 
 Profile = Literal["j1939", "canopen"]
@@ -151,6 +153,16 @@ class FieldSpec(_LayoutBase):
             v = getattr(self, attr)
             if v is not None and not 0 <= v <= self.full_scale_raw:
                 raise ValueError(f"field '{name}': {attr}={v} does not fit in {self.width} byte(s)")
+
+
+def get_field(data: bytes, spec: FieldSpec, byteorder: ByteOrder) -> int:
+    """The raw unsigned value of ``spec`` in ``data`` (shared by the command and feedback codecs)."""
+    return int.from_bytes(data[spec.offset : spec.end], byteorder)
+
+
+def put_field(buf: bytearray, spec: FieldSpec, raw: int, byteorder: ByteOrder) -> None:
+    """Write ``raw`` into ``spec``'s bytes of ``buf``."""
+    buf[spec.offset : spec.end] = raw.to_bytes(spec.width, byteorder)
 
 
 def _check_frame(frame_length: int, fields: Iterable[tuple[str, int, int]]) -> None:

@@ -1,9 +1,12 @@
 """VectorNav VN-100 IMU driver pieces.
 
-``protocol`` is the pure sans-IO codec (bytes in, typed events out) shared by the daemon driver
-and the simulator; ``fields`` is the binary field size table; ``bench`` measures decode speed.
+The pure sans-IO codec (bytes in, typed events out) shared by the daemon driver and the simulator:
+``stream`` is the decoder for the interleaved byte stream, ``binary`` the binary packets, ``sentences``
+the ASCII sentences and register commands, ``outputconfig`` the binary output registers 75..77 and
+``fields`` the binary field size table; ``bench`` measures decode speed.
 """
 
+from .binary import BinaryPacket, crc16, encode_binary_packet
 from .fields import (
     ERR_INSUFFICIENT_BAUD_RATE,
     ERROR_NAMES,
@@ -15,27 +18,19 @@ from .fields import (
     output_size,
     packet_size,
 )
-from .protocol import (
-    IMU_RATE_HZ,
+from .outputconfig import IMU_RATE_HZ, BinaryOutputConfig, binary_output, binary_output_command
+from .sentences import (
     AsciiSentence,
-    BinaryOutputConfig,
-    BinaryPacket,
-    Decoder,
-    Event,
     RegisterReply,
-    Rejected,
     VnError,
     Ymr,
     async_output_pause,
     async_output_resume,
-    binary_output,
-    binary_output_command,
     checksum8,
-    crc16,
-    encode_binary_packet,
     read_register,
     write_register,
 )
+from .stream import Decoder, Event, Rejected
 
 __all__ = [
     "ERROR_NAMES",

@@ -34,22 +34,12 @@ from hal.errors import DeviceError
 from hal.interfaces import DeviceContext, Imu
 from hal.messages import DeviceFault, ImuSample, LinkState, RawFrame
 
+from .binary import BinaryPacket
 from .convert import attitude_to_hal, body_to_hal
-from .fields import ERR_INSUFFICIENT_BAUD_RATE, fits_baud
-from .protocol import (
-    IMU_RATE_HZ,
-    BinaryOutputConfig,
-    BinaryPacket,
-    Decoder,
-    Event,
-    RegisterReply,
-    Rejected,
-    Vn100Error,
-    VnError,
-    async_output_pause,
-    async_output_resume,
-    binary_output,
-)
+from .fields import ERR_INSUFFICIENT_BAUD_RATE, Vn100Error, fits_baud
+from .outputconfig import IMU_RATE_HZ, BinaryOutputConfig, binary_output
+from .sentences import RegisterReply, VnError, async_output_pause, async_output_resume
+from .stream import Decoder, Event, Rejected
 from .transport import SerialLink
 
 log = structlog.get_logger("drivers.vn100")

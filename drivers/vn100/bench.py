@@ -10,7 +10,8 @@ from __future__ import annotations
 import math
 import time
 
-from .protocol import Decoder, encode_binary_packet
+from .binary import encode_binary_packet
+from .stream import Decoder
 
 LINE_RATE_921600 = 921600 / 10  # bytes/s at 10 bits per byte
 

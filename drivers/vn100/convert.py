@@ -3,7 +3,7 @@
 The VN-100 reports 3-2-1 Euler angles of its body (FRD) with respect to North-East-Down, yaw
 clockwise from (magnetic) north.  ``hal.messages.ImuSample`` wants yaw counter-clockwise from the
 local grid's x axis, and the daemon rotates with R_z(yaw) R_y(pitch) R_x(roll) in a z-up frame
-(``idrive.pose``).  With T = diag(1, -1, -1), which maps both FRD -> FLU and NED -> North-West-Up,
+(``idrive.control.pose``).  With T = diag(1, -1, -1), which maps both FRD -> FLU and NED -> North-West-Up,
 R_hal = T R_ned T, and T R_z(a) T = R_z(-a), T R_y(a) T = R_y(-a), T R_x(a) T = R_x(a).  So:
 
 * yaw   = -yaw_ned + yaw_offset  (wrapped to (-180, 180]); yaw_offset turns north into the

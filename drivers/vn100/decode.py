@@ -1,6 +1,6 @@
 """``idrive decode vn100 FILE``: a VN-100 byte capture to one dict per message.
 
-Runs the same :class:`~drivers.vn100.protocol.Decoder` as the driver, so a capture (or the rx
+Runs the same :class:`~drivers.vn100.stream.Decoder` as the driver, so a capture (or the rx
 ``RawFrame`` bytes of a recording, concatenated) decodes exactly as the daemon saw it.  Binary
 packets also carry ``"hal"``: the sample the driver would publish with ``yaw_offset_deg = 0``.
 """
@@ -10,8 +10,10 @@ from __future__ import annotations
 from collections.abc import Iterator
 from typing import Any
 
+from .binary import BinaryPacket
 from .convert import attitude_to_hal, body_to_hal
-from .protocol import AsciiSentence, BinaryPacket, Decoder, Event, RegisterReply, Rejected, VnError, Ymr
+from .sentences import AsciiSentence, RegisterReply, VnError, Ymr
+from .stream import Decoder, Event, Rejected
 
 CHUNK = 1 << 16
 

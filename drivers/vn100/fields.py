@@ -6,7 +6,7 @@ header to find the CRC, so this table *is* the framing.  Sizes and bit positions
 layouts are little-endian ``struct`` codes.  A field with ``fmt=None`` has a known size but no
 decoded meaning: the decoder skips it by size instead of rejecting the packet.  The helpers at
 the bottom size a configured output (so a simulator can refuse a config with ``$VNERR,12``);
-:class:`Vn100Error` lives here so both modules share it.
+:class:`Vn100Error` lives here so every codec module shares it.
 """
 
 from __future__ import annotations

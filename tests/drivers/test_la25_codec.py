@@ -12,26 +12,13 @@ from hypothesis import strategies as st
 from drivers.la25 import canopen, j1939
 from drivers.la25.bench import bench_decode
 from drivers.la25.canopen import CanOpenDecoder, CanOpenNode, Emergency, Heartbeat, SdoResponse
+from drivers.la25.commands import ClearError, MoveTo, RunIn, RunOut, Stop, encode_command
+from drivers.la25.errorframe import BusError, classify_error_frame
+from drivers.la25.feedback import Feedback, decode_feedback
+from drivers.la25.framedecoder import Ignored, Rejected
 from drivers.la25.j1939 import J1939Id, J1939Name, La25Error
+from drivers.la25.j1939_profile import AddressClaimed, AddressClaimRequest, Decoder, command_frame
 from drivers.la25.layout import CommandLayout, FeedbackLayout, FieldSpec
-from drivers.la25.protocol import (
-    AddressClaimed,
-    AddressClaimRequest,
-    BusError,
-    ClearError,
-    Decoder,
-    Feedback,
-    Ignored,
-    MoveTo,
-    Rejected,
-    RunIn,
-    RunOut,
-    Stop,
-    classify_error_frame,
-    command_frame,
-    decode_feedback,
-    encode_command,
-)
 
 OWN = 0xF9
 SPIKE = 0x20

@@ -18,7 +18,8 @@ import pytest
 from drivers.la25 import j1939
 from drivers.la25.backend import La25Actuator, La25Settings
 from drivers.la25.canbus import SharedCanBus
-from drivers.la25.protocol import MoveTo, Stop, decode_command, encode_feedback
+from drivers.la25.commands import MoveTo, Stop, decode_command
+from drivers.la25.feedback import encode_feedback
 from hal.clock import Clock
 from hal.config import RobotGeometry, SimConfig
 from hal.interfaces import DeviceContext, SharedResources
@@ -389,9 +390,9 @@ def test_config_errors_name_the_field() -> None:
 
 
 def test_paper_straight_with_every_actuator_on_la25() -> None:
+    from idrive.bench.simulate import simulate
     from idrive.config import validate_config
-    from idrive.mission import load_mission
-    from idrive.simulate import simulate
+    from idrive.control.mission import load_mission
 
     root = Path(__file__).resolve().parents[2]
     dev = {"backend": "la25", "simulator": "la25"}
@@ -460,7 +461,7 @@ def test_decode_capture_python_can_asc() -> None:
     assert out[0]["source"] == 0x21
 
 
-# idrive/decode.py reads FILE with open(path, "rb").read() and never closes it (ResourceWarning).
+# idrive/review/decode.py reads FILE with open(path, "rb").read() and never closes it (ResourceWarning).
 @pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
 def test_idrive_decode_la25_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from idrive.cli import main as cli_main

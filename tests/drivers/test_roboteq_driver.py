@@ -385,9 +385,9 @@ def test_settings_validation() -> None:
 
 # ---- end to end ----------------------------------------------------------------------------------
 def test_paper_straight_with_the_real_roboteq_driver() -> None:
+    from idrive.bench.simulate import simulate
     from idrive.config import validate_config
-    from idrive.mission import load_mission
-    from idrive.simulate import simulate
+    from idrive.control.mission import load_mission
 
     cfg = validate_config({"devices": {"slide": {"backend": "roboteq", "simulator": "roboteq",
                                                  "settings": {"port": "/dev/roboteq-simulated"}}}})
@@ -412,7 +412,7 @@ def test_decode_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypa
     path = tmp_path / "roboteq.bin"
     path.write_bytes(capture)
     # Fed as stdin ("-"): run_decode's open(path).read() leaves the file to the GC, which pytest's
-    # filterwarnings=error turns into a ResourceWarning failure (reported; idrive/decode.py is shared).
+    # filterwarnings=error turns into a ResourceWarning failure (reported; idrive/review/decode.py is shared).
     monkeypatch.setattr("sys.stdin", types.SimpleNamespace(buffer=io.BytesIO(path.read_bytes())))
     assert cli_main(["decode", "roboteq", "-"]) == 0
     items = [json.loads(line) for line in capsys.readouterr().out.splitlines()]

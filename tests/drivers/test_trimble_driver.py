@@ -25,10 +25,10 @@ from hal.config import RobotGeometry, SimConfig
 from hal.errors import DeviceError
 from hal.interfaces import DeviceContext
 from hal.messages import LinkState, Message, PrismFix, RawFrame
+from idrive.bench.simulate import simulate
 from idrive.config import validate_config
+from idrive.control.mission import load_mission
 from idrive.errors import InputError
-from idrive.mission import load_mission
-from idrive.simulate import simulate
 from idrive.vtime import run_virtual
 from sim_backends.kinematics import Pose
 from sim_backends.trimble_sim import TrimbleGsofSimulator, TrimbleSimulator
@@ -388,7 +388,7 @@ def test_simulate_paper_straight_with_trimble() -> None:
 def test_gsof_simulator_through_the_registry(monkeypatch: pytest.MonkeyPatch) -> None:
     # "trimble_gsof" is not in hal/registry.py yet; register it here as it would be there.
     import hal.registry
-    from idrive.devices import start_simulators
+    from idrive.control.devices import start_simulators
 
     monkeypatch.setitem(hal.registry.SIMULATORS, "trimble_gsof", ("sim_backends.trimble_sim", "TrimbleGsofSimulator"))
     cfg = validate_config({"devices": {"position": {
@@ -456,7 +456,7 @@ def test_idrive_decode_cli(fmt: str, tmp_path: Path, capsys: pytest.CaptureFixtu
     path = tmp_path / f"capture.{fmt}"
     data = _capture(fmt)
     path.write_bytes(data)
-    # idrive.decode opens FILE without closing it (a ResourceWarning, an error here): feed it on stdin
+    # idrive.review.decode opens FILE without closing it (a ResourceWarning, an error here): feed it on stdin
     monkeypatch.setattr(sys, "stdin", io.TextIOWrapper(io.BytesIO(data)))
     assert main(["decode", fmt, "-"]) == 0
     lines = [json.loads(x) for x in capsys.readouterr().out.splitlines()]

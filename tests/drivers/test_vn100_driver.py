@@ -20,17 +20,18 @@ from pydantic import ValidationError
 
 from drivers.vn100 import Decoder, async_output_pause, async_output_resume, encode_binary_packet
 from drivers.vn100.backend import Vn100Imu, Vn100Settings
+from drivers.vn100.binary import BinaryPacket
 from drivers.vn100.convert import attitude_to_hal, body_to_hal, wrap_deg
-from drivers.vn100.protocol import BinaryPacket, read_register, write_register
+from drivers.vn100.sentences import read_register, write_register
 from hal.clock import Clock
 from hal.config import RobotGeometry, SimConfig
 from hal.errors import DeviceError
 from hal.interfaces import DeviceContext
 from hal.messages import ImuSample, LinkState, Message, RawFrame
+from idrive.bench.simulate import simulate
 from idrive.cli import main as cli_main
 from idrive.config import validate_config
-from idrive.mission import load_mission, parse_mission
-from idrive.simulate import simulate
+from idrive.control.mission import load_mission, parse_mission
 from idrive.vtime import run_virtual
 from sim_backends.vn100_sim import Vn100Simulator
 from sim_backends.world import World, world_for
@@ -152,7 +153,7 @@ def test_yaw_pitch_roll_in_hal_convention() -> None:
             assert statistics.median(m.pitch_deg for m in s) == pytest.approx(2.0, abs=0.2)
             assert statistics.median(m.roll_deg for m in s) == pytest.approx(-3.0, abs=0.2)
             last = s[-1]
-            # gravity's reaction in body x fwd / y left / z up, with R_y(pitch) R_x(roll) as idrive.pose uses
+            # gravity's reaction in body x fwd / y left / z up, with R_y(pitch) R_x(roll) as idrive.control.pose uses
             g = 9.80665
             p, rr = math.radians(last.pitch_deg), math.radians(last.roll_deg)
             assert last.accel_z == pytest.approx(g * math.cos(p) * math.cos(rr), abs=1e-3)
@@ -316,7 +317,7 @@ def test_end_to_end_turn_right_90_closed_loop_on_vn100() -> None:
 # ------------------------------------------------------------------------------------------ decode
 
 
-# idrive/decode.py reads FILE with open(path).read() and never closes it (ResourceWarning).
+# idrive/review/decode.py reads FILE with open(path).read() and never closes it (ResourceWarning).
 @pytest.mark.filterwarnings("ignore::ResourceWarning", "ignore::pytest.PytestUnraisableExceptionWarning")
 def test_decode_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     pkt = encode_binary_packet({"common.TimeStartup": 5, "common.YawPitchRoll": (-30.0, 1.0, 2.0),

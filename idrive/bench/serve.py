@@ -1,0 +1,69 @@
+"""``python -m idrive.bench.serve``: the protocol simulators in a process of their own, from a daemon config.
+
+The serving itself is ``sim_backends.serve``; this end reads and checks the daemon's TOML (its
+``[robot]``, ``[sim]`` and each device's ``simulator``), so that ``sim_backends`` never imports
+``idrive``. See ``sim_backends.serve`` for the JSON line it prints and the ``--status`` file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import sys
+from collections.abc import Sequence
+
+from idrive.config import AppConfig, load_config
+from idrive.errors import InputError
+from sim_backends.serve import NOT_SERVABLE, SERIAL_SIMULATORS, SERVABLE, serve
+
+
+def parse_devices(text: str) -> list[str]:
+    """``slide,imu`` -> names; ``InputError`` naming the bad one."""
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    errors = []
+    for n in names:
+        if n in NOT_SERVABLE:
+            errors.append(f"{n}: not servable from another process ({NOT_SERVABLE[n]})")
+        elif n not in SERVABLE:
+            errors.append(f"{n}: unknown device; servable: {', '.join(SERVABLE)}")
+    if not names:
+        errors.append("no device named")
+    if len(set(names)) != len(names):
+        errors.append("a device is named twice")
+    if errors:
+        raise InputError("--devices", errors)
+    return names
+
+
+def simulator_for(cfg: AppConfig, name: str) -> str:
+    configured = getattr(cfg.devices, name).simulator
+    sim = configured or SERVABLE[name]
+    if sim not in SERIAL_SIMULATORS:
+        raise InputError("config", [f"devices.{name}.simulator: {sim!r} cannot be served from another process "
+                                    f"(serial simulators only: {', '.join(sorted(SERIAL_SIMULATORS))})"])
+    return sim
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m idrive.bench.serve",
+                                description="the protocol simulators in a process of their own")
+    p.add_argument("--config", default=None, help="TOML config: its [robot] and [sim] (default configs/sim.toml)")
+    p.add_argument("--devices", default="slide", help="comma-separated: slide, imu, position (default slide)")
+    p.add_argument("--status", default=None, help="write the motor state here, one JSON line per world tick")
+    args = p.parse_args(argv)
+    try:
+        cfg = load_config(args.config)
+        devices = parse_devices(args.devices)
+        for name in devices:
+            simulator_for(cfg, name)
+        return asyncio.run(serve(cfg.robot, cfg.sim, {n: simulator_for(cfg, n) for n in devices}, args.status))
+    except InputError as exc:
+        print(exc.report(), file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,74 @@
+"""Run the supervisor on the simulated robot, on virtual time, and summarise the run."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+from hal.clock import Clock
+from idrive.bus import Bus
+from idrive.config import DEVICES, AppConfig
+from idrive.control.mission import Mission
+from idrive.control.summary import Summary
+from idrive.control.supervisor import Supervisor
+from idrive.vtime import run_virtual
+
+SIM_EPOCH = 1_750_000_000.0  # fixed wall time for simulated recordings: same seed, same file
+
+
+def simulate(
+    cfg: AppConfig,
+    mission: Mission,
+    *,
+    speed: float | None = None,
+    setup: Callable[[Supervisor, Bus], None] | None = None,
+    extra_tasks: list[Callable[[Supervisor], Any]] | None = None,
+    until_done: bool = True,
+    log_path: str | None = None,
+    faults: list[Any] | None = None,
+) -> dict[str, Any]:
+    """Simulate ``mission``; returns simulate's JSON object. ``setup`` may attach listeners;
+    ``faults`` (``sim_backends.faults.FaultSpec``) are injected on schedule (``idrive.bench.inject``)."""
+    if faults:
+        from idrive.bench.inject import fault_task
+
+        extra_tasks = [*(extra_tasks or []), fault_task(faults)]
+
+    if mission.field is not None and not {"start_x_m", "start_y_m", "start_heading_deg"} & cfg.sim.model_fields_set:
+        # the operator puts the robot at the start of the first row, facing along it
+        f = mission.field
+        sim = cfg.sim.model_copy(update={"start_x_m": f.origin[0], "start_y_m": f.origin[1],
+                                         "start_heading_deg": f.heading_deg})
+        cfg = cfg.model_copy(update={"sim": sim})
+
+    async def main() -> dict[str, Any]:
+        clock = Clock(wall_epoch=SIM_EPOCH)
+        bus = Bus()
+        summary = Summary()
+        if mission.field is not None:
+            summary.row_spacing_m = mission.field.row_spacing_m
+        bus.listen(summary.feed, summary.topics(cfg))
+        sup = Supervisor(cfg, bus, clock)
+        if setup is not None:
+            setup(sup, bus)
+        recorder = None
+        if log_path is not None:
+            from idrive.recording.recorder import Recorder  # the MCAP recorder (its own issue)
+
+            recorder = Recorder.for_run(log_path, clock=clock, cfg=cfg, mission=mission)
+            recorder.attach(bus, machine=sup.fsm)
+            recorder.start()
+        try:
+            await sup.run(mission, extra_tasks=extra_tasks, until_done=until_done)
+        finally:
+            if recorder is not None:
+                recorder.close()
+        out = summary.result(mission)
+        out["mission"] = mission.name
+        out["seed"] = cfg.sim.seed
+        return out
+
+    # With protocol simulators on ptys, let the kernel deliver bytes before jumping ahead in time.
+    uses_io = any(getattr(cfg.devices, n).simulator for n in DEVICES)
+    result: dict[str, Any] = run_virtual(main(), speed, io_grace_s=0.0001 if uses_io else 0.0)
+    return result

@@ -1,0 +1,152 @@
+"""The daemon's own messages (beside the HAL's): what it concluded, for the bus and the record."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+TOPIC_TRANSITION = "/fsm/transition"
+TOPIC_REJECTED = "/fsm/rejected"
+TOPIC_POSE = "/pose"
+TOPIC_POWER = "/power"
+TOPIC_FAULT = "/fault"
+TOPIC_STATUS = "/status"
+TOPIC_STROKE = "/stroke"
+TOPIC_LOG = "/log"
+TOPIC_LEG = "/nav/leg"
+TOPIC_POWER_STATUS = "/power/status"
+TOPIC_FAULT_INJECTED = "/sim/fault"
+
+
+@dataclass(frozen=True, slots=True)
+class PoseRecord:
+    """The robot's reference point in the local grid, from the prism corrected by the IMU's attitude."""
+
+    t: float
+    x_m: float
+    y_m: float
+    z_m: float
+    heading_deg: float  # unwrapped, counter-clockwise
+    roll_deg: float
+    pitch_deg: float
+    valid: bool = True
+
+
+@dataclass(frozen=True, slots=True)
+class PowerRecord:
+    t: float
+    volts: float
+    amps: float
+    power_w: float
+    energy_wh: float
+    soc: float
+
+
+@dataclass(frozen=True, slots=True)
+class StrokeRecord:
+    t_start: float
+    t: float
+    kind: str  # contraction | expansion
+    step: int
+    cycle: int
+    heading_change_deg: float
+    slide_start_m: float
+    slide_end_m: float
+
+
+@dataclass(frozen=True, slots=True)
+class FaultRecord:
+    t: float
+    source: str
+    reason: str
+    state: str
+    values: dict[str, float] = field(default_factory=dict)
+    # from the failsafe table (idrive.control.failsafe): which rule, what it did, how fast it had to be
+    cause: str = ""
+    action: str = ""  # warn | pause | safe_stop | estop
+    onset_t: float = 0.0
+    bound_s: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class Rejected:
+    t: float
+    event: str
+    reason: str
+    source: str = ""
+
+
+@dataclass(frozen=True, slots=True)
+class StatusRecord:
+    t: float
+    state: str
+    phase: str
+    step: int
+    cycle: int
+    slide_m: float
+    x_m: float
+    y_m: float
+    heading_deg: float
+    power_w: float
+    energy_wh: float
+    reasons: tuple[str, ...] = ()
+    soc: float = float("nan")
+    autonomy_h: float = float("nan")
+    autonomy_cycles: float = float("nan")
+    failsafe: str = "none"  # the most severe failsafe action in force
+
+
+@dataclass(frozen=True, slots=True)
+class LogRecord:
+    t: float
+    level: str
+    event: str
+    fields: dict[str, str] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, slots=True)
+class LegRecord:
+    """A leg of a field step began or ended (rows carry their line, for cross-track figures)."""
+
+    t: float
+    step: int
+    leg: int
+    kind: str  # row | headland_turn | advance | straight | turn
+    event: str  # begin | end
+    row: int = 0
+    line_ox: float = 0.0
+    line_oy: float = 0.0
+    line_heading_deg: float = 0.0
+    length_m: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class PowerStatus:
+    """The power monitor at 1 Hz: what is drawn, what was used, what is left (idrive.control.power)."""
+
+    t: float
+    volts: float
+    amps: float
+    power_w: float
+    energy_wh: float  # since start
+    charge_ah: float
+    soc: float  # coulomb counted, corrected by the rested voltage
+    rested: bool  # the pack has been at rest long enough for its voltage to tell the charge
+    cycle_wh: float  # the last completed cycle
+    wh_per_cycle: float  # recent mean (nan before a cycle completed)
+    maneuver_wh: float  # the maneuver under way (or the last one)
+    mean_power_w: float  # recent mean
+    autonomy_h: float  # to the critical level at the recent mean power
+    autonomy_cycles: float  # to the critical level at the recent Wh per cycle
+    cycles: int
+
+
+@dataclass(frozen=True, slots=True)
+class FaultInjected:
+    """Fault injection (sim_backends.faults) began or ended: the summary pairs it with the reaction."""
+
+    t: float
+    device: str
+    kind: str
+    event: str  # begin | end
+    at_s: float = 0.0
+    duration_s: float = -1.0  # -1: until the end of the run

@@ -1,0 +1,159 @@
+"""Following a crop row with the interlock drive's own means of steering (pure, no I/O).
+
+The robot cannot steer while it pulls: both spikes grip and the frame translates along its axis.
+So each cycle is a straight contraction, and where the heading or the cross-track error asks for
+it, the contraction ends with one spike lifted: the other spike alone then turns the frame over the
+last part of the stroke, by exactly the angle of equation (1) between the point where the spike
+was lifted and the stroke's end (the turn is strongest there, where the spike is closest to the
+frame's centre of resistance, so small corrections are precise). The controller sizes that last
+part so the frame turns towards a point ``lookahead_m`` ahead on the line.
+
+Heading comes from the prism track, not the IMU's absolute yaw: a straight contraction is a pure
+translation along the frame's axis, so its displacement gives the heading in the total station's
+grid; the IMU then only measures the small turn since (it drifts by degrees over a row otherwise).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from hal.config import RobotGeometry
+from idrive.control.records import PoseRecord
+
+
+def wrap_deg(a: float) -> float:
+    return (a + 180.0) % 360.0 - 180.0
+
+
+@dataclass(frozen=True, slots=True)
+class Line:
+    """A row line in the local grid: a point and the direction of travel (degrees, CCW)."""
+
+    ox: float
+    oy: float
+    heading_deg: float
+
+    def _dn(self) -> tuple[float, float, float, float]:
+        h = math.radians(self.heading_deg)
+        return math.cos(h), math.sin(h), -math.sin(h), math.cos(h)
+
+    def cross_track(self, x: float, y: float) -> float:
+        """Signed distance to the line, positive to the left of the direction of travel."""
+        _, _, nx, ny = self._dn()
+        return nx * (x - self.ox) + ny * (y - self.oy)
+
+    def along(self, x: float, y: float) -> float:
+        dx, dy, _, _ = self._dn()
+        return dx * (x - self.ox) + dy * (y - self.oy)
+
+
+@dataclass(frozen=True, slots=True)
+class NavGains:
+    enabled: bool = True
+    lookahead_m: float = 1.5
+    deadband_deg: float = 0.15
+    max_correction_deg: float = 8.0
+    turn_efficiency: float = 0.85  # measured turn / model turn for short corrections (castor wheels)
+    advance_m: float = 1.0  # first guess of one cycle's advance, before one is measured
+
+
+@dataclass(frozen=True, slots=True)
+class Correction:
+    """Lift ``lift`` ("left"/"right") at slide position ``at_m`` and finish the contraction on the other."""
+
+    lift: str
+    at_m: float
+    planned_deg: float
+
+
+def correction_length(geo: RobotGeometry, back_m: float, turn_deg: float) -> float:
+    """Slide travel with one spike that turns the frame by ``turn_deg`` at the end of a contraction.
+
+    Equation (1) over the stroke's last part: turn = atan(s/x_end) - atan(s/x_c).
+    """
+    s = geo.spike_lateral_m
+    x_end = geo.x2_m + back_m
+    a_end = math.atan(s / x_end)
+    a_c = max(1e-6, a_end - math.radians(abs(turn_deg)))
+    return s / math.tan(a_c) - x_end
+
+
+@dataclass
+class RowController:
+    line: Line
+    length_m: float
+    geo: RobotGeometry
+    back_m: float
+    front_m: float
+    gains: NavGains = field(default_factory=NavGains)
+    start_along: float | None = None
+    pose: PoseRecord | None = None
+    imu_offset_deg: float | None = None  # track heading - IMU heading, learned on straight strokes
+    advance_m: float | None = None
+    _stroke_start: PoseRecord | None = None
+    _stroke_imu: float = 0.0
+    corrections: int = 0
+
+    def on_pose(self, pose: PoseRecord) -> None:
+        if not pose.valid:
+            return
+        self.pose = pose
+        if self.start_along is None:
+            self.start_along = self.line.along(pose.x_m, pose.y_m)
+
+    def heading_deg(self, imu_heading: float) -> float:
+        """Best estimate of the grid heading now."""
+        if self.imu_offset_deg is None:
+            return imu_heading
+        return imu_heading + self.imu_offset_deg
+
+    def progress(self) -> float:
+        if self.pose is None or self.start_along is None:
+            return 0.0
+        return self.line.along(self.pose.x_m, self.pose.y_m) - self.start_along
+
+    def begin_contraction(self, imu_heading: float) -> None:
+        self._stroke_start = self.pose
+        self._stroke_imu = imu_heading
+
+    def end_straight_part(self, imu_heading: float) -> None:
+        """The straight part of a contraction ended (robot stationary): learn heading and advance."""
+        p0, p1 = self._stroke_start, self.pose
+        if p0 is None or p1 is None:
+            return
+        dx, dy = p1.x_m - p0.x_m, p1.y_m - p0.y_m
+        dist = math.hypot(dx, dy)
+        if dist > 0.3:
+            track = math.degrees(math.atan2(dy, dx))
+            imu_mid = 0.5 * (self._stroke_imu + imu_heading)
+            self.imu_offset_deg = wrap_deg(track - imu_mid)
+        self.advance_m = dist if dist > 0.3 else self.advance_m
+
+    def plan(self, imu_heading: float) -> Correction | None:
+        """At the start of a contraction: which spike to lift at the end of it, and where."""
+        g = self.gains
+        if not g.enabled or self.pose is None:
+            return None
+        e = self.line.cross_track(self.pose.x_m, self.pose.y_m)
+        psi = wrap_deg(self.heading_deg(imu_heading) - self.line.heading_deg)
+        adv = self.advance_m or g.advance_m
+        e1 = e + adv * math.sin(math.radians(psi))
+        want = -psi - math.degrees(math.atan2(e1, g.lookahead_m))
+        want = max(-g.max_correction_deg, min(g.max_correction_deg, want))
+        if abs(want) < g.deadband_deg:
+            return None
+        length = correction_length(self.geo, self.back_m, want / g.turn_efficiency)
+        at = min(self.front_m - 0.2, self.back_m + length)
+        self.corrections += 1
+        # turning left (CCW) in a contraction needs the right spike: lift the left one
+        return Correction("left" if want > 0 else "right", at, want)
+
+    def max_cycles(self) -> int:
+        """A row that takes twice the cycles it should is stuck (slipping, blocked): stop, don't wander."""
+        return int(2 * self.length_m / self.gains.advance_m) + 5
+
+    def done(self) -> bool:
+        """At a cycle's end: would another cycle overshoot the row's end by more than half of one?"""
+        adv = self.advance_m or self.gains.advance_m
+        return self.length_m - self.progress() < 0.5 * adv

@@ -1,0 +1,423 @@
+"""The stroke sequence: what each phase of a cycle commands, and the context the tables need.
+
+``Sequencer`` is the half of the state machine that drives the ``SEQUENCE`` table's actions
+(prepare, set the spikes, contract, expand, correct, end the cycle or the step) over the legs
+of a mission, and interprets the slide, spike and tool tables. ``idrive.control.fsm.Machine``
+adds the supervisor table on top: the one entry point, its actions and the manual moves.
+Both halves are pure: no asyncio, no I/O.
+"""
+
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any
+
+from hal.config import RobotGeometry
+from hal.messages import SpikeMode, ToolMode
+from idrive.control._state import (
+    SLIDE,
+    SPIKE,
+    SPIKE_EVENT_FOR,
+    TOOL,
+    TOOL_EVENT_FOR,
+    Event,
+    Go,
+    Outcome,
+    Phase,
+    Refuse,
+    SlideEvent,
+    SlideState,
+    SpikeEvent,
+    SpikeState,
+    State,
+    ToolEvent,
+    ToolState,
+)
+from idrive.control.commands import (
+    Command,
+    HoldActuators,
+    SetSpike,
+    SetTool,
+    SlideHalt,
+    SlideTo,
+)
+from idrive.control.cycle import DEFAULT_TOOL, REVERSE, CyclePlan, StrokeModes, plan_for
+from idrive.control.mission import FieldStep, HeadlandStep, Mission, RowStep, StraightStep, TurnStep
+from idrive.control.nav import (
+    AdvanceLeg,
+    HeadlandTurnLeg,
+    Leg,
+    RowLeg,
+    advance_distance,
+    expand,
+    row_line,
+    turn_target_deg,
+)
+from idrive.control.records import LegRecord, PoseRecord
+from idrive.control.row import Correction, NavGains, RowController, wrap_deg
+
+SIDES = ("left", "right")
+
+
+@dataclass(frozen=True, slots=True)
+class Transition:
+    """One decision of one table, for the record (every one goes on the bus)."""
+
+    t: float
+    table: str
+    from_state: str
+    to_state: str
+    event: str
+    action: str = ""
+    reason: str = ""
+    step: int = -1
+    cycle: int = 0
+
+
+@dataclass
+class Result:
+    commands: list[Command] = field(default_factory=list)
+    transitions: list[Transition] = field(default_factory=list)
+    refused: str | None = None
+    records: list[LegRecord] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return self.refused is None
+
+    def extend(self, other: Result) -> None:
+        """Take in what a follow-up event decided (its refusal stays its own)."""
+        self.commands += other.commands
+        self.transitions += other.transitions
+        self.records += other.records
+
+
+@dataclass(frozen=True, slots=True)
+class Limits:
+    end_margin_m: float = 0.005
+    max_heading_cycles: int = 8
+    nav: NavGains = field(default_factory=NavGains)
+
+
+
+
+class Sequencer:
+    def __init__(self, geometry: RobotGeometry, limits: Limits | None = None) -> None:
+        self.geo = geometry
+        self.limits = limits or Limits()
+        self.state = State.IDLE
+        self.phase = Phase.NONE
+        self.slide = SlideState.UNKNOWN
+        self.spikes: dict[str, SpikeState] = dict.fromkeys(SIDES, SpikeState.UNKNOWN)
+        self.spike_target: dict[str, SpikeMode] = {}
+        self.tool = ToolState.UNKNOWN
+        self.tool_target: ToolMode | None = None
+        self.pending: set[str] = set()  # actuators ("left", "right", "tool") we wait for
+        self.mission: Mission | None = None
+        self.step_index = -1
+        self.cycle = 0  # completed cycles in the current step
+        self.strokes = 0  # strokes started in the current step
+        self.heading_deg: float | None = None  # latest measured, unwrapped
+        self.heading_start: float | None = None
+        self.heading_target: float | None = None
+        self.reasons: list[str] = []  # why we are in FAULT or ESTOP
+        self._slide_target: SlideTo | None = None
+        self._queue: deque[tuple[Event, dict[str, Any]]] = deque()
+        self._t = 0.0
+        # field work: the legs of the current step, where we are in the field, the row controller
+        self.legs: deque[Any] = deque()  # Leg, or a plain straight/turn step
+        self.leg: StraightStep | TurnStep | Leg | None = None
+        self.leg_index = -1
+        self.nav_row = 0
+        self.nav_dir = 1
+        self.pose: PoseRecord | None = None
+        self.row: RowController | None = None
+        self.imu_offset_deg: float | None = None
+        self._correction: Correction | None = None
+        self._turn_start: tuple[PoseRecord, float] | None = None
+        # the headland advance: (x0, y0, ux, uy, distance, reverse), planned when a cycle starts
+        self._advance: tuple[float, float, float, float, float, bool] | None = None
+        self._records: list[LegRecord] = []
+
+    @property
+    def front_m(self) -> float:
+        return self.geo.stroke_m - self.limits.end_margin_m
+
+    @property
+    def back_m(self) -> float:
+        return self.limits.end_margin_m
+
+    def grid_heading(self) -> float:
+        """The heading in the total station's grid: the IMU corrected by what the rows taught us."""
+        return (self.heading_deg or 0.0) + (self.imu_offset_deg or 0.0)
+
+    def _record(self, result: Result, table: str, frm: str, to: str, ev: str, action: str = "",
+                reason: str = "") -> None:
+        result.transitions.append(
+            Transition(self._t, table, frm, to, ev, action, reason, self.step_index, self.cycle)
+        )
+
+    def _step_table(self, name: str, table: dict, state: Any, ev: Any, result: Result, kind: type,
+                    who: str = "") -> Any:
+        outcome: Outcome = table[(state, ev)]
+        label = f"{name}:{who}" if who else name
+        if isinstance(outcome, Go):
+            if outcome.to == "target":
+                target = self.tool_target if name == "tool" else self.spike_target.get(who)
+                new = kind(target.value) if target is not None else kind("unknown")
+            else:
+                new = kind(outcome.to)
+            self._record(result, label, state.value, new.value, ev.value, outcome.action)
+            return new
+        self._record(result, label, state.value, state.value, ev.value, "", outcome.reason)
+        return state
+
+    def _halt(self, result: Result, slide_cmd: Command | None = None) -> None:
+        result.commands += [slide_cmd or SlideHalt(), HoldActuators()]
+        self._slide_target = None
+        self.slide = self._step_table("slide", SLIDE, self.slide, SlideEvent.STOP, result, SlideState)
+        for side in SIDES:
+            self.spikes[side] = self._step_table("spike", SPIKE, self.spikes[side], SpikeEvent.HOLD,
+                                                 result, SpikeState, who=side)
+        self.tool = self._step_table("tool", TOOL, self.tool, ToolEvent.HOLD, result, ToolState)
+
+    def _clear_mission(self) -> None:
+        self.mission = None
+        self.phase = Phase.NONE
+        self.legs.clear()
+        self.leg = None
+        self.row = None
+        self._correction = None
+        self.pending.clear()
+        self.heading_target = None
+        self.step_index = -1
+        self.cycle = self.strokes = 0
+
+    @property
+    def step(self) -> Any:
+        """The leg being driven: a straight or turn step, or a leg of a field step."""
+        assert self.leg is not None
+        return self.leg
+
+    @property
+    def plan(self) -> CyclePlan:
+        s = self.step
+        if isinstance(s, AdvanceLeg) and self._advance is not None and self._advance[5]:
+            return REVERSE
+        return plan_for(s.maneuver, getattr(s, "direction", None) or getattr(s, "side", None))
+
+    def _begin_leg(self) -> None:
+        """Take the next leg: the step itself, or the next of the legs a field step expands into."""
+        assert self.mission is not None
+        if not self.legs:
+            step = self.mission.steps[self.step_index]
+            if isinstance(step, RowStep | HeadlandStep | FieldStep):
+                self.legs.extend(expand(step, self.nav_row, self.nav_dir))
+            else:
+                self.legs.append(step)
+        self.leg = self.legs.popleft()
+        self.leg_index += 1
+        self.row = None
+        leg, f = self.leg, self.mission.field
+        rec = LegRecord(self._t, self.step_index, self.leg_index, leg.maneuver, "begin")
+        if isinstance(leg, RowLeg) and f is not None:
+            line = row_line(f, leg.row, leg.travel)
+            self.row = RowController(line, leg.length_m, self.geo, self.back_m, self.front_m, self.limits.nav,
+                                     imu_offset_deg=self.imu_offset_deg)
+            if self.pose is not None:
+                self.row.on_pose(self.pose)
+            rec = LegRecord(self._t, self.step_index, self.leg_index, "row", "begin", leg.row, line.ox, line.oy,
+                            line.heading_deg, leg.length_m)
+        elif isinstance(leg, HeadlandTurnLeg) and f is not None:
+            if leg.which == 1 and self.pose is not None:
+                self._turn_start = (self.pose, self.grid_heading())
+        elif isinstance(leg, AdvanceLeg):
+            self.nav_row, self.nav_dir = leg.target_row, leg.travel
+        self._records.append(rec)
+
+    def _heading_goal(self) -> float | None:
+        """The IMU heading this leg's turn must reach, if it is a closed-loop turn."""
+        step = self.step
+        if self.heading_deg is None:
+            return None
+        if isinstance(step, HeadlandTurnLeg) and self.mission is not None and self.mission.field is not None:
+            rel = wrap_deg(turn_target_deg(self.mission.field, step) - self.grid_heading())
+            sign = 1 if step.side == "left" else -1
+            if sign * rel < 0:
+                rel += sign * 360.0
+            return self.heading_deg + rel
+        heading = getattr(step, "heading_deg", None)
+        if heading is not None:
+            return self.heading_deg + self.plan.turn_sign * heading
+        return None
+
+    def _set_actuators(self, modes: StrokeModes | None, tool: ToolMode | None, result: Result,
+                       resumed: bool = False) -> None:
+        self.pending.clear()
+        if tool is not None:
+            self.tool_target = tool
+            self.tool = self._step_table("tool", TOOL, self.tool, TOOL_EVENT_FOR[tool.value], result, ToolState)
+            if self.tool is ToolState.MOVING:
+                result.commands.append(SetTool(tool))
+                self.pending.add("tool")
+        if modes is not None:
+            for side, mode in (("left", modes.left), ("right", modes.right)):
+                self.spike_target[side] = mode
+                self.spikes[side] = self._step_table("spike", SPIKE, self.spikes[side], SPIKE_EVENT_FOR[mode.value],
+                                                     result, SpikeState, who=side)
+                if self.spikes[side] is SpikeState.MOVING:
+                    result.commands.append(SetSpike(side, mode))
+                    self.pending.add(side)
+        if not self.pending:
+            self._queue.append((Event.ACTUATORS_DONE, {}))
+
+    def _s_prepare(self, result: Result, resumed: bool = False) -> None:
+        if not resumed:
+            self.cycle = self.strokes = 0
+            self._begin_leg()
+            self.heading_start = self.heading_deg
+            self.heading_target = self._heading_goal()
+        tool = self.step.tool or DEFAULT_TOOL[self.step.maneuver]
+        self._set_actuators(StrokeModes(SpikeMode.RETRACTED, SpikeMode.RETRACTED), tool, result, resumed)
+
+    def _send_slide(self, cmd: SlideTo, result: Result) -> None:
+        ev = {"contraction": SlideEvent.CONTRACT, "correction": SlideEvent.CONTRACT,
+              "expansion": SlideEvent.EXPAND}.get(cmd.stroke, SlideEvent.MOVE)
+        before = self.slide
+        self.slide = self._step_table("slide", SLIDE, self.slide, ev, result, SlideState)
+        outcome = SLIDE[(before, ev)]
+        if isinstance(outcome, Refuse):
+            # The table refused: the sequence would be wrong here. Stop rather than guess.
+            self._queue.append((Event.FAULT, {"reason": f"sequence error: {outcome.reason}"}))
+            return
+        self._slide_target = cmd
+        result.commands.append(cmd)
+
+    def _s_to_front(self, result: Result, resumed: bool = False) -> None:
+        if self.slide is SlideState.AT_FRONT:
+            self._queue.append((Event.SLIDE_AT_FRONT, {}))
+            return
+        self._send_slide(SlideTo(self.front_m, "reposition"), result)
+
+    def _s_set_contract(self, result: Result, resumed: bool = False) -> None:
+        step = self.step
+        if isinstance(step, AdvanceLeg) and not resumed:
+            self._advance = None
+            if self._turn_start is not None and self.pose is not None:
+                assert self.mission is not None and self.mission.field is not None
+                start, start_heading = self._turn_start
+                heading = self.grid_heading()
+                dist = advance_distance(self.mission.field, step, self.pose, heading, start, start_heading)
+                if abs(dist) <= 0.01:
+                    self._queue.append((Event.DISTANCE_REACHED, {}))
+                    return
+                h = math.radians(heading) + (math.pi if dist < 0 else 0.0)
+                self._advance = (self.pose.x_m, self.pose.y_m, math.cos(h), math.sin(h), abs(dist), dist < 0)
+        self._set_actuators(self.plan.contraction, None, result, resumed)
+
+    def _s_set_expand(self, result: Result, resumed: bool = False) -> None:
+        self._set_actuators(self.plan.expansion, None, result, resumed)
+
+    def _stroke_cmd(self, stroke: str) -> SlideTo:
+        length = self.step.stroke_m or self.geo.stroke_m
+        target = max(self.back_m, self.front_m - length) if stroke == "contraction" else self.front_m
+        return SlideTo(target, stroke, self.heading_target, self.plan.turn_sign)
+
+    def _s_contract(self, result: Result, resumed: bool = False) -> None:
+        if self._heading_done():
+            self._queue.append((Event.HEADING_REACHED, {}))
+            return
+        self.strokes += 1
+        cmd = self._stroke_cmd("contraction")
+        step, imu = self.step, self.heading_deg or 0.0
+        if self.row is not None and not resumed:
+            self.row.begin_contraction(imu)
+            self._correction = self.row.plan(imu)
+            if self._correction is not None:
+                cmd = SlideTo(self._correction.at_m, "contraction")
+        elif isinstance(step, AdvanceLeg) and self._advance is not None and not self._advance[5]:
+            cmd = SlideTo(cmd.target_m, "contraction", distance=self._advance[:5])
+        self._send_slide(cmd, result)
+
+    def _s_set_correct(self, result: Result, resumed: bool = False) -> None:
+        assert self._correction is not None
+        keep = "right" if self._correction.lift == "left" else "left"
+        modes = {self._correction.lift: SpikeMode.RETRACTED, keep: SpikeMode.ACTIVE}
+        self._set_actuators(StrokeModes(modes["left"], modes["right"]), None, result, resumed)
+
+    def _s_correct(self, result: Result, resumed: bool = False) -> None:
+        if self.row is not None:
+            self.row.end_straight_part(self.heading_deg or 0.0)  # stationary while the spike lifted
+        self._correction = None
+        self._send_slide(SlideTo(self.back_m, "correction"), result)
+
+    def _s_expand(self, result: Result, resumed: bool = False) -> None:
+        if self.row is not None:
+            self.row.end_straight_part(self.heading_deg or 0.0)
+        if self._heading_done():
+            self._queue.append((Event.HEADING_REACHED, {}))
+            return
+        self.strokes += 1
+        cmd = self._stroke_cmd("expansion")
+        if isinstance(self.step, AdvanceLeg) and self._advance is not None and self._advance[5]:
+            cmd = SlideTo(cmd.target_m, "expansion", distance=self._advance[:5])
+        self._send_slide(cmd, result)
+
+    def _heading_done(self) -> bool:
+        if self.heading_target is None or self.heading_deg is None:
+            return False
+        sign = self.plan.turn_sign
+        return sign * (self.heading_target - self.heading_deg) <= 0.0
+
+    def _s_end_cycle(self, result: Result, resumed: bool = False) -> None:
+        self.cycle += 1
+        step = self.step
+        if self.heading_target is not None:
+            if self._heading_done():
+                self._queue.append((Event.STEP_DONE, {}))
+            elif self.cycle >= self.limits.max_heading_cycles:
+                self._queue.append((Event.FAULT, {
+                    "reason": f"heading not reached after {self.cycle} cycles "
+                              f"(at {self.heading_deg:.1f}°, target {self.heading_target:.1f}°)"}))
+            else:
+                self._queue.append((Event.NEXT_CYCLE, {}))
+            return
+        if self.row is not None:
+            if self.row.done():
+                self._queue.append((Event.STEP_DONE, {}))
+            elif self.cycle > self.row.max_cycles():
+                self._queue.append((Event.FAULT, {"reason": f"row not finished after {self.cycle} cycles "
+                                                            f"({self.row.progress():.2f} of {self.row.length_m} m)"}))
+            else:
+                self._queue.append((Event.NEXT_CYCLE, {}))
+            return
+        if isinstance(step, AdvanceLeg):
+            if self.cycle >= 4:
+                self._queue.append((Event.FAULT, {"reason": "headland advance not reached after 4 cycles"}))
+            else:
+                self._queue.append((Event.NEXT_CYCLE, {}))  # not there yet: the distance is re-planned
+            return
+        n = step.cycles or 0
+        self._queue.append((Event.NEXT_CYCLE if self.cycle < n else Event.STEP_DONE, {}))
+
+    def _s_end_step(self, result: Result, resumed: bool = False) -> None:
+        if self.slide in (SlideState.CONTRACTING, SlideState.EXPANDING, SlideState.MOVING):
+            result.commands.append(SlideHalt())
+            self.slide = self._step_table("slide", SLIDE, self.slide, SlideEvent.STOP, result, SlideState)
+            self._slide_target = None
+        assert self.mission is not None and self.leg is not None
+        if self.row is not None and self.row.imu_offset_deg is not None:
+            self.imu_offset_deg = self.row.imu_offset_deg
+        self._records.append(LegRecord(self._t, self.step_index, self.leg_index, self.leg.maneuver, "end"))
+        if self.legs:
+            self._queue.append((Event.NEXT_STEP, {}))
+            return
+        self.step_index += 1
+        if self.step_index < len(self.mission.steps):
+            self._queue.append((Event.NEXT_STEP, {}))
+        else:
+            self._queue.append((Event.MISSION_DONE, {}))
+

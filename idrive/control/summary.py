@@ -1,0 +1,308 @@
+"""The figures a run is judged by, accumulated from bus messages only.
+
+It reads what the daemon measured (fused pose, IMU heading, prism track, power, FSM transitions),
+never the simulator's truth, so the same code summarises a field run or a recorded log.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+from hal.messages import ImuSample, PrismFix
+from idrive.control.pose import YawUnwrapper
+from idrive.control.records import (
+    FaultInjected,
+    FaultRecord,
+    LegRecord,
+    PoseRecord,
+    PowerRecord,
+    PowerStatus,
+    StrokeRecord,
+)
+from idrive.control.row import Line
+from idrive.control.sequence import Transition
+
+PATH_STEP_M = 0.05  # ignore jitter below this (prism noise is ±4 mm per fix) when adding up the path
+
+
+@dataclass
+class _Span:
+    """Figures over one interval (the whole mission or one step)."""
+
+    t0: float
+    heading0: float | None
+    pose0: PoseRecord | None = None
+    pose1: PoseRecord | None = None
+    path_m: float = 0.0
+    path_anchor: tuple[float, float] | None = None
+    energy0: float | None = None
+    energy1: float = 0.0
+    peak_w: float = 0.0
+    t1: float = 0.0
+    heading1: float | None = None
+    cycles: int = 0
+    prism: list[tuple[float, float]] = field(default_factory=list)
+    strokes: list[StrokeRecord] = field(default_factory=list)
+    label: dict[str, Any] = field(default_factory=dict)
+    line: Line | None = None  # a row leg's line: cross-track figures
+    xt_sq: float = 0.0
+    xt_n: int = 0
+    xt_max: float = 0.0
+    rows: list[dict[str, Any]] = field(default_factory=list)
+    area_m2: float = 0.0
+
+    def add_pose(self, p: PoseRecord) -> None:
+        if not p.valid:
+            return
+        if self.line is not None:
+            e = self.line.cross_track(p.x_m, p.y_m)
+            self.xt_sq += e * e
+            self.xt_n += 1
+            self.xt_max = max(self.xt_max, abs(e))
+        if self.pose0 is None:
+            self.pose0 = p
+        self.pose1 = p
+        if self.path_anchor is None:
+            self.path_anchor = (p.x_m, p.y_m)
+        else:
+            d = math.hypot(p.x_m - self.path_anchor[0], p.y_m - self.path_anchor[1])
+            if d >= PATH_STEP_M:
+                self.path_m += d
+                self.path_anchor = (p.x_m, p.y_m)
+
+    def add_power(self, p: PowerRecord) -> None:
+        if self.energy0 is None:
+            self.energy0 = p.energy_wh
+        self.energy1 = p.energy_wh
+        self.peak_w = max(self.peak_w, p.power_w)
+
+    def figures(self) -> dict[str, Any]:
+        duration = max(0.0, self.t1 - self.t0)
+        energy = self.energy1 - (self.energy0 if self.energy0 is not None else self.energy1)
+        dist = 0.0
+        if self.pose0 is not None and self.pose1 is not None:
+            dist = math.hypot(self.pose1.x_m - self.pose0.x_m, self.pose1.y_m - self.pose0.y_m)
+        heading = 0.0
+        if self.heading0 is not None and self.heading1 is not None:
+            heading = self.heading1 - self.heading0
+        nav: dict[str, Any] = {}
+        if self.xt_n:
+            nav = {"cross_track_rms_m": round(math.sqrt(self.xt_sq / self.xt_n), 4),
+                   "cross_track_max_m": round(self.xt_max, 4)}
+        if self.rows:
+            nav["rows"] = self.rows
+            nav["rows_completed"] = len(self.rows)
+            nav["area_m2"] = round(self.area_m2, 2)
+        return {
+            **self.label,
+            **nav,
+            "distance_m": round(dist, 4),
+            "path_m": round(max(self.path_m, dist), 4),
+            "heading_change_deg": round(heading, 3),
+            "duration_s": round(duration, 3),
+            "cycles": self.cycles,
+            "energy_wh": round(energy, 4),
+            "mean_power_w": round(energy * 3600.0 / duration, 3) if duration > 0 else 0.0,
+            "peak_power_w": round(self.peak_w, 3),
+            "footprint_m": [round(v, 4) for v in self._footprint()],
+        }
+
+    def _footprint(self) -> tuple[float, float]:
+        """Extent of the prism track in the start frame: x along the start heading, y to its left."""
+        if not self.prism:
+            return (0.0, 0.0)
+        h = math.radians(self.heading0 or 0.0)
+        c, s = math.cos(h), math.sin(h)
+        xs = [c * x + s * y for x, y in self.prism]
+        ys = [-s * x + c * y for x, y in self.prism]
+        return (max(xs) - min(xs), max(ys) - min(ys))
+
+
+class Summary:
+    """Feed it (topic, message) pairs; ``result()`` gives simulate's JSON object."""
+
+    def __init__(self, imu_device: str = "imu", position_device: str = "position") -> None:
+        self.imu_topic = f"/{imu_device}/imu"
+        self.fix_topic = f"/{position_device}/fix"
+        self.heading = YawUnwrapper()
+        self.mission: _Span | None = None
+        self.step: _Span | None = None
+        self.steps: list[_Span] = []
+        self.faults: list[dict[str, Any]] = []
+        self.final_state = "IDLE"
+        self.row: _Span | None = None
+        self.row_spacing_m = 0.75
+        self._stroke_start: tuple[float, str, float | None] | None = None
+        self.injected: list[dict[str, Any]] = []  # fault injection (sim_backends.faults), with reactions
+        self.power0: PowerStatus | None = None
+        self.power1: PowerStatus | None = None
+        self.min_volts = math.inf
+        self._t = 0.0
+
+    def topics(self, cfg: Any = None) -> list[str]:
+        """The topics the figures come from (everything else need not reach ``feed``)."""
+        from idrive.control import records as r
+
+        return [self.imu_topic, self.fix_topic, r.TOPIC_POSE, r.TOPIC_POWER, r.TOPIC_POWER_STATUS,
+                r.TOPIC_TRANSITION, r.TOPIC_STROKE, r.TOPIC_FAULT, r.TOPIC_FAULT_INJECTED, r.TOPIC_LEG]
+
+    def spans(self) -> list[_Span]:
+        return [s for s in (self.mission, self.step, self.row) if s is not None]
+
+    def feed(self, topic: str, msg: Any) -> None:
+        t = getattr(msg, "t", self._t)
+        self._t = t
+        if topic == self.imu_topic and isinstance(msg, ImuSample):
+            self.heading.update(msg.yaw_deg)
+            for s in self.spans():
+                s.heading1 = self.heading.value
+                s.t1 = t
+        elif topic == self.fix_topic and isinstance(msg, PrismFix):
+            if msg.valid:
+                for s in self.spans():
+                    s.prism.append((msg.x_m, msg.y_m))
+        elif isinstance(msg, PoseRecord):
+            for s in self.spans():
+                s.add_pose(msg)
+        elif isinstance(msg, PowerRecord):
+            for s in self.spans():
+                s.add_power(msg)
+                s.t1 = t
+        elif isinstance(msg, Transition):
+            self._on_transition(msg)
+        elif isinstance(msg, StrokeRecord):
+            if self.step is not None:
+                self.step.strokes.append(msg)
+            if self.mission is not None:
+                self.mission.strokes.append(msg)
+        elif isinstance(msg, LegRecord):
+            self._on_leg(msg)
+        elif isinstance(msg, FaultRecord):
+            rec: dict[str, Any] = {"t": round(msg.t, 3), "source": msg.source, "reason": msg.reason,
+                                   "state": msg.state}
+            if msg.action:
+                rec.update(cause=msg.cause, action=msg.action, latency_s=round(msg.t - msg.onset_t, 3),
+                           bound_s=round(msg.bound_s, 3))
+            self.faults.append(rec)
+            self._pair(msg)
+        elif isinstance(msg, FaultInjected):
+            if msg.event == "begin":
+                self.injected.append({"at_s": round(msg.t, 3), "device": msg.device, "kind": msg.kind,
+                                      "duration_s": msg.duration_s if msg.duration_s >= 0 else None,
+                                      "reaction": None, "cause": None, "latency_s": None, "bound_s": None,
+                                      "reactions": []})
+        elif isinstance(msg, PowerStatus):
+            if self.power0 is None:
+                self.power0 = msg
+            self.power1 = msg
+            self.min_volts = min(self.min_volts, msg.volts)
+
+    def _pair(self, msg: FaultRecord) -> None:
+        """A fault record answers the open injections on its device (a CAN fault: any actuator)."""
+        for inj in self.injected:
+            devs = ("spike_left", "spike_right", "tool") if inj["device"] == "can" else (inj["device"],)
+            if msg.source not in devs or msg.t < inj["at_s"] - 1e-6:
+                continue
+            end = inj["at_s"] + inj["duration_s"] if inj["duration_s"] is not None else math.inf
+            if msg.t > end + msg.bound_s:
+                continue
+            inj["reactions"].append({"action": msg.action, "cause": msg.cause,
+                                     "latency_s": round(msg.t - inj["at_s"], 3), "bound_s": round(msg.bound_s, 3)})
+            if inj["reaction"] is None:
+                inj.update(reaction=msg.action, cause=msg.cause, latency_s=round(msg.t - inj["at_s"], 3),
+                           bound_s=round(msg.bound_s, 3))
+
+    def power_figures(self) -> dict[str, Any]:
+        p0, p1 = self.power0, self.power1
+        if p0 is None or p1 is None:
+            return {}
+
+        def num(v: float, nd: int = 3) -> float | None:
+            return round(v, nd) if math.isfinite(v) else None
+
+        return {"soc_start": num(p0.soc, 4), "soc_end": num(p1.soc, 4), "energy_wh": num(p1.energy_wh - p0.energy_wh),
+                "charge_ah": num(p1.charge_ah - p0.charge_ah, 4), "volts_min": num(self.min_volts, 2),
+                "wh_per_cycle": num(p1.wh_per_cycle, 4), "last_cycle_wh": num(p1.cycle_wh, 4),
+                "maneuver_wh": num(p1.maneuver_wh, 4), "mean_power_w": num(p1.mean_power_w),
+                "autonomy_h": num(p1.autonomy_h), "autonomy_cycles": num(p1.autonomy_cycles, 1),
+                "cycles": p1.cycles}
+
+    def _on_leg(self, rec: LegRecord) -> None:
+        if rec.kind != "row":
+            return
+        if rec.event == "begin":
+            self.row = self._new_span(rec.t)
+            self.row.line = Line(rec.line_ox, rec.line_oy, rec.line_heading_deg)
+            self.row.label = {"row": rec.row, "length_m": rec.length_m}
+            return
+        if self.row is None:
+            return
+        self.row.t1 = rec.t
+        fig = self.row.figures()
+        fig.pop("footprint_m", None)
+        owner = next((s for s in [self.step, *reversed(self.steps)] if s is not None
+                      and s.label.get("index") == rec.step), None)
+        if owner is not None:
+            owner.rows.append(fig)
+            owner.area_m2 += fig["distance_m"] * self.row_spacing_m
+            # a row step's own cross-track figures are those of its row(s)
+            owner.xt_sq += self.row.xt_sq
+            owner.xt_n += self.row.xt_n
+            owner.xt_max = max(owner.xt_max, self.row.xt_max)
+        self.row = None
+
+    def _new_span(self, t: float) -> _Span:
+        return _Span(t0=t, heading0=self.heading.value, heading1=self.heading.value, t1=t)
+
+    def _close_step(self, t: float) -> None:
+        if self.step is not None:
+            self.step.t1 = t
+            self.steps.append(self.step)
+            self.step = None
+
+    def _on_transition(self, tr: Transition) -> None:
+        if tr.table == "supervisor" and tr.from_state != tr.to_state:
+            self.final_state = tr.to_state
+            if tr.to_state == "RUNNING" and tr.from_state == "IDLE":
+                self.mission = self._new_span(tr.t)
+                self.steps = []
+            elif tr.to_state in ("IDLE", "FAULT", "ESTOP"):
+                self._close_step(tr.t)
+                if self.mission is not None:
+                    self.mission.t1 = tr.t
+        elif tr.table == "sequence" and tr.to_state == "prepare" and tr.from_state in ("none", "step_end"):
+            if self.step is not None and self.step.label.get("index") == tr.step:
+                return  # the next leg of the same step (a headland's turn, a field's next row)
+            self._close_step(tr.t)
+            self.step = self._new_span(tr.t)
+            self.step.label = {"index": tr.step}
+        elif tr.table == "sequence" and tr.to_state == "cycle_end":
+            for s in self.spans():
+                s.cycles += 1
+
+    def result(self, mission: Any = None) -> dict[str, Any]:
+        top = self.mission or self._new_span(self._t)
+        out = top.figures()
+        steps = []
+        for i, span in enumerate(self.steps):
+            fig = span.figures()
+            if mission is not None and i < len(mission.steps):
+                st = mission.steps[i]
+                fig = {"maneuver": st.maneuver, **({"direction": st.direction} if st.maneuver == "turn" else {}),
+                       **fig}
+            fig["strokes"] = [
+                {"kind": k.kind, "heading_change_deg": round(k.heading_change_deg, 3),
+                 "duration_s": round(k.t - k.t_start, 3)}
+                for k in span.strokes
+            ]
+            steps.append(fig)
+        out.pop("index", None)
+        out["final_state"] = self.final_state
+        out["faults"] = self.faults
+        out["power"] = self.power_figures()
+        if self.injected:
+            out["injected_faults"] = self.injected
+        out["steps"] = steps
+        return out

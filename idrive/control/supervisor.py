@@ -1,0 +1,386 @@
+"""The supervisor: one root TaskGroup around the backends, the state machine and its executor.
+
+It turns HAL messages into FSM events (slide arrived, actuators reached, heading reached,
+timeouts, link down), executes the FSM's commands through the HAL facades, and publishes
+everything it concludes on the bus. Any task that dies cancels the group; the ``finally`` path
+then stops the slide and holds the actuators, each independently of the others, before the
+process exits (principle 5: the safe-stop path does not depend on the failing part).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+from collections.abc import Callable
+from typing import Any
+
+import structlog
+
+from hal.clock import Clock
+from hal.interfaces import DeviceContext, SharedResources
+from hal.messages import (
+    ActuatorState,
+    SlideTelemetry,
+    SpikeMode,
+    ToolMode,
+)
+from idrive.bus import Bus
+from idrive.config import AppConfig
+from idrive.control._state import Event, Phase, State
+from idrive.control.commands import (
+    Command,
+    HoldActuators,
+    SetSpike,
+    SetTool,
+    SlideEstop,
+    SlideHalt,
+    SlideRelease,
+    SlideTo,
+)
+from idrive.control.devices import Devices, build_devices, spike_mm, start_simulators, tool_mm
+from idrive.control.failsafe import RULES, Action, ActuatorInput, Decision, Failsafe, Inputs, Report, SlideInput
+from idrive.control.failsafe import Limits as FailsafeLimits
+from idrive.control.fsm import Machine
+from idrive.control.intake import Intake
+from idrive.control.mission import Mission
+from idrive.control.pose import PoseEstimator
+from idrive.control.power import PowerMonitor
+from idrive.control.records import (
+    TOPIC_FAULT,
+    TOPIC_LEG,
+    TOPIC_LOG,
+    TOPIC_POWER_STATUS,
+    TOPIC_REJECTED,
+    TOPIC_STATUS,
+    TOPIC_STROKE,
+    TOPIC_TRANSITION,
+    FaultRecord,
+    LogRecord,
+    Rejected,
+    StatusRecord,
+    StrokeRecord,
+)
+from idrive.control.row import NavGains
+from idrive.control.sequence import Limits, Result
+from idrive.control.slide import SlideController
+
+log = structlog.get_logger("idrive.supervisor")
+
+FAULT_EVENTS = (Event.FAULT, Event.STROKE_TIMEOUT, Event.ACTUATOR_TIMEOUT)
+STROKE_PHASES = {Phase.CONTRACTING: "contraction", Phase.EXPANDING: "expansion", Phase.CORRECTING: "correction"}
+
+
+class MissionFinished(Exception):
+    """Raised inside the TaskGroup to end a run on purpose (the documented sentinel recipe)."""
+
+
+class Supervisor(Intake):
+    """Runs the robot: devices, the state machine, its executor, the tick and the failsafe."""
+
+    def __init__(self, cfg: AppConfig, bus: Bus | None = None, clock: Clock | None = None) -> None:
+        self.cfg = cfg
+        self.bus = bus or Bus()
+        self._clock = clock
+        n = cfg.nav
+        gains = NavGains(n.row_control, n.lookahead_m, n.deadband_deg, n.max_correction_deg, n.turn_efficiency)
+        self.fsm = Machine(cfg.robot, Limits(cfg.limits.stroke_end_margin_m, cfg.limits.max_heading_cycles, gains))
+        self.ctrl = SlideController(cfg.limits, cfg.robot.stroke_m)
+        self.pose = PoseEstimator(cfg.robot.prism)
+        self.power = PowerMonitor(cfg.power)
+        self.devices: Devices | None = None
+        self.last_slide: SlideTelemetry | None = None
+        self.heading: float | None = None
+        self.yaw_rate_dps = 0.0
+        self._seen: set[str] = set()
+        self._ready = asyncio.Event()
+        self._idle = asyncio.Event()
+        self._actuator_t0: dict[str, float] = {}
+        self._stroke: tuple[float, str, float, float] | None = None
+        self._last_status_t = -math.inf
+        self.tick_count = 0
+        self._source = "fsm"
+        self.on_tick: list[Callable[[Supervisor], None]] = []
+        # the failsafe table (idrive.control.failsafe) and what it is fed
+        self.failsafe = Failsafe(FailsafeLimits.from_config(cfg))
+        self.failsafe_log: list[Decision] = []  # every decision, onsets and clears (bounded)
+        self.sims: list[Any] = []  # the protocol simulators (fault injection reaches them here)
+        self.resources: SharedResources | None = None
+        self._last_seen: dict[str, float] = {}
+        self._links_down: dict[str, str] = {}
+        self._reports: list[Report] = []
+        self._last_act: dict[str, ActuatorState] = {}
+        self._from_failsafe = False
+        self._fs_source = ""
+
+    # ---- conveniences --------------------------------------------------------------------------
+    @property
+    def clock(self) -> Clock:
+        assert self._clock is not None
+        return self._clock
+
+    @property
+    def state(self) -> State:
+        return self.fsm.state
+
+    def now(self) -> float:
+        return self.clock.now()
+
+    async def wait_ready(self) -> None:
+        """Every device has reported at least once: the HAL self-test has passed."""
+        await self._ready.wait()
+
+    @property
+    def ready(self) -> bool:
+        return self._ready.is_set()
+
+    # ---- running -------------------------------------------------------------------------------
+    async def run(self, mission: Mission | None = None, *, until_done: bool = True,
+                  extra_tasks: list[Callable[[Supervisor], Any]] | None = None) -> None:
+        """Start the devices, run the mission (if any), and stop safely whatever happens."""
+        if self._clock is None:
+            self._clock = Clock(wall_epoch=None)
+        resources = self.resources = SharedResources()
+        ctx = DeviceContext(self.clock, self._publish_device, self.cfg.robot, self.cfg.sim, resources)
+        sims, overrides = await start_simulators(self.cfg, ctx)
+        self.sims = list(sims)
+        self.devices = build_devices(self.cfg, ctx, self.bus, overrides)
+        self._listen()
+        try:
+            for dev in self.devices.all:
+                await dev.start()
+            async with asyncio.TaskGroup() as tg:
+                for sim in sims:
+                    tg.create_task(sim.run(), name=f"simulator:{sim.name}")
+                for dev in self.devices.all:
+                    tg.create_task(dev.run(), name=f"device:{dev.name}")
+                for res in resources.runnables():
+                    tg.create_task(res.run(), name=f"resource:{type(res).__name__}")
+                tg.create_task(self._tick(), name="tick")
+                if mission is not None or until_done:
+                    tg.create_task(self._run_mission(mission, until_done), name="mission")
+                for fn in extra_tasks or []:
+                    tg.create_task(fn(self), name=getattr(fn, "__name__", "extra"))
+        except* MissionFinished:
+            pass
+        finally:
+            self.safe_stop("supervisor exit")
+            for dev in reversed(self.devices.all):
+                with contextlib.suppress(Exception):
+                    await asyncio.wait_for(dev.close(), 2.0)
+            for sim in sims:
+                with contextlib.suppress(Exception):
+                    await asyncio.wait_for(sim.close(), 2.0)
+            await resources.aclose()
+
+    async def _run_mission(self, mission: Mission | None, until_done: bool) -> None:
+        await self._ready.wait()
+        if mission is not None:
+            result = self.dispatch(Event.START, mission=mission)
+            if result.refused:
+                raise RuntimeError(f"mission not started: {result.refused}")
+        if until_done:
+            await self._idle.wait()
+            raise MissionFinished
+
+    def safe_stop(self, reason: str) -> None:
+        """Slide stopped, actuators held; each step on its own so one failure cannot skip the rest."""
+        if self.devices is None:
+            return
+        self.ctrl.cancel()
+        with contextlib.suppress(Exception):
+            self.devices.slide.stop()
+        for act in self.devices.actuators.values():
+            with contextlib.suppress(Exception):
+                act.stop()
+
+    # ---- the failsafe table ---------------------------------------------------------------------------
+    def failsafe_inputs(self, tick_late_s: float = 0.0) -> Inputs:
+        s = self.last_slide
+        slide = SlideInput(s.motor_amps, s.command, s.encoder_count, s.fault_flags) if s is not None else None
+        acts = {n: ActuatorInput(a.current_a, a.overcurrent, a.error_code) for n, a in self._last_act.items()}
+        have_power = self.power.soc0 is not None
+        inp = Inputs(dict(self._last_seen), dict(self._links_down), slide, acts,
+                     self.power.soc if have_power else None, self.power.volts if have_power else None,
+                     tick_late_s, self._reports)
+        self._reports = []
+        return inp
+
+    def _evaluate_failsafe(self, tick_late_s: float = 0.0, *, execute: bool = True) -> None:
+        decisions = self.failsafe.evaluate(self.now(), self.failsafe_inputs(tick_late_s))
+        for d in decisions:
+            self._failsafe_decide(d, execute)
+
+    def _failsafe_decide(self, d: Decision, execute: bool = True) -> None:
+        self.failsafe_log = [*self.failsafe_log[-999:], d]
+        if d.cleared:  # on the record, not on stdout (simulate --json prints one object)
+            self.bus.publish(TOPIC_LOG, LogRecord(d.t, "info", "failsafe_cleared", {
+                "cause": d.cause, "device": d.device, "action": d.action.label, "reason": d.reason}))
+            return
+        self.bus.publish(TOPIC_FAULT, FaultRecord(d.t, d.device, d.reason, self.fsm.state.value, dict(d.values),
+                                                  d.cause, d.action.label, d.onset_t, d.bound_s))
+        if not execute:
+            return
+        event = {Action.PAUSE: Event.PAUSE, Action.SAFE_STOP: Event.FAULT, Action.ESTOP: Event.ESTOP}.get(d.action)
+        if event is None or (event is Event.PAUSE and self.fsm.state is not State.RUNNING):
+            return  # warnings are recorded only; a pause pauses a running mission only
+        self._from_failsafe = True
+        try:
+            self.dispatch(event, source=d.device, reason=d.reason)
+        finally:
+            self._from_failsafe = False
+
+    # ---- the executor -------------------------------------------------------------------------------
+    def dispatch(self, event: Event, source: str = "", **payload: Any) -> Result:
+        """Feed an event to the FSM and execute what it decides.
+
+        A reset is refused while a condition that latched a stop is still present, and a resume
+        while a failsafe pause still holds; a reset clears the latched conditions that are gone."""
+        held = self._failsafe_holds(event)
+        if held:
+            self.bus.publish(TOPIC_REJECTED, Rejected(self.now(), event.value, held, source))
+            return Result(refused=held)
+        self._source = source or "supervisor"
+        result = self.fsm.handle(event, self.now(), **payload)
+        self._source = "fsm"
+        if event is Event.RESET and result.ok:
+            self.failsafe.reset()
+            self._actuator_t0.clear()  # re-seeded from what is measured: nothing moves without a command
+        self._apply(result)
+        if result.refused:
+            self.bus.publish(TOPIC_REJECTED, Rejected(self.now(), event.value, result.refused, source))
+        return result
+
+    def _failsafe_holds(self, event: Event) -> str:
+        if event is Event.RESET and self.fsm.state in (State.FAULT, State.ESTOP):
+            blockers = self.failsafe.reset_blockers()
+        elif event is Event.RESUME and self.fsm.state is State.PAUSED:
+            blockers = self.failsafe.holding_pause()
+        else:
+            return ""
+        if not blockers:
+            return ""
+        return f"cannot {event.value}: {'; '.join(d.reason for d in blockers)} (still present)"
+
+    def _apply(self, result: Result) -> None:
+        now = self.now()
+        for tr in result.transitions:
+            self.bus.publish(TOPIC_TRANSITION, tr)
+            if tr.table == "supervisor" and tr.event in FAULT_EVENTS and not self._from_failsafe:
+                # every fault, from a device, a timer or the machine's own decisions, on the record
+                cause = {Event.STROKE_TIMEOUT.value: "stroke_timeout",
+                         Event.ACTUATOR_TIMEOUT.value: "actuator_not_reached"}.get(tr.event, "")
+                rule = RULES.get(cause)
+                self.bus.publish(TOPIC_FAULT, FaultRecord(
+                    tr.t, self._source, tr.reason or tr.event, tr.from_state, {}, cause,
+                    rule.action.label if rule else "safe_stop", tr.t,
+                    self.failsafe.limits.bound_s(cause) if rule else 0.0))
+            if tr.table == "sequence" and tr.from_state != tr.to_state:
+                self._stroke_bookkeeping(Phase(tr.from_state), Phase(tr.to_state), now)
+                self._power_bookkeeping(tr.from_state, tr.to_state)
+            elif tr.table == "supervisor" and tr.from_state == State.RUNNING and tr.to_state != State.PAUSED \
+                    and tr.from_state != tr.to_state:
+                self.power.on_maneuver(None)
+                if self.power.soc0 is not None:  # the mission's final figures, not a second old
+                    self.bus.publish(TOPIC_POWER_STATUS, self.power.status(now))
+        for rec in result.records:
+            self.bus.publish(TOPIC_LEG, rec)
+        for cmd in result.commands:
+            self._execute(cmd, now)
+        if self.fsm.state in (State.IDLE, State.FAULT, State.ESTOP) and self.fsm.mission is None:
+            self._idle.set()
+        else:
+            self._idle.clear()
+
+    def _power_bookkeeping(self, before: str, after: str) -> None:
+        if after == Phase.PREPARE and before in (Phase.NONE, Phase.STEP_END):
+            self.power.on_maneuver(self.fsm.step_index)
+        elif after == Phase.CYCLE_END:
+            self.power.on_cycle_end()
+
+    def _stroke_bookkeeping(self, before: Phase, after: Phase, now: float) -> None:
+        pos = self.last_slide.position_m if self.last_slide else 0.0
+        heading = self.heading or 0.0
+        if before in STROKE_PHASES and self._stroke is not None:
+            t0, kind, h0, p0 = self._stroke
+            self.bus.publish(TOPIC_STROKE, StrokeRecord(t0, now, kind, self.fsm.step_index, self.fsm.cycle,
+                                                        heading - h0, p0, pos))
+            self._stroke = None
+        if after in STROKE_PHASES:
+            self._stroke = (now, STROKE_PHASES[after], heading, pos)
+
+    def _execute(self, cmd: Command, now: float) -> None:
+        assert self.devices is not None
+        d = self.devices
+        if isinstance(cmd, SlideTo):
+            pos = self.last_slide.position_m if self.last_slide else cmd.target_m
+            self.ctrl.start(cmd, pos, now)
+            self._control_slide(pos)
+        elif isinstance(cmd, SlideHalt):
+            self.ctrl.cancel()
+            d.slide.stop()
+        elif isinstance(cmd, SlideEstop):
+            self.ctrl.cancel()
+            d.slide.emergency_stop()
+        elif isinstance(cmd, SlideRelease):
+            d.slide.release()
+        elif isinstance(cmd, SetSpike):
+            self._actuator_t0[cmd.side] = now
+            d.actuators[cmd.side].move_to(spike_mm(self.cfg, SpikeMode(cmd.mode)))
+        elif isinstance(cmd, SetTool):
+            self._actuator_t0["tool"] = now
+            d.actuators["tool"].move_to(tool_mm(self.cfg, ToolMode(cmd.mode)))
+        elif isinstance(cmd, HoldActuators):
+            self._actuator_t0.clear()
+            for act in d.actuators.values():
+                act.stop()
+
+    # ---- the tick: timeouts and status --------------------------------------------------------------
+    async def _tick(self) -> None:
+        period = 1.0 / self.cfg.daemon.tick_hz
+        lim = self.cfg.limits
+        due = self.now()
+        while True:
+            due += period
+            await self.clock.sleep_until(due)
+            now = self.now()
+            late = now - due
+            if late > period:
+                due = now  # catch up: one late tick, not a burst
+            self.tick_count += 1
+            if self.ctrl.target is not None and now - self.ctrl.started_t > lim.stroke_timeout_s:
+                pos = self.last_slide.position_m if self.last_slide else float("nan")
+                self.ctrl.cancel()
+                self.dispatch(Event.STROKE_TIMEOUT, reason=f"stroke timeout: slide at {pos:.3f} m after "
+                                                           f"{lim.stroke_timeout_s:.0f} s", source="slide")
+            for role, t0 in list(self._actuator_t0.items()):
+                if now - t0 > lim.actuator_timeout_s:
+                    self._actuator_t0.pop(role, None)
+                    self.dispatch(Event.ACTUATOR_TIMEOUT,
+                                  reason=f"{role}: position not reached in {lim.actuator_timeout_s:.0f} s",
+                                  source=role)
+            if self.ready:
+                self._evaluate_failsafe(late)
+            if now - self._last_status_t >= 1.0 - period / 2:  # 1 Hz, not every 1.1 s by rounding
+                self._last_status_t = now
+                if self.power.soc0 is not None:
+                    self.bus.publish(TOPIC_POWER_STATUS, self.power.status(now))
+                self.bus.publish(TOPIC_STATUS, self.status_record())
+            for fn in self.on_tick:
+                fn(self)
+
+    def status_record(self) -> StatusRecord:
+        p = self.pose.last
+        return StatusRecord(
+            self.now(), self.fsm.state.value, self.fsm.phase.value, self.fsm.step_index, self.fsm.cycle,
+            self.last_slide.position_m if self.last_slide else float("nan"),
+            p.x_m if p else float("nan"), p.y_m if p else float("nan"), self.heading or 0.0,
+            self.power.power_w, self.power.energy_wh, tuple(self.fsm.reasons),
+            self.power.soc if self.power.soc0 is not None else float("nan"),
+            self._autonomy[0], self._autonomy[1], self.failsafe.level.label,
+        )
+
+    @property
+    def _autonomy(self) -> tuple[float, float]:
+        last = self.power.last_status  # the 1 Hz record
+        return (last.autonomy_h, last.autonomy_cycles) if last is not None else (float("nan"), float("nan"))

@@ -1,0 +1,351 @@
+"""The daemon's JSON-RPC methods: one strict pydantic model per method's parameters, so that
+``rpc.discover`` can list every schema, and a handler that only translates into a supervisor event.
+
+Every motion method is one synchronous ``Supervisor.dispatch``: nothing waits, so no request can
+sit in front of an ``estop``. A refusal of the state machine comes back as ``AppError.REFUSED``
+with the machine's own reason ("not allowed in ESTOP: reset first").
+"""
+
+from __future__ import annotations
+
+import asyncio
+import importlib.util
+import math
+import platform
+from importlib.metadata import PackageNotFoundError
+from importlib.metadata import version as pkg_version
+from typing import Any, Literal
+
+from pydantic import Field
+
+from idrive.control._state import Event
+from idrive.control.mission import parse_mission
+from idrive.daemon.protocol import INVALID_PARAMS, AppError, Call, Dispatcher, MethodSpec, Params, RpcError
+from idrive.daemon.surface import Session, Surface
+from idrive.errors import InputError
+
+API_VERSION = 1
+
+SpikeModeName = Literal["retracted", "passive", "active"]
+ToolModeName = Literal["raised", "lowered"]
+
+
+class NoParams(Params):
+    pass
+
+
+class ConfigGetParams(Params):
+    section: str | None = Field(None, description="one top-level section, e.g. 'limits'; default all")
+
+
+class MissionStartParams(Params):
+    name: str = Field("rpc", max_length=200)
+    field: dict[str, Any] | None = Field(None, description="as in a mission file's [field]: rows in the grid")
+    steps: list[dict[str, Any]] = Field(min_length=1, max_length=1000,
+                                        description="as in a mission file's [[steps]]")
+
+
+class StraightParams(Params):
+    cycles: int = Field(ge=1, le=10_000)
+    stroke_m: float | None = Field(None, gt=0)
+    tool: ToolModeName | None = None
+
+
+class TurnParams(Params):
+    direction: Literal["left", "right"]
+    cycles: int | None = Field(None, ge=1, le=10_000)
+    heading_deg: float | None = Field(None, gt=0, le=3600)
+    stroke_m: float | None = Field(None, gt=0)
+    tool: ToolModeName | None = None
+
+
+class SpikeSetParams(Params):
+    side: Literal["left", "right"]
+    mode: SpikeModeName
+
+
+class ToolSetParams(Params):
+    mode: ToolModeName
+
+
+class SlideMoveParams(Params):
+    position_m: float = Field(description="target, 0 = back of the frame")
+
+
+class EstopParams(Params):
+    reason: str = Field("e-stop (rpc)", min_length=1, max_length=500)
+
+
+class PauseParams(Params):
+    reason: str = Field("paused by operator", max_length=500)
+
+
+class SubscribeParams(Params):
+    topics: list[str] | None = Field(None, max_length=100, description="bus topics; null or ['*'] for all")
+    max_rate_hz: float | None = Field(10.0, gt=0, description="per topic; faster messages are skipped. null: "
+                                                              "every message (for event topics such as "
+                                                              "/fsm/transition), up to rpc.max_rate_hz")
+
+
+class UnsubscribeParams(Params):
+    subscription: int
+
+
+# ---- helpers ------------------------------------------------------------------------------------
+def _server(call: Call) -> Surface:
+    srv: Surface = call.session.server
+    return srv
+
+
+def _session(call: Call) -> Session:
+    return call.session
+
+
+def _dispatch(srv: Surface, call: Call, event: Event, **payload: Any) -> dict[str, Any]:
+    result = srv.sup.dispatch(event, source=f"rpc:{getattr(call.session, 'id', 0)}", **payload)
+    if result.refused:
+        raise RpcError(AppError.REFUSED, result.refused, {"state": srv.sup.state.value, "event": event.value})
+    return {"state": srv.sup.state.value, "phase": srv.sup.fsm.phase.value}
+
+
+def _need_ready(srv: Surface) -> None:
+    if not srv.sup.ready:
+        raise RpcError(AppError.NOT_READY, "devices not ready: the HAL self-test has not passed yet "
+                                           "(not every device has reported)")
+
+
+def _start(srv: Surface, call: Call, data: dict[str, Any]) -> dict[str, Any]:
+    _need_ready(srv)
+    try:
+        mission = parse_mission(data, srv.sup.cfg.robot.stroke_m, "params")
+    except InputError as exc:
+        raise RpcError(INVALID_PARAMS, "Invalid params: " + "; ".join(exc.errors), exc.errors) from None
+    out = _dispatch(srv, call, Event.START, mission=mission)
+    out["mission"] = mission.name
+    return out
+
+
+def _finite(v: float) -> float | None:
+    return v if math.isfinite(v) else None
+
+
+def power_of(pm: Any) -> dict[str, Any]:
+    """The power monitor's figures (idrive.control.power), JSON-safe (unknown figures are null)."""
+    st = pm.last_status
+    out: dict[str, Any] = {"volts": pm.volts, "amps": pm.amps, "power_w": pm.power_w, "peak_w": pm.peak_w,
+                           "energy_wh": pm.energy_wh, "charge_ah": pm.charge_ah, "soc": pm.soc,
+                           "rested": pm.rested, "battery_ah": pm.cfg.battery_ah,
+                           "actuator_amps": dict(pm.actuator_amps), "cycles": pm.cycles,
+                           "wh_per_cycle": _finite(pm.wh_per_cycle), "last_cycle_wh": _finite(pm.last_cycle_wh),
+                           "maneuver_wh": pm.maneuver_wh, "mean_power_w": None, "autonomy_h": None,
+                           "autonomy_cycles": None}
+    if st is not None:
+        out.update(mean_power_w=_finite(st.mean_power_w), autonomy_h=_finite(st.autonomy_h),
+                   autonomy_cycles=_finite(st.autonomy_cycles))
+    return out
+
+
+def status_of(srv: Surface) -> dict[str, Any]:
+    sup = srv.sup
+    st = sup.status_record()
+    slide = sup.last_slide
+    return {
+        "t": st.t, "state": st.state, "phase": st.phase, "step": st.step, "cycle": st.cycle,
+        "reasons": list(st.reasons), "ready": sup.ready,
+        "mission": sup.fsm.mission.name if sup.fsm.mission is not None else None,
+        "slide_m": st.slide_m,
+        "slide_speed_mps": slide.speed_mps if slide else None,
+        "slide_command": slide.command if slide else None,
+        "spikes": {k: v.value for k, v in sup.fsm.spikes.items()}, "tool": sup.fsm.tool.value,
+        "x_m": st.x_m, "y_m": st.y_m, "heading_deg": st.heading_deg,
+        "power_w": st.power_w, "energy_wh": st.energy_wh,
+        "rpc": srv.summary(), "bus_dropped": sup.bus.dropped,
+        "power": power_of(sup.power), "failsafe": st.failsafe,
+    }
+
+
+# ---- the methods ----------------------------------------------------------------------------------
+async def m_status(call: Call, p: NoParams) -> Any:
+    """State, phase, slide (position, speed), spikes, tool, pose, power, RPC counters."""
+    return status_of(_server(call))
+
+
+async def m_version(call: Call, p: NoParams) -> Any:
+    """Versions of the daemon, its API and Python."""
+    try:
+        v = pkg_version("idrive")
+    except PackageNotFoundError:
+        v = "unknown"
+    return {"idrive": v, "api": API_VERSION, "jsonrpc": "2.0", "python": platform.python_version()}
+
+
+async def m_config_get(call: Call, p: ConfigGetParams) -> Any:
+    """The validated config the daemon runs with (maintainer)."""
+    data = _server(call).sup.cfg.model_dump(mode="json")
+    if p.section is None:
+        return data
+    if p.section not in data:
+        raise RpcError(INVALID_PARAMS, f"Invalid params: section: no config section {p.section!r} "
+                                       f"(have: {', '.join(sorted(data))})")
+    return data[p.section]
+
+
+async def m_mission_start(call: Call, p: MissionStartParams) -> Any:
+    """Start a mission (steps as in a mission file); only from IDLE."""
+    mission: dict[str, Any] = {"name": p.name, "steps": p.steps}
+    if p.field is not None:
+        mission["field"] = p.field
+    return _start(_server(call), call, mission)
+
+
+async def m_pause(call: Call, p: PauseParams) -> Any:
+    """Pause the running mission: slide stopped, actuators held."""
+    return _dispatch(_server(call), call, Event.PAUSE, reason=p.reason)
+
+
+async def m_resume(call: Call, p: NoParams) -> Any:
+    """Resume a paused mission from the measured state."""
+    srv = _server(call)
+    _need_ready(srv)
+    return _dispatch(srv, call, Event.RESUME)
+
+
+async def m_abort(call: Call, p: NoParams) -> Any:
+    """Abort the mission: stop, hold, back to IDLE."""
+    return _dispatch(_server(call), call, Event.ABORT)
+
+
+async def m_straight(call: Call, p: StraightParams) -> Any:
+    """A one-step mission: straight ahead for some cycles."""
+    step = {"maneuver": "straight", **p.model_dump(exclude_none=True)}
+    return _start(_server(call), call, {"name": "maneuver.straight", "steps": [step]})
+
+
+async def m_turn(call: Call, p: TurnParams) -> Any:
+    """A one-step mission: turn left/right by cycles or to a heading change."""
+    step = {"maneuver": "turn", **p.model_dump(exclude_none=True)}
+    return _start(_server(call), call, {"name": "maneuver.turn", "steps": [step]})
+
+
+async def m_spike_set(call: Call, p: SpikeSetParams) -> Any:
+    """Manual: one spike to a mode (IDLE only)."""
+    srv = _server(call)
+    _need_ready(srv)
+    return _dispatch(srv, call, Event.MANUAL, what="spike", side=p.side, mode=p.mode)
+
+
+async def m_tool_set(call: Call, p: ToolSetParams) -> Any:
+    """Manual: tool raised or lowered (IDLE only)."""
+    srv = _server(call)
+    _need_ready(srv)
+    return _dispatch(srv, call, Event.MANUAL, what="tool", mode=p.mode)
+
+
+async def m_slide_move(call: Call, p: SlideMoveParams) -> Any:
+    """Manual: slide to a position (IDLE only)."""
+    srv = _server(call)
+    _need_ready(srv)
+    return _dispatch(srv, call, Event.MANUAL, what="slide", target_m=p.position_m)
+
+
+async def m_estop(call: Call, p: EstopParams) -> Any:
+    """E-stop: always accepted, from any client; latches until estop.reset."""
+    srv = _server(call)
+    srv.sup.dispatch(Event.ESTOP, source=f"rpc:{getattr(call.session, 'id', 0)}", reason=p.reason)
+    return {"state": srv.sup.state.value, "reasons": list(srv.sup.fsm.reasons)}
+
+
+async def m_estop_reset(call: Call, p: NoParams) -> Any:
+    """Leave ESTOP or FAULT for IDLE; nothing resumes."""
+    return _dispatch(_server(call), call, Event.RESET)
+
+
+async def m_power(call: Call, p: NoParams) -> Any:
+    """Battery volts and amps, power, energy used, state of charge."""
+    return power_of(_server(call).sup.power)
+
+
+async def m_log_rotate(call: Call, p: NoParams) -> Any:
+    """Close the current recording and start a new file (maintainer): {closed, current} paths."""
+    srv = _server(call)
+    rec = srv.extra.get("recorder")
+    if rec is None:
+        if importlib.util.find_spec("idrive.recording.recorder") is None:
+            raise RpcError(AppError.UNAVAILABLE, "log.rotate unavailable: this build has no recorder "
+                                                 "(idrive.recording.recorder is not installed)")
+        raise RpcError(AppError.UNAVAILABLE, "log.rotate unavailable: recording is off (set daemon.log_dir)")
+    if not rec.alive():
+        raise RpcError(AppError.UNAVAILABLE, f"log.rotate unavailable: recording stopped ({rec.failed or 'closed'})")
+    try:  # the writer thread finishes the file (ms): off the loop, so the control loop keeps its timing
+        closed = await asyncio.to_thread(rec.rotate)
+    except RuntimeError as exc:  # RecorderError: not recording, nothing recorded yet, no answer
+        raise RpcError(AppError.UNAVAILABLE, f"log.rotate failed: {exc}") from None
+    current = rec.current_file
+    return {"closed": str(closed), "current": str(current) if current is not None else None}
+
+
+async def m_subscribe(call: Call, p: SubscribeParams) -> Any:
+    """Telemetry notifications ('telemetry') for bus topics, at most max_rate_hz per topic."""
+    srv = _server(call)
+    if p.max_rate_hz is not None and p.max_rate_hz > srv.cfg.max_rate_hz:
+        raise RpcError(INVALID_PARAMS, f"Invalid params: max_rate_hz: {p.max_rate_hz} is over the "
+                                       f"limit {srv.cfg.max_rate_hz} (rpc.max_rate_hz)")
+    topics = None if p.topics is None or "*" in p.topics else list(p.topics)
+    ts = srv.subscribe(_session(call), topics, p.max_rate_hz)
+    known = set(srv.bus.counts)
+    return {"subscription": ts.id, "topics": topics or "*", "max_rate_hz": p.max_rate_hz,
+            "not_seen_yet": sorted(set(topics or ()) - known)}
+
+
+async def m_unsubscribe(call: Call, p: UnsubscribeParams) -> Any:
+    """End a subscription; returns what it sent and dropped."""
+    ts = _server(call).unsubscribe(_session(call), p.subscription)
+    return {"subscription": ts.id, "sent": ts.sent, "throttled": ts.throttled,
+            "dropped": ts.sub.dropped + ts.dropped_slow}
+
+
+async def m_topics(call: Call, p: NoParams) -> Any:
+    """Bus topics seen so far, with message counts."""
+    return dict(sorted(_server(call).bus.counts.items()))
+
+
+async def m_heartbeat(call: Call, p: NoParams) -> Any:
+    """Keep this client's lease alive (any call does)."""
+    srv = _server(call)
+    return {"t": srv.sup.now(), "lease_s": srv.cfg.lease_s, "motion_owner": srv.motion_owner == call.session.id}
+
+
+def build_dispatcher(srv: Surface) -> Dispatcher:
+    d = Dispatcher()
+    V, OP, M = "viewer", "operator", "maintainer"
+    table: list[tuple[str, Any, type[Params], str, bool]] = [
+        ("status", m_status, NoParams, V, False),
+        ("version", m_version, NoParams, V, False),
+        ("topics", m_topics, NoParams, V, False),
+        ("heartbeat", m_heartbeat, NoParams, V, False),
+        ("subscribe", m_subscribe, SubscribeParams, V, False),
+        ("unsubscribe", m_unsubscribe, UnsubscribeParams, V, False),
+        ("power.status", m_power, NoParams, V, False),
+        ("estop", m_estop, EstopParams, "none", False),
+        ("config.get", m_config_get, ConfigGetParams, M, False),
+        ("log.rotate", m_log_rotate, NoParams, M, False),
+        ("mission.start", m_mission_start, MissionStartParams, OP, True),
+        ("mission.pause", m_pause, PauseParams, OP, False),
+        ("mission.resume", m_resume, NoParams, OP, True),
+        ("mission.abort", m_abort, NoParams, OP, False),
+        ("maneuver.straight", m_straight, StraightParams, OP, True),
+        ("maneuver.turn", m_turn, TurnParams, OP, True),
+        ("spike.set", m_spike_set, SpikeSetParams, OP, True),
+        ("tool.set", m_tool_set, ToolSetParams, OP, True),
+        ("slide.move", m_slide_move, SlideMoveParams, OP, True),
+        ("estop.reset", m_estop_reset, NoParams, OP, False),
+    ]
+    for name, fn, model, role, motion in table:
+        d.add(MethodSpec(name, model, fn, role, motion, (fn.__doc__ or "").strip()))
+
+    async def discover(call: Call, p: NoParams) -> Any:
+        """This list: every method, its role and its parameters' JSON Schema."""
+        return d.discover()
+
+    d.add(MethodSpec("rpc.discover", NoParams, discover, V, False, "every method with its params schema"))
+    return d

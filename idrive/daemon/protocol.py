@@ -1,0 +1,300 @@
+"""JSON-RPC 2.0, hand-written: the dispatcher, the error codes, the config section and the bus records.
+
+Why by hand (libraries.md §7): the libraries tried either answer ``[1,2]`` with one error instead of
+two, or ``[]`` with ``[]``, or coerce ``"3"`` into ``3``. This module follows the spec to the letter:
+
+- a line that is not JSON → -32700 with ``id: null``; not a request object → -32600;
+- ``[]`` → one -32600 object; ``[1, 2, 3]`` → an array of three -32600 objects;
+- a request without ``id`` is a notification: never answered, not even with an error; a batch of
+  only notifications gets no reply at all;
+- unknown method → -32601; parameters that fail their pydantic model (strict mode: ``"3"`` is not
+  an int) → -32602 with the list of ``field: problem`` lines as ``data``; an unexpected exception
+  → a bare -32603 (the traceback goes to the log, not to the client).
+
+Application errors are ``RpcError`` with a code from ``AppError`` (-32000 down, stable: clients may
+switch on them) and a message naming the cause, e.g. "not allowed in ESTOP: reset first".
+
+Transport-free: ``Dispatcher.handle_line(bytes, session)`` returns the reply bytes or None, so the
+spec's examples are unit-tested without a socket (``tests/test_rpc_spec.py``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Awaitable, Callable
+from dataclasses import dataclass, field, fields, is_dataclass
+from enum import Enum, IntEnum
+from typing import Any
+
+import structlog
+from pydantic import BaseModel, ConfigDict, ValidationError
+
+from idrive.errors import format_validation_error
+
+log = structlog.get_logger("idrive.rpc")
+
+TOPIC_RPC_REQUEST = "/rpc/request"
+TOPIC_RPC_REPLY = "/rpc/reply"
+TOPIC_RPC_CLIENT = "/rpc/client"
+
+PARSE_ERROR = -32700
+INVALID_REQUEST = -32600
+METHOD_NOT_FOUND = -32601
+INVALID_PARAMS = -32602
+INTERNAL_ERROR = -32603
+
+
+class AppError(IntEnum):
+    """Application error codes. Stable: append new ones, never renumber."""
+
+    REFUSED = -32000  # the state machine refused the event; message = its reason
+    FORBIDDEN = -32001  # the caller's role may not call this method
+    NOT_READY = -32002  # devices have not all reported yet (HAL self-test not passed)
+    UNAVAILABLE = -32003  # the feature is not in this build or not configured (e.g. no recorder)
+    TOO_MANY_CLIENTS = -32004  # over rpc.max_clients: only `estop` is served, then the link closes
+    REQUEST_TOO_LARGE = -32005  # a line over rpc.max_request_bytes; the connection is closed after it
+    LIMIT = -32006  # another cap reached (subscriptions per client)
+    NOT_FOUND = -32007  # e.g. unsubscribe from an unknown subscription
+
+
+class RpcError(Exception):
+    def __init__(self, code: int, message: str, data: Any = None) -> None:
+        super().__init__(message)
+        self.code = int(code)
+        self.message = message
+        self.data = data
+
+
+class Params(BaseModel):
+    """Base of every method's parameters: strict types, unknown keys refused."""
+
+    model_config = ConfigDict(strict=True, extra="forbid", frozen=True)
+
+
+# ---- bus records ------------------------------------------------------------------------------
+@dataclass(frozen=True, slots=True)
+class RpcRequestRecord:
+    t: float
+    client: int
+    uid: int
+    role: str
+    method: str
+    id: str  # the request id as JSON ("" for a notification)
+    params: str  # compact JSON, cut at 2 KiB
+
+
+@dataclass(frozen=True, slots=True)
+class RpcReplyRecord:
+    t: float
+    client: int
+    method: str
+    id: str
+    ok: bool
+    code: int = 0
+    message: str = ""
+    duration_ms: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class RpcClientRecord:
+    t: float
+    client: int
+    event: str  # connected | disconnected | refused | lease_expired | subscriber_dropped
+    uid: int = -1
+    gid: int = -1
+    pid: int = -1
+    role: str = ""
+    detail: str = ""
+
+
+# ---- JSON -------------------------------------------------------------------------------------
+_FIELDS: dict[type, tuple[str, ...]] = {}
+
+
+def jsonable(obj: Any) -> Any:
+    """Bus records and results to JSON types: NaN/inf → null (JSON has no NaN), bytes → hex."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if obj is None or isinstance(obj, (str, int, bool)):
+        return obj.value if isinstance(obj, Enum) else obj
+    if isinstance(obj, Enum):
+        return obj.value
+    if isinstance(obj, dict):
+        return {str(k): jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple, set, frozenset)):
+        return [jsonable(v) for v in obj]
+    if isinstance(obj, (bytes, bytearray, memoryview)):
+        return bytes(obj).hex()
+    if isinstance(obj, BaseModel):
+        return jsonable(obj.model_dump(mode="json"))
+    if is_dataclass(obj) and not isinstance(obj, type):
+        names = _FIELDS.get(type(obj))
+        if names is None:
+            names = _FIELDS[type(obj)] = tuple(f.name for f in fields(obj))
+        return {n: jsonable(getattr(obj, n)) for n in names}
+    return str(obj)
+
+
+def dumps(obj: Any) -> bytes:
+    return json.dumps(obj, separators=(",", ":"), ensure_ascii=False, allow_nan=False).encode() + b"\n"
+
+
+def error_obj(code: int, message: str, id_: Any = None, data: Any = None) -> dict[str, Any]:
+    err: dict[str, Any] = {"code": code, "message": message}
+    if data is not None:
+        err["data"] = data
+    return {"jsonrpc": "2.0", "error": err, "id": id_}
+
+
+def notification(method: str, params: Any) -> bytes:
+    return dumps({"jsonrpc": "2.0", "method": method, "params": params})
+
+
+# ---- the dispatcher ---------------------------------------------------------------------------
+Handler = Callable[[Any, Any], Awaitable[Any]]  # (call context, params model) -> result
+
+
+@dataclass(frozen=True, slots=True)
+class MethodSpec:
+    name: str
+    params: type[Params]
+    fn: Handler
+    role: str = "viewer"
+    motion: bool = False  # starts motion: the caller becomes the motion owner and holds a lease
+    doc: str = ""
+
+
+@dataclass
+class Call:
+    """What a handler sees: the session it came from and the spec of the method called."""
+
+    session: Any
+    spec: MethodSpec
+    id: Any = None
+
+
+@dataclass
+class Dispatcher:
+    methods: dict[str, MethodSpec] = field(default_factory=dict)
+    publish: Callable[[str, Any], None] | None = None
+    now: Callable[[], float] = time.monotonic
+    # called before each method runs (leases, role checks live in the server); may raise RpcError
+    before: Callable[[Call], None] | None = None
+    after: Callable[[Call, Any], None] | None = None
+
+    def add(self, spec: MethodSpec) -> None:
+        self.methods[spec.name] = spec
+
+    async def handle_line(self, line: bytes, session: Any = None) -> bytes | None:
+        """One framed line in; the reply line out, or None when nothing is to be sent."""
+        try:
+            msg = json.loads(line)
+        except (ValueError, UnicodeDecodeError) as exc:
+            self._record_request(session, "", None, None, notif=False)
+            reply = error_obj(PARSE_ERROR, f"Parse error: {exc}")
+            self._record_reply(session, "", reply, 0.0)
+            return dumps(reply)
+        if isinstance(msg, list):
+            if not msg:
+                return dumps(error_obj(INVALID_REQUEST, "Invalid Request: empty batch"))
+            answers = [await self.handle_obj(m, session) for m in msg]
+            replies = [r for r in answers if r is not None]
+            return dumps(replies) if replies else None
+        single = await self.handle_obj(msg, session)
+        return dumps(single) if single is not None else None
+
+    async def handle_obj(self, msg: Any, session: Any = None) -> dict[str, Any] | None:
+        t0 = time.perf_counter()
+        if not isinstance(msg, dict):
+            return error_obj(INVALID_REQUEST, "Invalid Request: not an object")
+        notif = "id" not in msg
+        id_ = msg.get("id")
+        method = msg.get("method")
+        name = method if isinstance(method, str) else ""
+        reply = self._check_envelope(msg, id_)
+        if reply is not None:  # not a valid request, so not a notification either: always answered
+            self._record_request(session, name, msg.get("params"), id_, False)
+            self._record_reply(session, name, reply, (time.perf_counter() - t0) * 1e3)
+            return reply
+        self._record_request(session, name, msg.get("params"), id_, notif)
+        reply = await self._call(name, msg.get("params"), id_, session)
+        self._record_reply(session, name, reply, (time.perf_counter() - t0) * 1e3, notif)
+        return None if notif else reply
+
+    def _check_envelope(self, msg: dict[str, Any], id_: Any) -> dict[str, Any] | None:
+        bad_id = ("id" in msg and not (id_ is None or isinstance(id_, (str, int, float)))) or isinstance(id_, bool)
+        if bad_id:
+            return error_obj(INVALID_REQUEST, "Invalid Request: id must be a string, a number or null")
+        if msg.get("jsonrpc") != "2.0":
+            return error_obj(INVALID_REQUEST, 'Invalid Request: "jsonrpc" must be exactly "2.0"', id_)
+        if not isinstance(msg.get("method"), str):
+            return error_obj(INVALID_REQUEST, 'Invalid Request: "method" must be a string', id_)
+        if "params" in msg and not isinstance(msg["params"], (dict, list)):
+            return error_obj(INVALID_REQUEST, 'Invalid Request: "params" must be an object or an array', id_)
+        extra = set(msg) - {"jsonrpc", "method", "params", "id"}
+        if extra:
+            return error_obj(INVALID_REQUEST, f"Invalid Request: unknown member(s) {sorted(extra)}", id_)
+        return None
+
+    async def _call(self, name: str, raw: Any, id_: Any, session: Any) -> dict[str, Any]:
+        spec = self.methods.get(name)
+        if spec is None:
+            return error_obj(METHOD_NOT_FOUND, f"Method not found: {name!r} (rpc.discover lists the methods)", id_)
+        if isinstance(raw, list):
+            names = list(spec.params.model_fields)
+            if len(raw) > len(names):
+                return error_obj(INVALID_PARAMS, f"Invalid params: {name} takes at most {len(names)} "
+                                                 f"positional parameters, got {len(raw)}", id_)
+            raw = dict(zip(names, raw, strict=False))
+        try:
+            params = spec.params.model_validate(raw if raw is not None else {})
+        except ValidationError as exc:
+            lines = format_validation_error(exc)
+            return error_obj(INVALID_PARAMS, f"Invalid params: {'; '.join(lines)}", id_, lines)
+        call = Call(session, spec, id_)
+        try:
+            if self.before is not None:
+                self.before(call)
+            result = await spec.fn(call, params)
+            if self.after is not None:
+                self.after(call, result)
+            return {"jsonrpc": "2.0", "result": jsonable(result), "id": id_}
+        except RpcError as exc:
+            return error_obj(exc.code, exc.message, id_, jsonable(exc.data))
+        except Exception as exc:
+            log.error("rpc_internal_error", method=name, error=repr(exc), exc_info=True)
+            return error_obj(INTERNAL_ERROR, "Internal error", id_)
+
+    # ---- the record: every request and reply goes on the bus ---------------------------------------
+    def _record_request(self, session: Any, method: str, params: Any, id_: Any, notif: bool) -> None:
+        if self.publish is None:
+            return
+        try:
+            p = json.dumps(params, separators=(",", ":"))[:2048] if params is not None else ""
+        except (TypeError, ValueError):
+            p = "<unserialisable>"
+        self.publish(TOPIC_RPC_REQUEST, RpcRequestRecord(
+            self.now(), getattr(session, "id", 0), getattr(session, "uid", -1), getattr(session, "role", ""),
+            method, "" if notif else json.dumps(id_), p))
+
+    def _record_reply(self, session: Any, method: str, reply: dict[str, Any], ms: float, notif: bool = False) -> None:
+        if self.publish is None:
+            return
+        err = reply.get("error")
+        self.publish(TOPIC_RPC_REPLY, RpcReplyRecord(
+            self.now(), getattr(session, "id", 0), method, "" if notif else json.dumps(reply.get("id")),
+            err is None, err["code"] if err else 0, err["message"] if err else "", round(ms, 3)))
+
+    def discover(self) -> dict[str, Any]:
+        """``rpc.discover``: every method with its role and its parameters' JSON Schema."""
+        return {
+            "jsonrpc": "2.0",
+            "methods": [
+                {"name": s.name, "role": s.role, "motion": s.motion, "description": s.doc,
+                 "params": s.params.model_json_schema()}
+                for s in sorted(self.methods.values(), key=lambda s: s.name)
+            ],
+            "errors": {e.name.lower(): int(e) for e in AppError},
+        }

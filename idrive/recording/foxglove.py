@@ -1,0 +1,168 @@
+"""Small pydantic models of the Foxglove well-known schemas the recorder writes.
+
+Foxglove recognises a JSON channel as a Log, pose or fix only by the schema *name*
+(``foxglove.Log``...), so the names here are exact. No Python package ships these as JSON Schemas
+(libraries.md §1), so the models are written here and their output is checked against Foxglove's
+published schemas in ``tests/test_recorder_foxglove.py`` (copies in ``tests/data/foxglove``).
+
+Conventions: time is ``{"sec", "nsec"}``; enums are integers; the local grid is ENU with the
+robot's ``base_link`` x forward, y left, z up, so the quaternion is the usual yaw-pitch-roll one.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from typing import Any
+
+from pydantic import BaseModel, Field
+
+from idrive.control.records import LogRecord, PoseRecord
+
+WORLD_FRAME = "world"  # the total station's local grid
+ROBOT_FRAME = "base_link"  # the frame's reference point
+
+
+class Time(BaseModel):
+    sec: int = Field(ge=0)
+    nsec: int = Field(ge=0, le=999_999_999)
+
+    @classmethod
+    def from_ns(cls, ns: int) -> Time:
+        return cls(sec=ns // 1_000_000_000, nsec=ns % 1_000_000_000)
+
+
+class Vector3(BaseModel):
+    x: float
+    y: float
+    z: float
+
+
+class Quaternion(BaseModel):
+    x: float
+    y: float
+    z: float
+    w: float
+
+    @classmethod
+    def from_euler_deg(cls, yaw: float, pitch: float, roll: float) -> Quaternion:
+        """Z-Y-X (yaw, pitch, roll) intrinsic rotation, as the pose estimator applies it."""
+        cy, sy = math.cos(math.radians(yaw) / 2), math.sin(math.radians(yaw) / 2)
+        cp, sp = math.cos(math.radians(pitch) / 2), math.sin(math.radians(pitch) / 2)
+        cr, sr = math.cos(math.radians(roll) / 2), math.sin(math.radians(roll) / 2)
+        return cls(
+            x=sr * cp * cy - cr * sp * sy,
+            y=cr * sp * cy + sr * cp * sy,
+            z=cr * cp * sy - sr * sp * cy,
+            w=cr * cp * cy + sr * sp * sy,
+        )
+
+    def yaw_deg(self) -> float:
+        return math.degrees(math.atan2(2 * (self.w * self.z + self.x * self.y), 1 - 2 * (self.y**2 + self.z**2)))
+
+
+class Pose(BaseModel):
+    position: Vector3
+    orientation: Quaternion
+
+
+class Log(BaseModel):
+    """foxglove.Log: level 1 DEBUG, 2 INFO, 3 WARNING, 4 ERROR, 5 FATAL (0 unknown)."""
+
+    timestamp: Time
+    level: int = Field(ge=0, le=5)
+    message: str
+    name: str
+    file: str
+    line: int = Field(ge=0)
+
+
+class PoseInFrame(BaseModel):
+    timestamp: Time
+    frame_id: str
+    pose: Pose
+
+
+class FrameTransform(BaseModel):
+    timestamp: Time
+    parent_frame_id: str
+    child_frame_id: str
+    translation: Vector3
+    rotation: Quaternion
+
+
+class LocationFix(BaseModel):
+    """foxglove.LocationFix. Covariance is ENU, row-major; type 2 = diagonal known."""
+
+    timestamp: Time
+    frame_id: str
+    latitude: float
+    longitude: float
+    altitude: float
+    position_covariance: list[float] = Field(min_length=9, max_length=9)
+    position_covariance_type: int = Field(ge=0, le=3)
+
+
+MODELS: dict[str, type[BaseModel]] = {
+    "foxglove.Log": Log,
+    "foxglove.PoseInFrame": PoseInFrame,
+    "foxglove.FrameTransform": FrameTransform,
+    "foxglove.LocationFix": LocationFix,
+}
+
+
+def schema_bytes(name: str) -> bytes:
+    """The JSON Schema registered in the MCAP file under the exact Foxglove name."""
+    schema: dict[str, Any] = MODELS[name].model_json_schema()
+    schema["title"] = name
+    return json.dumps(schema, separators=(",", ":")).encode()
+
+
+LEVELS = {"debug": 1, "info": 2, "warning": 3, "warn": 3, "error": 4, "critical": 5, "fatal": 5, "exception": 4}
+
+
+def log_message(rec: LogRecord, unix_ns: int, name: str = "idrive") -> Log:
+    extra = " ".join(f"{k}={v}" for k, v in rec.fields.items() if k not in ("logger", "file", "line"))
+    return Log(
+        timestamp=Time.from_ns(unix_ns), level=LEVELS.get(rec.level.lower(), 0),
+        message=f"{rec.event} {extra}".strip(), name=rec.fields.get("logger", name),
+        file=rec.fields.get("file", ""), line=int(rec.fields.get("line", 0) or 0),
+    )
+
+
+def _pose(p: PoseRecord) -> Pose:
+    """Rounded to 0.01 mm and 1e-7 (a thousandth of a degree's worth): far below the prism's ±4 mm,
+    and it halves the size of the two busiest topics (this is display data; the raw IMU and
+    prism messages are recorded at full precision)."""
+    q = Quaternion.from_euler_deg(p.heading_deg, p.pitch_deg, p.roll_deg)
+    return Pose(position=Vector3(x=round(p.x_m, 5), y=round(p.y_m, 5), z=round(p.z_m, 5)),
+                orientation=Quaternion(x=round(q.x, 7), y=round(q.y, 7), z=round(q.z, 7), w=round(q.w, 7)))
+
+
+def pose_in_frame(p: PoseRecord, unix_ns: int) -> PoseInFrame:
+    return PoseInFrame(timestamp=Time.from_ns(unix_ns), frame_id=WORLD_FRAME, pose=_pose(p))
+
+
+def frame_transform(p: PoseRecord, unix_ns: int) -> FrameTransform:
+    pose = _pose(p)
+    return FrameTransform(timestamp=Time.from_ns(unix_ns), parent_frame_id=WORLD_FRAME, child_frame_id=ROBOT_FRAME,
+                          translation=pose.position, rotation=pose.orientation)
+
+
+EARTH_RADIUS_M = 6_378_137.0
+
+
+def location_fix(x_m: float, y_m: float, z_m: float, sigma_m: float, origin: tuple[float, float, float],
+                 unix_ns: int, frame_id: str = "prism") -> LocationFix:
+    """A local-grid fix (ENU metres from ``origin`` = latitude, longitude, altitude) as a geo fix.
+
+    Flat-earth approximation: exact to millimetres over a field, which is all a total station covers.
+    Only used when the grid is geo-referenced; a bare local grid has no latitude to give.
+    """
+    lat0, lon0, alt0 = origin
+    lat = lat0 + math.degrees(y_m / EARTH_RADIUS_M)
+    lon = lon0 + math.degrees(x_m / (EARTH_RADIUS_M * math.cos(math.radians(lat0))))
+    var = sigma_m * sigma_m
+    return LocationFix(timestamp=Time.from_ns(unix_ns), frame_id=frame_id, latitude=lat, longitude=lon,
+                       altitude=alt0 + z_m, position_covariance=[var, 0, 0, 0, var, 0, 0, 0, var],
+                       position_covariance_type=2)

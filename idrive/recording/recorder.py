@@ -1,0 +1,345 @@
+"""Every bus message to MCAP: one listener, a bounded queue, and a writer thread.
+
+The listener runs inside ``Bus.publish`` on the control loop, so it only stamps the message,
+turns it to JSON (cached pydantic serializer per type, ~3 µs) and puts it on a queue; a full queue
+drops the message and counts it (the count is itself recorded on ``/recorder/stats``); on
+virtual time (a simulation) it makes the loop wait for the writer instead, time standing still. The mcap
+``Writer`` runs in its own thread: closing a zstd chunk takes 2–9 ms, which on the loop would land
+on the control loop's timing. The thread closes the chunk about once a second (``Writer.flush``),
+so a SIGKILL loses at most about a second; ``idrive log recover`` salvages the rest.
+
+Files rotate by size and by age, and on request (``rotate()``, the daemon's ``log.rotate``): the
+writer thread finishes the file it has open (summary, indexes) and opens the next, in queue order,
+so no message falls between the two files. A write that fails (ENOSPC, EIO...) or a free-space check under
+the limit stops recording, publishes a ``FaultRecord`` on ``/fault`` (source ``recorder``) and
+calls ``on_fault``: it never raises into the daemon.
+
+Channels: one per topic, JSON encoding, a JSON Schema per message type (``idrive.<Type>``), and
+Foxglove's well-known schemas where they fit (``/pose`` foxglove.PoseInFrame, ``/tf``
+foxglove.FrameTransform, ``/log`` foxglove.Log, ``/<device>/location`` foxglove.LocationFix when a
+``geo_origin`` geo-references the local grid). Every file carries the config, the mission and the
+software version as attachments and metadata.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import queue
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import IO, Any
+
+import structlog
+from mcap.writer import IndexType
+
+from hal.clock import Clock
+from hal.messages import PrismFix
+from idrive.control.records import TOPIC_FAULT, TOPIC_LOG, TOPIC_POSE, FaultRecord, LogRecord, PoseRecord
+from idrive.recording import foxglove
+from idrive.recording.codec import TypeCodec, codec_for
+from idrive.recording.writer import (
+    _STOP,
+    RecorderError,
+    _FileWriter,
+    _RotateRequest,
+)
+
+log = structlog.get_logger("idrive.recorder")
+
+TOPIC_TF = "/tf"
+VIRTUAL_QUEUE_MAX = 20_000  # the queue's bound on virtual time, where a full queue waits instead of dropping
+TOPIC_POSE_INVALID = "/pose/invalid"
+
+
+def software_version() -> str:
+    try:
+        from importlib.metadata import version
+
+        v = version("idrive")
+    except Exception:
+        v = "unknown"
+    head = Path(__file__).resolve().parents[2] / ".git" / "HEAD"
+    with contextlib.suppress(OSError):
+        ref = head.read_text().strip()
+        if ref.startswith("ref: "):
+            ref = (head.parent / ref[5:]).read_text().strip()
+        v += f"+g{ref[:10]}"
+    return v
+
+
+class Recorder:
+    """Record a bus to MCAP files. ``attach(bus)``, ``start()``, ..., ``close()``."""
+
+    def __init__(self, path_for: Callable[[int, int], Path], clock: Clock, *,
+                 config_json: str = "{}", mission_json: str | None = None,
+                 queue_max: int = 200_000, flush_s: float = 1.0,
+                 rotate_bytes: int | None = None, rotate_s: float | None = None,
+                 min_free_bytes: int = 0, fsync: bool = False, chunk_size: int = 1024 * 1024,
+                 geo_origin: tuple[float, float, float] | None = None,
+                 on_fault: Callable[[FaultRecord], None] | None = None,
+                 open_stream: Callable[[Path], IO[bytes]] | None = None,
+                 extra_metadata: dict[str, str] | None = None, tf_hz: float = 10.0,
+                 message_index: bool = False, backpressure: bool | None = None) -> None:
+        self._path_for = path_for
+        self.clock = clock
+        self.config_json = config_json
+        self.mission_json = mission_json
+        self.queue_max = queue_max
+        self.flush_s = flush_s
+        self.rotate_bytes = rotate_bytes
+        self.rotate_s = rotate_s
+        self.min_free_bytes = min_free_bytes
+        self.fsync = fsync
+        self.chunk_size = chunk_size
+        self.geo_origin = geo_origin
+        self.on_fault = on_fault
+        self._open_stream = open_stream or (lambda p: open(p, "wb"))  # noqa: SIM115
+        self.extra_metadata = extra_metadata or {}
+        # Message indexes are 16 uncompressed bytes per message (a third of a file at full rates), off
+        # by default: readers (make_reader, idrive log) find messages through the chunk indexes, which
+        # stay, and decompress each chunk they need whole anyway.
+        self.index_types = IndexType.ALL if message_index else IndexType.ALL & ~IndexType.MESSAGE
+        # A full queue drops (real time: the control loop never waits for the disk), except on virtual
+        # time (None: decided at start), where the simulation waits for the writer instead.
+        self.backpressure = backpressure
+        self.version = software_version()
+        self._q: queue.SimpleQueue[Any] = queue.SimpleQueue()
+        self._codecs: dict[type, TypeCodec] = {}
+        self._seq = 0
+        self.enqueued = 0
+        self.dropped = 0
+        self.accepting = False
+        self.failed: str | None = None
+        self.files: list[Path] = []
+        self._bus: Any = None
+        self._entry: Any = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._thread: threading.Thread | None = None
+        self._undo_logs: Callable[[], None] | None = None
+        self._tf_period_ns = int(1e9 / tf_hz) - 1_000_000  # a transform for the 3D panel; /pose has them all
+        self._last_tf_ns = -(2**62)
+        self._current: Path | None = None
+
+    # ---- constructors ------------------------------------------------------------------------
+    @classmethod
+    def for_run(cls, path: str | Path, *, clock: Clock, cfg: Any = None, mission: Any = None,
+                **kw: Any) -> Recorder:
+        """One run to one file (``idrive simulate --log``); with rotation, ``name-001.mcap``..."""
+        p = Path(path)
+
+        def path_for(index: int, unix_ns: int) -> Path:
+            return p if index == 0 else p.with_name(f"{p.stem}-{index:03d}{p.suffix}")
+
+        return cls(path_for, clock, config_json=_dump_json(cfg),
+                   mission_json=_dump_json(mission) if mission is not None else None, **kw)
+
+    @classmethod
+    def for_daemon(cls, log_dir: str | Path, clock: Clock, cfg: Any = None, *, mission: Any = None,
+                   rotate_mb: float = 256.0, rotate_s: float = 3600.0, min_free_mb: float = 200.0,
+                   fsync: bool = True, **kw: Any) -> Recorder:
+        """The daemon's recording: ``log_dir/idrive-YYYYmmdd-HHMMSS-NNN.mcap``, rotated by size and
+        age, stopped (with a fault) when the disk has less than ``min_free_mb`` free."""
+        d = Path(log_dir)
+        d.mkdir(parents=True, exist_ok=True)
+
+        def path_for(index: int, unix_ns: int) -> Path:
+            stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime(unix_ns / 1e9))
+            return d / f"idrive-{stamp}-{index:03d}.mcap"
+
+        return cls(path_for, clock, config_json=_dump_json(cfg),
+                   mission_json=_dump_json(mission) if mission is not None else None,
+                   rotate_bytes=int(rotate_mb * 1e6), rotate_s=rotate_s, min_free_bytes=int(min_free_mb * 1e6),
+                   fsync=fsync, **kw)
+
+    # ---- the control-loop side ----------------------------------------------------------------
+    def attach(self, bus: Any, machine: Any = None, logs: bool = True) -> None:
+        """Listen to every topic. Attach before the supervisor starts, so that each message is
+        recorded before what it causes (replay relies on the file's order being the bus's).
+
+        ``machine`` (the supervisor's ``fsm``) gets its inputs published on ``/fsm/input`` for
+        ``idrive log replay``; ``logs`` publishes structlog events on ``/log``.
+        """
+        from idrive.recording.tap import install_log_tap, tap_machine
+
+        self._bus = bus
+        self._entry = bus.listen(self._on_message)
+        if machine is not None:
+            tap_machine(machine, bus.publish)
+        if logs:
+            self._undo_logs = install_log_tap(bus.publish, self.clock.now)
+
+    def start(self) -> None:
+        with contextlib.suppress(RuntimeError):
+            self._loop = asyncio.get_running_loop()
+        from idrive.vtime import VirtualTimeLoop
+
+        if self.backpressure is None:
+            self.backpressure = isinstance(self._loop, VirtualTimeLoop)
+        self.accepting = True
+        self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
+        self._thread.start()
+
+    def set_mission(self, mission: Any) -> None:
+        """A new mission: attached to the current file now and to every later one."""
+        self.mission_json = _dump_json(mission)
+        if self.accepting:
+            self._q.put(("__attach__", "mission.json", self.mission_json.encode(), self._now_ns()))
+
+    def _now_ns(self) -> int:
+        return self.clock.to_unix_ns(self.clock.now())
+
+    def _on_message(self, topic: str, msg: Any) -> None:
+        if not self.accepting:
+            return
+        if self._q.qsize() >= (VIRTUAL_QUEUE_MAX if self.backpressure else self.queue_max) and not (
+                self.backpressure and self._wait_for_writer()):
+            self.dropped += 1
+            return
+        now_ns = self.clock.to_unix_ns(self.clock.now())
+        t = getattr(msg, "t", None)
+        pub_ns = self.clock.to_unix_ns(t) if isinstance(t, float | int) else now_ns
+        self._seq += 1
+        seq = self._seq & 0xFFFFFFFF
+        cls = type(msg)
+        if topic == TOPIC_POSE and cls is PoseRecord:
+            self._pose(msg, now_ns, pub_ns, seq)
+            return
+        if topic == TOPIC_LOG and cls is LogRecord:
+            self._put(topic, "foxglove.Log", foxglove.log_message(msg, pub_ns).model_dump_json().encode(),
+                      now_ns, pub_ns, seq)
+            return
+        codec = self._codecs.get(cls)
+        if codec is None:
+            codec = self._codecs[cls] = codec_for(cls)
+        try:
+            data = codec.dump(msg)
+        except Exception as exc:  # an odd message must not break the publisher: record why instead
+            data = json.dumps({"unserializable": repr(msg)[:500], "error": repr(exc)}).encode()
+        self._q.put((topic, codec, data, now_ns, pub_ns, seq))
+        self.enqueued += 1
+        if cls is PrismFix and self.geo_origin is not None and msg.valid:
+            fix = foxglove.location_fix(msg.x_m, msg.y_m, msg.z_m, msg.sigma_m, self.geo_origin, pub_ns)
+            self._put(f"/{msg.device}/location", "foxglove.LocationFix", fix.model_dump_json().encode(),
+                      now_ns, pub_ns, seq)
+
+    def _wait_for_writer(self) -> bool:
+        """On virtual time: hold the simulated control loop until the writer has caught up (half the
+        queue). Time stands still meanwhile, so nothing is late; a simulation that outruns its
+        recorder (it does: the loop thread never waits on I/O and starves the writer of the GIL)
+        would otherwise drop messages, or queue the whole run in memory. False: no writer to wait for."""
+        t = self._thread
+        while self._q.qsize() >= VIRTUAL_QUEUE_MAX // 2:
+            if not self.accepting or t is None or not t.is_alive():
+                return False
+            time.sleep(0.0005)
+        return True
+
+    def _put(self, topic: str, schema: str, data: bytes, now_ns: int, pub_ns: int, seq: int) -> None:
+        self._q.put((topic, schema, data, now_ns, pub_ns, seq))
+        self.enqueued += 1
+
+    def _pose(self, p: PoseRecord, now_ns: int, pub_ns: int, seq: int) -> None:
+        if not p.valid:
+            codec = codec_for(PoseRecord)
+            self._q.put((TOPIC_POSE_INVALID, codec, codec.dump(p), now_ns, pub_ns, seq))
+            self.enqueued += 1
+            return
+        pose = foxglove.pose_in_frame(p, pub_ns)
+        self._put(TOPIC_POSE, "foxglove.PoseInFrame", pose.model_dump_json().encode(), now_ns, pub_ns, seq)
+        if pub_ns - self._last_tf_ns < self._tf_period_ns:
+            return
+        self._last_tf_ns = pub_ns
+        tf = foxglove.FrameTransform(timestamp=pose.timestamp, parent_frame_id=foxglove.WORLD_FRAME,
+                                     child_frame_id=foxglove.ROBOT_FRAME, translation=pose.pose.position,
+                                     rotation=pose.pose.orientation)
+        self._put(TOPIC_TF, "foxglove.FrameTransform", tf.model_dump_json().encode(), now_ns, pub_ns, seq)
+
+    def alive(self) -> bool:
+        """Health: the writer thread runs and records. False before ``start()``, after ``close()``,
+        and once recording stopped on a fault (``failed`` says why; the fault was published)."""
+        t = self._thread
+        return t is not None and t.is_alive() and self.failed is None
+
+    @property
+    def current_file(self) -> Path | None:
+        """The file being written, or None between files (before the first message, after a close)."""
+        return self._current
+
+    def rotate(self, timeout: float = 30.0) -> Path:
+        """Finish the file being written and open the next; return the path of the one closed.
+
+        Thread-safe, and blocking until the writer thread has done it (a few ms: the last chunk,
+        the summary and the indexes), so call it off the event loop (``asyncio.to_thread``). Every
+        message published before the call is in the closed file, every later one in the next.
+        Raises ``RecorderError`` if the recorder is not recording or has nothing to close yet.
+        """
+        if not self.accepting or self._thread is None:
+            raise RecorderError(f"not recording: {self.failed}" if self.failed else "not recording")
+        req = _RotateRequest()
+        self._q.put(req)
+        deadline = time.monotonic() + timeout
+        while not req.done.wait(0.05):
+            if self._thread is None or not self._thread.is_alive() or time.monotonic() > deadline:
+                raise RecorderError(f"the writer thread did not rotate: {self.failed or 'no answer'}")
+        if req.error is not None or req.closed is None:
+            raise RecorderError(req.error or "nothing to close")
+        return req.closed
+
+    def close(self, timeout: float = 30.0) -> None:
+        """Write what is queued, finish the file (summary, indexes) and stop the thread."""
+        self.accepting = False
+        if self._undo_logs is not None:
+            self._undo_logs()
+            self._undo_logs = None
+        if self._bus is not None and self._entry is not None:
+            with contextlib.suppress(ValueError):
+                self._bus.unlisten(self._entry)
+            self._entry = None
+        if self._thread is not None:
+            self._q.put(_STOP)
+            self._thread.join(timeout)
+            self._thread = None
+
+    # ---- the writer thread -------------------------------------------------------------------------
+    def _run(self) -> None:
+        w = _FileWriter(self)
+        try:
+            w.run()
+        except BaseException as exc:  # the recorder may die; the daemon must not
+            self._fail(f"recorder stopped: {type(exc).__name__}: {exc}")
+        finally:
+            w.abandon()
+
+    def _fail(self, reason: str) -> None:
+        """Stop recording and tell the daemon, from whichever thread noticed."""
+        if self.failed is not None:
+            return
+        self.failed = reason
+        self.accepting = False
+        rec = FaultRecord(self.clock.now(), "recorder", reason, "stopped")
+
+        def report() -> None:
+            log.error("recording_stopped", reason=reason)
+            if self._bus is not None:
+                self._bus.publish(TOPIC_FAULT, rec)
+            if self.on_fault is not None:
+                self.on_fault(rec)
+
+        loop = self._loop
+        if loop is not None and threading.current_thread() is not threading.main_thread() and loop.is_running():
+            with contextlib.suppress(RuntimeError):
+                loop.call_soon_threadsafe(report)
+                return
+        report()
+
+
+def _dump_json(obj: Any) -> str:
+    if obj is None:
+        return "null"
+    if hasattr(obj, "model_dump_json"):
+        return str(obj.model_dump_json())
+    return json.dumps(obj, default=str)

@@ -1,0 +1,153 @@
+"""``idrive log info|plot|export|check|recover|replay`` and ``idrive calibrate``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from typing import Any
+
+EXIT_DIFF = 3  # replay found differences / check found a damaged file
+
+
+def _print(obj: Any, as_json: bool) -> None:
+    if as_json:
+        print(json.dumps(obj, sort_keys=True, default=str))
+        return
+    for k, v in obj.items():
+        if isinstance(v, dict | list) and v:
+            print(f"{k}:")
+            items = v.items() if isinstance(v, dict) else enumerate(v)
+            for kk, vv in items:
+                print(f"  {kk}: {json.dumps(vv, default=str) if isinstance(vv, dict | list) else vv}")
+        else:
+            print(f"{k}: {v}")
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    from idrive.review.logs import info
+
+    _print(info(args.file), args.json)
+    return 0
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    from idrive.review.logs import check
+
+    res = check(args.file)
+    _print(res, args.json)
+    if not res["ok"] and not args.json:
+        print(f"{args.file} is {'truncated' if res['truncated'] else 'damaged'}: "
+              f"`idrive log recover {args.file} OUT.mcap` writes a readable, indexed copy", file=sys.stderr)
+    return 0 if res["ok"] else EXIT_DIFF
+
+
+def cmd_recover(args: argparse.Namespace) -> int:
+    from idrive.review.logs import recover
+
+    res = recover(args.input, args.output)
+    _print(res, args.json)
+    return 0 if not res["lossy"] else 0 if res["messages"] else 1
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from idrive.review.logs import export_csv
+
+    if args.out in (None, "-"):
+        export_csv(args.file, args.topic, sys.stdout)
+    else:
+        with open(args.out, "w", encoding="utf-8", newline="") as f:
+            n = export_csv(args.file, args.topic, f)
+        print(f"{n} rows to {args.out}", file=sys.stderr)
+    return 0
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    from idrive.review.plot import plot
+
+    for p in plot(args.file, args.out):
+        print(p)
+    return 0
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from idrive.review.replay import replay
+
+    res = replay(args.file)
+    if args.json:
+        print(json.dumps(res, sort_keys=True, default=str))
+    else:
+        f = res["fsm"]
+        print(f"fsm: {f['inputs']} inputs, {f['recorded_decisions']} recorded decisions, "
+              f"{f['replayed_decisions']} replayed, {f['differences']} differ")
+        for b in f["blocks"][:20]:
+            print(f"  {b['op']} at recorded #{b['recorded_index']} / replayed #{b['replayed_index']} ({b['count']}):")
+            for r in b["recorded"][:2]:
+                print(f"    recorded: {r}")
+            for r in b["replayed"][:2]:
+                print(f"    replayed: {r}")
+        for dev, c in res["codecs"].items():
+            print(f"codec {dev}: {c}")
+    return 0 if res["fsm"]["differences"] == 0 else EXIT_DIFF
+
+
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    from idrive.review.calibrate import calibrate_files
+
+    geo = None
+    if args.config:
+        from idrive.config import load_config
+
+        geo = load_config(args.config).robot
+    params = tuple(p if p.endswith("_m") else f"{p}_m" for p in args.fit.split(","))
+    fit = calibrate_files(args.files, params, geo)
+    if args.json:
+        print(json.dumps({"params": fit.params, "fitted": fit.fitted, "gain": fit.gain, "rms_deg": fit.rms_deg,
+                          "points": fit.points, "strokes": fit.per_stroke}, sort_keys=True))
+    else:
+        print(f"{fit.strokes} turning strokes, {fit.points} points; contraction gain {fit.gain:.3f}")
+        for k in fit.fitted:
+            print(f"  {k} = {fit.params[k]:.4f}")
+        print(f"residual: {fit.rms_deg:.3f}° rms (heading against slide position, expansion strokes)")
+        for s in fit.per_stroke:
+            print(f"  {s['kind']:<12} measured {s['measured_deg']:8.3f}°  model {s['model_deg']:8.3f}°")
+        print("\n" + fit.toml())
+    if args.out:
+        with open(args.out, "w", encoding="utf-8") as f:
+            f.write(fit.toml())
+    return 0
+
+
+def add_commands(sub: Any) -> None:
+    lg = sub.add_parser("log", help="review MCAP recordings")
+    ls = lg.add_subparsers(dest="log_command", required=True)
+
+    def file_cmd(name: str, fn: Any, help: str) -> argparse.ArgumentParser:
+        p = ls.add_parser(name, help=help)
+        p.add_argument("file")
+        p.add_argument("--json", action="store_true", help="print one JSON object")
+        p.set_defaults(fn=fn)
+        return p
+
+    file_cmd("info", cmd_info, "duration, topics, counts, rates, drops, faults and the run's figures")
+    file_cmd("check", cmd_check, "readable, indexed, CRCs good? (exit 3 if not)")
+    file_cmd("replay", cmd_replay, "re-run the FSM and codecs on the recorded inputs; report differences")
+    p = file_cmd("plot", cmd_plot, "PNG figures like the paper's figs. 6-9 (needs matplotlib)")
+    p.add_argument("--out", required=True, metavar="DIR")
+    p = file_cmd("export", cmd_export, "one topic as CSV")
+    p.add_argument("--topic", required=True)
+    p.add_argument("--csv", action="store_true", help="CSV (the only format, for now)")
+    p.add_argument("--out", default=None, metavar="FILE", help="default: stdout")
+    r = ls.add_parser("recover", help="copy everything intact of a truncated file into a readable, indexed one")
+    r.add_argument("input")
+    r.add_argument("output")
+    r.add_argument("--json", action="store_true")
+    r.set_defaults(fn=cmd_recover)
+
+    c = sub.add_parser("calibrate", help="fit the turning model's shifts to recorded turns")
+    c.add_argument("files", nargs="+", metavar="FILE")
+    c.add_argument("--fit", default="y1,y2", help="the two shifts to fit (default y1,y2; the others are held)")
+    c.add_argument("--config", default=None, help="start from this config's robot (default: the recording's)")
+    c.add_argument("--out", default=None, metavar="FILE.toml", help="also write the [robot] snippet here")
+    c.add_argument("--json", action="store_true")
+    c.set_defaults(fn=cmd_calibrate)

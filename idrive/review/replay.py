@@ -1,0 +1,132 @@
+"""``idrive log replay FILE``: re-run the recorded inputs against today's code (ArduPilot's idea).
+
+- The FSM: a fresh ``Machine`` (built from the config recorded in the file) gets the same
+  observations the supervisor made (slide and actuator telemetry, the IMU heading through a fresh
+  ``PoseEstimator``) and the same calls (``/fsm/input``), in the file's order, which is the bus's
+  order. Its decisions are compared one by one with the recorded ``/fsm/transition`` records;
+  every difference is reported. A recording of a simulated run replays with zero differences; a
+  changed table or action shows up as the first decision that moved and everything after it.
+- The codecs: the recorded raw frames (``RawFrame`` topics, present when real drivers ran) are fed
+  through each device's decoder, and the decoded count is set beside the recorded messages.
+"""
+
+from __future__ import annotations
+
+import difflib
+import json
+from collections import Counter, defaultdict
+from pathlib import Path
+from typing import Any
+
+from hal.messages import ActuatorState, ImuSample, RawFrame, SlideTelemetry
+from idrive.config import AppConfig
+from idrive.control.records import TOPIC_TRANSITION
+from idrive.errors import InputError
+from idrive.review.logs import iter_messages, scan
+
+DECODER_FOR_BACKEND = {"roboteq": "roboteq", "vn100": "vn100", "la25": "la25"}
+FIELDS = ("table", "from_state", "to_state", "event", "action", "reason", "step", "cycle")
+
+
+def _key(tr: Any) -> tuple[Any, ...]:
+    d = tr if isinstance(tr, dict) else {k: getattr(tr, k) for k in ("t", *FIELDS)}
+    return (round(float(d["t"]), 6), *(d[k] for k in FIELDS))
+
+
+def _config(path: str | Path) -> AppConfig:
+    rec = scan(path)
+    data = rec.attachment_json("config.json")
+    if not data:
+        raise InputError(str(path), ["no config.json attachment: not an idrive recording"])
+    return AppConfig.model_validate(data)
+
+
+def replay_fsm(path: str | Path, machine_factory: Any = None) -> dict[str, Any]:
+    """Feed the recorded inputs to a fresh Machine; compare its transitions with the recorded ones."""
+    from idrive.control._state import Event
+    from idrive.control.devices import ROLE_OF, mode_at
+    from idrive.control.fsm import Machine
+    from idrive.control.mission import Mission
+    from idrive.control.pose import PoseEstimator
+    from idrive.control.sequence import Limits
+
+    cfg = _config(path)
+    machine = (machine_factory or Machine)(cfg.robot, Limits(cfg.limits.stroke_end_margin_m,
+                                                             cfg.limits.max_heading_cycles))
+    pose = PoseEstimator(cfg.robot.prism)
+    slide_topic = "/slide/telemetry"
+    imu_topic, act_topics = "/imu/imu", {f"/{n}/state": role for n, role in ROLE_OF.items()}
+    recorded: list[tuple[Any, ...]] = []
+    replayed: list[tuple[Any, ...]] = []
+    inputs = 0
+    for topic, _t, msg in iter_messages(path):
+        if topic == TOPIC_TRANSITION:
+            recorded.append(_key(msg))
+        elif topic == slide_topic and isinstance(msg, SlideTelemetry):
+            machine.observe_slide(msg.position_m)
+        elif topic in act_topics and isinstance(msg, ActuatorState):
+            role = act_topics[topic]
+            machine.observe_actuator(role, mode_at(cfg, role, msg.position_mm))
+        elif topic == imu_topic and isinstance(msg, ImuSample):
+            machine.observe_heading(pose.on_imu(msg))
+        elif topic == "/fsm/input":
+            inputs += 1
+            payload = json.loads(msg.payload)
+            if msg.call == "handle":
+                if isinstance(payload.get("mission"), dict):
+                    payload["mission"] = Mission.model_validate(payload["mission"])
+                result = machine.handle(Event(msg.arg), msg.t, **payload)
+            elif msg.call == "actuator_reached":
+                result = machine.actuator_reached(msg.arg, msg.t)
+            else:
+                result = machine.slide_arrived(msg.arg, msg.t)
+            replayed += [_key(tr) for tr in result.transitions]
+    diffs: list[dict[str, Any]] = []
+    sm = difflib.SequenceMatcher(a=recorded, b=replayed, autojunk=False)
+    for op, a0, a1, b0, b1 in sm.get_opcodes():
+        if op == "equal":
+            continue
+        diffs.append({"op": op, "recorded_index": a0, "replayed_index": b0,
+                      "recorded": [dict(zip(("t", *FIELDS), r, strict=True)) for r in recorded[a0:a1][:5]],
+                      "replayed": [dict(zip(("t", *FIELDS), r, strict=True)) for r in replayed[b0:b1][:5]],
+                      "count": max(a1 - a0, b1 - b0)})
+    return {"inputs": inputs, "recorded_decisions": len(recorded), "replayed_decisions": len(replayed),
+            "differences": sum(d["count"] for d in diffs), "blocks": diffs}
+
+
+def replay_codecs(path: str | Path) -> dict[str, Any]:
+    """Recorded rx frames through each device's decoder: decoded and rejected counts per device."""
+    from idrive.review.decode import decoder_for
+
+    cfg = _config(path)
+    rx: dict[str, bytearray] = defaultdict(bytearray)
+    typed: Counter[str] = Counter()
+    for topic, _t, msg in iter_messages(path):
+        if isinstance(msg, RawFrame):
+            if msg.direction == "rx":
+                rx[msg.device] += msg.data
+        elif hasattr(msg, "device") and not topic.endswith(("/cmd", "/link", "/raw")):
+            typed[msg.device] += 1
+    out: dict[str, Any] = {}
+    for device, data in rx.items():
+        dev_cfg = getattr(cfg.devices, device, None)
+        backend = dev_cfg.backend if dev_cfg is not None else ""
+        name = DECODER_FOR_BACKEND.get(backend)
+        if backend == "trimble" and dev_cfg is not None:
+            name = "gsof" if str(dev_cfg.settings.get("protocol", "nmea")).lower() == "gsof" else "nmea"
+        if name is None:
+            out[device] = {"bytes": len(data), "skipped": f"no decoder for backend {backend!r}"}
+            continue
+        try:
+            items = list(decoder_for(name)(bytes(data)))
+        except InputError as exc:
+            out[device] = {"bytes": len(data), "skipped": "; ".join(exc.errors)}
+            continue
+        errors = sum(1 for i in items if "error" in i)
+        out[device] = {"decoder": name, "bytes": len(data), "decoded": len(items) - errors, "rejected": errors,
+                       "recorded_messages": typed[device]}
+    return out
+
+
+def replay(path: str | Path) -> dict[str, Any]:
+    return {"file": str(path), "fsm": replay_fsm(path), "codecs": replay_codecs(path)}

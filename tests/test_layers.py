@@ -1,0 +1,93 @@
+"""The shape of the house holds: no arrow against the layers, no import circle (tests/import_rules.py)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from tests.import_rules import arrows, cycles, violations
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def test_the_tree_keeps_its_layers() -> None:
+    found = [str(v) for v in violations(ROOT)]
+    assert found == []
+
+
+def test_no_module_imports_itself_round_a_loop() -> None:
+    assert cycles(ROOT) == []
+
+
+def test_the_checker_reads_lazy_and_type_only_imports() -> None:
+    seen = {(a.importer, a.imported) for a in arrows(ROOT)}
+    # lazy, inside a function: the CLI dispatches to the bench wing
+    assert ("idrive.cli", "idrive.bench.simulate") in seen
+    # the protocol module is imported by the server; the server by the daemon
+    assert ("idrive.daemon.service", "idrive.daemon.server") in seen
+    assert len(seen) > 300
+
+
+def _tree(tmp_path: Path, files: dict[str, str]) -> Path:
+    for rel, text in files.items():
+        p = tmp_path / rel
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_text(text)
+    for pkg in ("idrive", "hal", "drivers", "sim_backends"):
+        (tmp_path / pkg).mkdir(exist_ok=True)
+        (tmp_path / pkg / "__init__.py").touch()
+    return tmp_path
+
+
+@pytest.mark.parametrize(("module", "line", "why"), [
+    ("idrive/control/bad.py", "from idrive.daemon.server import RpcServer\n", "the robot's core"),
+    ("idrive/control/bad.py", "def f():\n    from idrive.recording import recorder\n", "the robot's core"),
+    ("idrive/control/bad.py", "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    import idrive.bench.soak\n",
+     "the robot's core"),
+    ("idrive/recording/bad.py", "from idrive.review.logs import info\n", "recording sits under"),
+    ("idrive/daemon/bad.py", "import sim_backends.world\n", "only idrive.bench and idrive.cli"),
+    ("idrive/review/bad.py", "from sim_backends import world\n", "only idrive.bench and idrive.cli"),
+    ("hal/bad.py", "from drivers.roboteq import backend\n", "hal is the contract"),
+    ("drivers/x/bad.py", "from sim_backends.world import World\n", "a driver knows"),
+    ("sim_backends/bad.py", "from idrive.config import load_config\n", "never imports the daemon"),
+    ("idrive/config.py", "from idrive.daemon import protocol\n", "the shared ground"),
+])
+def test_a_forbidden_import_is_caught_with_its_place(tmp_path: Path, module: str, line: str, why: str) -> None:
+    root = _tree(tmp_path, {
+        module: line,
+        "idrive/control/__init__.py": "", "idrive/daemon/__init__.py": "", "idrive/daemon/server.py": "",
+        "idrive/recording/__init__.py": "", "idrive/recording/recorder.py": "", "idrive/review/__init__.py": "",
+        "idrive/review/logs.py": "", "idrive/bench/__init__.py": "", "idrive/bench/soak.py": "",
+        "drivers/roboteq/__init__.py": "", "drivers/roboteq/backend.py": "", "sim_backends/world.py": "",
+    })
+    found = violations(root)
+    texts = [str(v) for v in found]
+    assert any(why in t for t in texts), texts
+    for text in texts:  # each names the file and the import's own line
+        assert text.startswith(f"{root / module}:{line.count(chr(10))}: "), text
+
+
+def test_allowed_arrows_pass(tmp_path: Path) -> None:
+    root = _tree(tmp_path, {
+        "idrive/bench/sim.py": "import sim_backends.world\nfrom idrive.daemon import server\n",
+        "idrive/cli.py": "def main():\n    from sim_backends import world\n",
+        "idrive/daemon/server.py": "from idrive.control import fsm\nfrom idrive.recording import recorder\n",
+        "idrive/control/fsm.py": "from idrive import config\nfrom hal import messages\n",
+        "idrive/recording/recorder.py": "", "idrive/config.py": "", "hal/messages.py": "",
+        "sim_backends/world.py": "from drivers.la25 import j1939\n",
+        "drivers/la25/j1939.py": "from hal import messages\n",
+    })
+    assert violations(root) == []
+    assert cycles(root) == []
+
+
+def test_a_circle_is_found_through_a_third_module_and_relative_imports(tmp_path: Path) -> None:
+    root = _tree(tmp_path, {
+        "idrive/recording/__init__.py": "",
+        "idrive/recording/recorder.py": "from idrive.recording import writer\n",
+        "idrive/recording/writer.py": "from . import codec\n",
+        "idrive/recording/codec.py": "def f():\n    from idrive.recording.recorder import Recorder\n",
+        "idrive/recording/tap.py": "from .codec import f\n",
+    })
+    assert cycles(root) == [["idrive.recording.codec", "idrive.recording.recorder", "idrive.recording.writer"]]
