@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import tomllib
+from enum import IntEnum
 from pathlib import Path
 from typing import Any
 
@@ -43,3 +44,16 @@ def read_toml(path: Path) -> dict[str, Any]:
         raise InputError(str(path), [f"cannot read: {exc}"]) from None
     except tomllib.TOMLDecodeError as exc:
         raise InputError(str(path), [f"not valid TOML: {exc}"]) from None
+
+
+class Exit(IntEnum):
+    """Every command's exit codes: one meaning each, the same in every verb (listed in ``--help`` and the README)."""
+
+    OK = 0
+    FAILED = 1  # a device or the daemon reported an error (an RPC error reply, a device that would not open)
+    USAGE = 2  # bad input or usage: an argument, a config, a mission or a file that is not what it should be
+    MISSION = 3  # the mission ended in FAULT or ESTOP
+    CHECK = 4  # a check found a problem (log check, replay differences, config check --strict)
+    UNREACHABLE = 5  # the daemon cannot be reached (no socket, refused, no reply)
+    PARTIAL = 6  # the input was read only in part (a damaged recording): the result covers what was readable
+    INTERNAL = 70  # a bug: an unexpected exception (EX_SOFTWARE)
