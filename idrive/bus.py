@@ -7,7 +7,10 @@ Two kinds of subscriber:
   recorder's hand-off to its thread; each must take microseconds and never block.
 - *subscriptions*: bounded queues read by async consumers (RPC telemetry, the status line). A full
   queue drops the new message and counts it: a slow consumer loses messages, it never slows the
-  publisher.
+  publisher. A subscription may be read from another thread's loop than the publisher's (the RPC
+  front reads the control loop's bus): the wake-up then crosses with ``call_soon_threadsafe``.
+
+The bus itself belongs to one thread (the control loop's): listen, subscribe and publish there.
 """
 
 from __future__ import annotations
@@ -20,6 +23,11 @@ from typing import Any
 Listener = Callable[[str, Any], None]
 
 
+def _wake(w: asyncio.Future[None]) -> None:
+    if not w.done():
+        w.set_result(None)
+
+
 class Subscription:
     def __init__(self, bus: Bus, topics: frozenset[str] | None, maxsize: int) -> None:
         self._bus = bus
@@ -27,6 +35,7 @@ class Subscription:
         self.maxsize = maxsize
         self._items: deque[tuple[str, Any]] = deque()
         self._waiter: asyncio.Future[None] | None = None
+        self._waiter_loop: asyncio.AbstractEventLoop | None = None
         self.dropped = 0
         self.delivered = 0
 
@@ -40,7 +49,11 @@ class Subscription:
         self._items.append((topic, msg))
         w = self._waiter
         if w is not None and not w.done():
-            w.set_result(None)
+            loop = self._waiter_loop
+            if loop is not None and asyncio._get_running_loop() is not loop:
+                loop.call_soon_threadsafe(_wake, w)  # the reader is on another thread's loop
+            else:
+                w.set_result(None)
 
     def get_nowait(self) -> tuple[str, Any] | None:
         if self._items:
@@ -50,7 +63,12 @@ class Subscription:
 
     async def get(self) -> tuple[str, Any]:
         while not self._items:
-            self._waiter = asyncio.get_running_loop().create_future()
+            loop = asyncio.get_running_loop()
+            self._waiter_loop = loop
+            self._waiter = loop.create_future()
+            if self._items:  # published between the check and the waiter (another thread)
+                self._waiter = None
+                break
             try:
                 await self._waiter
             finally:

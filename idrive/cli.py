@@ -135,8 +135,11 @@ def build_parser() -> argparse.ArgumentParser:
     dc.set_defaults(fn=cmd_decode)
 
     b = sub.add_parser("bench", help="print performance figures")
+    b.add_argument("what", nargs="?", default="all", choices=["all", "abuse"],
+                   help="all: every figure; abuse: hostile clients against idrive run on the real drivers")
     b.add_argument("--json", action="store_true")
     b.add_argument("--quick", action="store_true")
+    b.add_argument("--seconds", type=float, default=None, help="abuse: seconds per attack (default 10, quick 3)")
     b.set_defaults(fn=cmd_bench)
     for name in PLUGINS:
         try:

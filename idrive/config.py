@@ -105,6 +105,15 @@ class RpcConfig(BaseModel):
     max_write_buffer: int = Field(1 << 20, ge=4096, description="bytes queued to a client before telemetry drops")
     slow_subscriber_s: float = Field(2.0, gt=0, description="a subscriber not reading for this long is dropped")
     max_rate_hz: float = Field(200.0, gt=0, le=10_000, description="highest telemetry rate a client may ask for")
+    max_batch: int = Field(100, ge=1, le=10_000, description="longest batch; a longer one is answered -32600")
+    rate_hz: float = Field(200.0, gt=0, le=100_000, description="requests per second per client (a batch costs "
+                                                                "its length); over it, its next line waits")
+    burst: float = Field(400.0, ge=1, le=1_000_000, description="requests a client may send at once")
+    none_rate_hz: float = Field(5.0, gt=0, le=1000, description="lines per second from a peer with role none")
+    accept_rate_hz: float = Field(20.0, gt=0, le=100_000, description="new connections per second from one "
+                                                                    "peer process")
+    accept_burst: float = Field(20.0, ge=1, le=100_000, description="new connections at once from one process")
+    max_clients_per_uid: int = Field(8, ge=1, le=1024, description="connections one peer uid may hold")
     uid_roles: dict[int, Role] = Field(default_factory=dict, description="peer uid -> role (wins over gid_roles)")
     gid_roles: dict[int, Role] = Field(default_factory=dict, description="peer gid or supplementary gid -> role")
     default_role: Role | Literal["none"] = Field("viewer", description="role of a peer matched by no mapping")

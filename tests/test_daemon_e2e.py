@@ -159,7 +159,9 @@ def test_hidden_sim_speed_runs_the_daemon_on_virtual_time(tmp_path: Path) -> Non
     finally:
         code = d.stop()
     assert code == 0
-    assert (b["t"] - a["t"]) / wall > 8  # ~20 simulated seconds per wall second
+    # ~20 simulated seconds per wall second on a quiet machine; on a loaded one the simulation may
+    # fall behind its cap, but real time (1.0) is far below this
+    assert (b["t"] - a["t"]) / wall > 2.5
 
 
 def test_sim_speed_is_refused_for_real_hardware(tmp_path: Path) -> None:

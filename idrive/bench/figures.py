@@ -29,6 +29,7 @@ from typing import Any
 
 from idrive.config import ROOT, AppConfig, load_config
 from idrive.control.mission import Mission, load_mission, parse_mission
+from idrive.errors import InputError
 
 # Optional figures from other packages: name -> (module, function, kwargs). Missing ones are skipped.
 EXTRA: dict[str, tuple[str, str, dict[str, Any]]] = {
@@ -276,6 +277,16 @@ def _quiet_logging() -> None:
 def main(args: argparse.Namespace) -> int:
     """``idrive bench``: text lines, or (``--json``) progress on stderr and one JSON object on stdout."""
     _quiet_logging()
+    if getattr(args, "what", "all") == "abuse":
+        from idrive.bench.abuse import run_abuse
+
+        seconds = args.seconds if args.seconds is not None else (3.0 if args.quick else 10.0)
+        if not seconds > 0:
+            raise InputError("--seconds", [f"must be > 0 (got {seconds})"])
+        result = run_abuse(seconds, out=lambda s: print(s, file=sys.stderr if args.json else sys.stdout))
+        if args.json:
+            print(json.dumps(result, sort_keys=True, default=str))
+        return 0 if result["all_ok"] else 4
     if args.json:
         with contextlib.redirect_stdout(sys.stderr):
             figures = run_bench(quick=args.quick, out=lambda s: print(s, file=sys.stderr))

@@ -196,24 +196,25 @@ class Machine(Sequencer):
 
     def _a_estop(self, ev: Event, payload: dict[str, Any], result: Result) -> None:
         reason = payload.get("reason") or "e-stop"
-        self.reasons = [reason]
+        self.set_reason(reason)
         self._halt(result, SlideEstop(reason))
         self._clear_mission()
 
     def _a_record_estop(self, ev: Event, payload: dict[str, Any], result: Result) -> None:
-        self.reasons.append(payload.get("reason") or "e-stop")
-        result.commands.append(SlideEstop(self.reasons[-1]))
+        reason = payload.get("reason") or "e-stop"
+        self.add_reason(reason)
+        result.commands.append(SlideEstop(reason))
 
     def _a_safe_stop(self, ev: Event, payload: dict[str, Any], result: Result) -> None:
-        self.reasons = [payload.get("reason") or ev.value]
+        self.set_reason(payload.get("reason") or ev.value)
         self._halt(result)
         self._clear_mission()
 
     def _a_record_fault(self, ev: Event, payload: dict[str, Any], result: Result) -> None:
-        self.reasons.append(payload.get("reason") or ev.value)
+        self.add_reason(payload.get("reason") or ev.value)
 
     def _a_reset(self, ev: Event, payload: dict[str, Any], result: Result) -> None:
-        self.reasons = []
+        self.reasons, self.reason_counts = [], {}
         result.commands += [SlideRelease(), SlideHalt()]
         self._clear_mission()
 

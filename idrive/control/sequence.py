@@ -60,6 +60,8 @@ from idrive.control.records import LegRecord, PoseRecord
 from idrive.control.row import Correction, NavGains, RowController, wrap_deg
 
 SIDES = ("left", "right")
+MAX_REASONS = 16  # the first (what latched the stop) and the 15 latest distinct others
+REASON_CHARS = 300
 
 
 @dataclass(frozen=True, slots=True)
@@ -123,7 +125,8 @@ class Sequencer:
         self.heading_deg: float | None = None  # latest measured, unwrapped
         self.heading_start: float | None = None
         self.heading_target: float | None = None
-        self.reasons: list[str] = []  # why we are in FAULT or ESTOP
+        self.reasons: list[str] = []  # why we are in FAULT or ESTOP: distinct, bounded (``add_reason``)
+        self.reason_counts: dict[str, int] = {}
         self._slide_target: SlideTo | None = None
         self._queue: deque[tuple[Event, dict[str, Any]]] = deque()
         self._t = 0.0
@@ -421,3 +424,20 @@ class Sequencer:
         else:
             self._queue.append((Event.MISSION_DONE, {}))
 
+    # ---- why we stopped: bounded, however many e-stops arrive -----------------------------------------
+    def set_reason(self, reason: str) -> None:
+        self.reasons, self.reason_counts = [], {}
+        self.add_reason(reason)
+
+    def add_reason(self, reason: str) -> None:
+        """Count a repeated reason instead of storing it again; cut long ones; keep the first and the latest."""
+        if len(reason) > REASON_CHARS:
+            reason = reason[: REASON_CHARS - 1] + "…"
+        if reason in self.reason_counts:
+            self.reason_counts[reason] += 1
+            return
+        self.reason_counts[reason] = 1
+        self.reasons.append(reason)
+        if len(self.reasons) > MAX_REASONS:
+            gone = self.reasons.pop(1)
+            self.reason_counts.pop(gone, None)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
+from collections import deque
 from collections.abc import Callable
 from typing import Any
 
@@ -99,6 +100,9 @@ class Supervisor(Intake):
         self._stroke: tuple[float, str, float, float] | None = None
         self._last_status_t = -math.inf
         self.tick_count = 0
+        self.tick_late_max = 0.0  # the worst lateness of a tick so far, s (status: control.tick_late_max_ms)
+        # the worst lateness in each second of the last ten minutes: [second, late s] (RPC control.timing)
+        self.tick_late_by_s: deque[list[float]] = deque(maxlen=600)
         self._source = "fsm"
         self.on_tick: list[Callable[[Supervisor], None]] = []
         # the failsafe table (idrive.control.failsafe) and what it is fed
@@ -345,6 +349,15 @@ class Supervisor(Intake):
             await self.clock.sleep_until(due)
             now = self.now()
             late = now - due
+            if late > self.tick_late_max:
+                self.tick_late_max = late
+            sec = float(int(now))
+            by_s = self.tick_late_by_s
+            if by_s and by_s[-1][0] == sec:
+                if late > by_s[-1][1]:
+                    by_s[-1][1] = late
+            else:
+                by_s.append([sec, late])
             if late > period:
                 due = now  # catch up: one late tick, not a burst
             self.tick_count += 1

@@ -37,6 +37,8 @@ def add_commands(sub: Any) -> None:
     c.add_argument("--no-hold", action="store_true", help="after a motion call, return at once "
                                                           "(the daemon pauses it when the lease runs out)")
     c.add_argument("--compact", action="store_true", help="one-line JSON")
+    c.add_argument("--trust-uid", type=int, action="append", default=None, metavar="UID",
+                   help="also trust a daemon served by this uid (root, you and the idrive user are trusted)")
     c.add_argument("method", help="e.g. status, mission.start, estop, rpc.discover; or watch")
     c.add_argument("params", nargs="*", help="key=value; values are JSON where they parse")
     c.set_defaults(fn=cmd_ctl)

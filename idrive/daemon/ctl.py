@@ -22,7 +22,11 @@ import itertools
 import json
 import math
 import os
+import pwd
+import socket
+import struct
 import sys
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -69,6 +73,38 @@ def parse_params(items: list[str]) -> dict[str, Any]:
     return params
 
 
+SERVICE_USER = "idrive"  # systemd/idrive.service's User=
+
+
+def user_name(uid: int) -> str:
+    try:
+        return pwd.getpwuid(uid).pw_name
+    except KeyError:
+        return "no such user"
+
+
+def trusted_server_uids(extra: Iterable[int] = ()) -> set[int]:
+    """Root, this user, the service user if it exists, ``$IDRIVE_TRUST_UIDS`` and ``extra``."""
+    uids = {0, os.getuid(), *extra}
+    with contextlib.suppress(KeyError):
+        uids.add(pwd.getpwnam(SERVICE_USER).pw_uid)
+    for part in os.environ.get("IDRIVE_TRUST_UIDS", "").split(","):
+        if part.strip().isdigit():
+            uids.add(int(part))
+    return uids
+
+
+def server_uid(writer: asyncio.StreamWriter) -> int | None:
+    """The uid of the process that listens on the other end (SO_PEERCRED at connect)."""
+    sock = writer.get_extra_info("socket")
+    try:
+        _pid, uid, _gid = struct.unpack("3i", sock.getsockopt(socket.SOL_SOCKET, socket.SO_PEERCRED,
+                                                              struct.calcsize("3i")))
+    except (OSError, AttributeError):
+        return None
+    return int(uid)
+
+
 class Client:
     """One connection; requests are answered in order, telemetry notifications are queued."""
 
@@ -81,15 +117,39 @@ class Client:
         self._task = asyncio.get_running_loop().create_task(self._read())
 
     @classmethod
-    async def connect(cls, path: str | Path, limit: int = 1 << 22) -> Client:
-        try:
-            reader, writer = await asyncio.open_unix_connection(str(path), limit=limit)
-        except (FileNotFoundError, ConnectionRefusedError) as exc:
-            raise CtlError(0, f"cannot connect to {path}: {exc.strerror} (is `idrive run` running?)",
-                           EXIT_UNREACHABLE) from None
-        except PermissionError:
-            raise CtlError(0, f"cannot connect to {path}: permission denied (are you in the daemon's group?)",
-                           EXIT_UNREACHABLE) from None
+    async def connect(cls, path: str | Path, limit: int = 1 << 22, trust_uids: Iterable[int] = (),
+                      patience_s: float = 2.0) -> Client:
+        """Connect, and check who serves the socket before sending it anything.
+
+        A full accept queue (``EAGAIN``: another client is flooding the daemon) is retried for
+        ``patience_s``: an e-stop must not fail because someone else is connecting in a loop.
+        """
+        deadline = asyncio.get_running_loop().time() + patience_s
+        delay = 0.005
+        while True:
+            try:
+                reader, writer = await asyncio.open_unix_connection(str(path), limit=limit)
+                break
+            except (FileNotFoundError, ConnectionRefusedError) as exc:
+                raise CtlError(0, f"cannot connect to {path}: {exc.strerror} (is `idrive run` running?)",
+                               EXIT_UNREACHABLE) from None
+            except PermissionError:
+                raise CtlError(0, f"cannot connect to {path}: permission denied (are you in the daemon's group?)",
+                               EXIT_UNREACHABLE) from None
+            except BlockingIOError:
+                if asyncio.get_running_loop().time() > deadline:
+                    raise CtlError(0, f"cannot connect to {path}: the daemon's accept queue stayed full for "
+                                      f"{patience_s:g} s", EXIT_UNREACHABLE) from None
+                await asyncio.sleep(delay)
+                delay = min(0.1, delay * 2)
+        uid = server_uid(writer)
+        trusted = trusted_server_uids(trust_uids)
+        if uid is not None and uid not in trusted:
+            writer.close()
+            raise CtlError(0, f"not trusting {path}: it is served by uid {uid} ({user_name(uid)}), which is "
+                              f"neither root, you, nor the idrive service user; someone may be posing as the "
+                              f"daemon (--trust-uid {uid} if that is in fact your daemon's user)",
+                           EXIT_UNREACHABLE)
         return cls(reader, writer)
 
     async def _read(self) -> None:
@@ -182,7 +242,7 @@ async def hold(client: Client, lease_s: float, out: Any = sys.stderr) -> int:
 
 async def run_ctl(args: argparse.Namespace) -> int:
     path = client_socket_path(args.socket)
-    client = await Client.connect(path)
+    client = await Client.connect(path, trust_uids=args.trust_uid or ())
     try:
         if args.method == "watch":
             return await watch(client)

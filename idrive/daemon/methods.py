@@ -72,8 +72,12 @@ class SlideMoveParams(Params):
     position_m: float = Field(description="target, 0 = back of the frame")
 
 
+ESTOP_DEFAULT_REASON = "e-stop (rpc)"
+ESTOP_REASON_MAX = 500
+
+
 class EstopParams(Params):
-    reason: str = Field("e-stop (rpc)", min_length=1, max_length=500)
+    reason: str = Field(ESTOP_DEFAULT_REASON, min_length=1, max_length=ESTOP_REASON_MAX)
 
 
 class PauseParams(Params):
@@ -101,11 +105,18 @@ def _session(call: Call) -> Session:
     return call.session
 
 
-def _dispatch(srv: Surface, call: Call, event: Event, **payload: Any) -> dict[str, Any]:
-    result = srv.sup.dispatch(event, source=f"rpc:{getattr(call.session, 'id', 0)}", **payload)
-    if result.refused:
-        raise RpcError(AppError.REFUSED, result.refused, {"state": srv.sup.state.value, "event": event.value})
-    return {"state": srv.sup.state.value, "phase": srv.sup.fsm.phase.value}
+def _dispatch_now(sup: Any, event: Event, source: str, payload: dict[str, Any]) -> tuple[str | None, str, str]:
+    """On the control loop: the event, and the state it leaves (read in the same breath)."""
+    result = sup.dispatch(event, source=source, **payload)
+    return result.refused, sup.state.value, sup.fsm.phase.value
+
+
+async def _dispatch(srv: Surface, call: Call, event: Event, **payload: Any) -> dict[str, Any]:
+    source = f"rpc:{getattr(call.session, 'id', 0)}"
+    refused, state, phase = await srv.port.call(_dispatch_now, srv.sup, event, source, payload)
+    if refused:
+        raise RpcError(AppError.REFUSED, refused, {"state": state, "event": event.value})
+    return {"state": state, "phase": phase}
 
 
 def _need_ready(srv: Surface) -> None:
@@ -114,13 +125,13 @@ def _need_ready(srv: Surface) -> None:
                                            "(not every device has reported)")
 
 
-def _start(srv: Surface, call: Call, data: dict[str, Any]) -> dict[str, Any]:
+async def _start(srv: Surface, call: Call, data: dict[str, Any]) -> dict[str, Any]:
     _need_ready(srv)
     try:
         mission = parse_mission(data, srv.sup.cfg.robot.stroke_m, "params")
     except InputError as exc:
         raise RpcError(INVALID_PARAMS, "Invalid params: " + "; ".join(exc.errors), exc.errors) from None
-    out = _dispatch(srv, call, Event.START, mission=mission)
+    out = await _dispatch(srv, call, Event.START, mission=mission)
     out["mission"] = mission.name
     return out
 
@@ -146,6 +157,7 @@ def power_of(pm: Any) -> dict[str, Any]:
 
 
 def status_of(srv: Surface) -> dict[str, Any]:
+    """A consistent snapshot: run it on the control loop (``port.call``)."""
     sup = srv.sup
     st = sup.status_record()
     slide = sup.last_slide
@@ -161,13 +173,18 @@ def status_of(srv: Surface) -> dict[str, Any]:
         "power_w": st.power_w, "energy_wh": st.energy_wh,
         "rpc": srv.summary(), "bus_dropped": sup.bus.dropped,
         "power": power_of(sup.power), "failsafe": st.failsafe,
+        "reason_counts": dict(sup.fsm.reason_counts),
+        "control": {"threaded": srv.port.threaded,
+                    "tick_late_max_ms": round(1e3 * sup.tick_late_max, 3),
+                    "front_records_dropped": srv.port.dropped},
     }
 
 
 # ---- the methods ----------------------------------------------------------------------------------
 async def m_status(call: Call, p: NoParams) -> Any:
     """State, phase, slide (position, speed), spikes, tool, pose, power, RPC counters."""
-    return status_of(_server(call))
+    srv = _server(call)
+    return await srv.port.call(status_of, srv)
 
 
 async def m_version(call: Call, p: NoParams) -> Any:
@@ -195,74 +212,119 @@ async def m_mission_start(call: Call, p: MissionStartParams) -> Any:
     mission: dict[str, Any] = {"name": p.name, "steps": p.steps}
     if p.field is not None:
         mission["field"] = p.field
-    return _start(_server(call), call, mission)
+    return await _start(_server(call), call, mission)
 
 
 async def m_pause(call: Call, p: PauseParams) -> Any:
     """Pause the running mission: slide stopped, actuators held."""
-    return _dispatch(_server(call), call, Event.PAUSE, reason=p.reason)
+    return await _dispatch(_server(call), call, Event.PAUSE, reason=p.reason)
 
 
 async def m_resume(call: Call, p: NoParams) -> Any:
     """Resume a paused mission from the measured state."""
     srv = _server(call)
     _need_ready(srv)
-    return _dispatch(srv, call, Event.RESUME)
+    return await _dispatch(srv, call, Event.RESUME)
 
 
 async def m_abort(call: Call, p: NoParams) -> Any:
     """Abort the mission: stop, hold, back to IDLE."""
-    return _dispatch(_server(call), call, Event.ABORT)
+    return await _dispatch(_server(call), call, Event.ABORT)
 
 
 async def m_straight(call: Call, p: StraightParams) -> Any:
     """A one-step mission: straight ahead for some cycles."""
     step = {"maneuver": "straight", **p.model_dump(exclude_none=True)}
-    return _start(_server(call), call, {"name": "maneuver.straight", "steps": [step]})
+    return await _start(_server(call), call, {"name": "maneuver.straight", "steps": [step]})
 
 
 async def m_turn(call: Call, p: TurnParams) -> Any:
     """A one-step mission: turn left/right by cycles or to a heading change."""
     step = {"maneuver": "turn", **p.model_dump(exclude_none=True)}
-    return _start(_server(call), call, {"name": "maneuver.turn", "steps": [step]})
+    return await _start(_server(call), call, {"name": "maneuver.turn", "steps": [step]})
 
 
 async def m_spike_set(call: Call, p: SpikeSetParams) -> Any:
     """Manual: one spike to a mode (IDLE only)."""
     srv = _server(call)
     _need_ready(srv)
-    return _dispatch(srv, call, Event.MANUAL, what="spike", side=p.side, mode=p.mode)
+    return await _dispatch(srv, call, Event.MANUAL, what="spike", side=p.side, mode=p.mode)
 
 
 async def m_tool_set(call: Call, p: ToolSetParams) -> Any:
     """Manual: tool raised or lowered (IDLE only)."""
     srv = _server(call)
     _need_ready(srv)
-    return _dispatch(srv, call, Event.MANUAL, what="tool", mode=p.mode)
+    return await _dispatch(srv, call, Event.MANUAL, what="tool", mode=p.mode)
 
 
 async def m_slide_move(call: Call, p: SlideMoveParams) -> Any:
     """Manual: slide to a position (IDLE only)."""
     srv = _server(call)
     _need_ready(srv)
-    return _dispatch(srv, call, Event.MANUAL, what="slide", target_m=p.position_m)
+    return await _dispatch(srv, call, Event.MANUAL, what="slide", target_m=p.position_m)
 
 
-async def m_estop(call: Call, p: EstopParams) -> Any:
-    """E-stop: always accepted, from any client; latches until estop.reset."""
+def estop_reason(p: EstopParams | None, raw: Any) -> tuple[str, str]:
+    """The reason to stop with, and a note when the one sent could not be used as it was.
+
+    The e-stop never fails on its params: a reason that is missing, empty, not a string, too long,
+    or sent with unknown keys is replaced (or cut) and the reply says so.
+    """
+    if p is not None:
+        return p.reason, ""
+    if raw is None:
+        return ESTOP_DEFAULT_REASON, ""
+    value: Any = None
+    extra: list[str] = []
+    if isinstance(raw, dict):
+        value = raw.get("reason", ESTOP_DEFAULT_REASON)
+        extra = sorted(str(k)[:40] for k in raw if k != "reason")
+    elif isinstance(raw, list):
+        value = raw[0] if raw else ESTOP_DEFAULT_REASON
+        extra = [f"{len(raw) - 1} more positional"] if len(raw) > 1 else []
+    elif raw is not None:
+        value = raw
+    notes = [f"ignored params: {', '.join(extra[:10])}"] if extra else []
+    if isinstance(value, str) and value.strip():
+        try:
+            value.encode("utf-8")
+        except UnicodeEncodeError:
+            value = value.encode("utf-8", "replace").decode("utf-8")
+            notes.append("reason had invalid characters (replaced)")
+        if len(value) > ESTOP_REASON_MAX:
+            notes.append(f"reason cut to {ESTOP_REASON_MAX} characters")
+            value = value[:ESTOP_REASON_MAX]
+        return value, "; ".join(notes)
+    notes.append(f"reason not usable ({type(value).__name__ if not isinstance(value, str) else 'empty'}): "
+                 f"replaced by {ESTOP_DEFAULT_REASON!r}")
+    return ESTOP_DEFAULT_REASON, "; ".join(notes)
+
+
+def _estop_now(sup: Any, source: str, reason: str) -> dict[str, Any]:
+    sup.dispatch(Event.ESTOP, source=source, reason=reason)
+    return {"state": sup.state.value, "reasons": list(sup.fsm.reasons)}
+
+
+async def m_estop(call: Call, p: EstopParams | None) -> Any:
+    """E-stop: always accepted, from any client, whatever its params; latches until estop.reset."""
     srv = _server(call)
-    srv.sup.dispatch(Event.ESTOP, source=f"rpc:{getattr(call.session, 'id', 0)}", reason=p.reason)
-    return {"state": srv.sup.state.value, "reasons": list(srv.sup.fsm.reasons)}
+    reason, note = estop_reason(p, call.raw)
+    out = await srv.port.call(_estop_now, srv.sup, f"rpc:{getattr(call.session, 'id', 0)}", reason)
+    if note:
+        out["note"] = note
+    return out
 
 
 async def m_estop_reset(call: Call, p: NoParams) -> Any:
     """Leave ESTOP or FAULT for IDLE; nothing resumes."""
-    return _dispatch(_server(call), call, Event.RESET)
+    return await _dispatch(_server(call), call, Event.RESET)
 
 
 async def m_power(call: Call, p: NoParams) -> Any:
     """Battery volts and amps, power, energy used, state of charge."""
-    return power_of(_server(call).sup.power)
+    srv = _server(call)
+    return await srv.port.call(power_of, srv.sup.power)
 
 
 async def m_log_rotate(call: Call, p: NoParams) -> Any:
@@ -291,8 +353,8 @@ async def m_subscribe(call: Call, p: SubscribeParams) -> Any:
         raise RpcError(INVALID_PARAMS, f"Invalid params: max_rate_hz: {p.max_rate_hz} is over the "
                                        f"limit {srv.cfg.max_rate_hz} (rpc.max_rate_hz)")
     topics = None if p.topics is None or "*" in p.topics else list(p.topics)
-    ts = srv.subscribe(_session(call), topics, p.max_rate_hz)
-    known = set(srv.bus.counts)
+    ts = await srv.subscribe(_session(call), topics, p.max_rate_hz)
+    known = await srv.port.call(lambda: set(srv.bus.counts))
     return {"subscription": ts.id, "topics": topics or "*", "max_rate_hz": p.max_rate_hz,
             "not_seen_yet": sorted(set(topics or ()) - known)}
 
@@ -306,13 +368,36 @@ async def m_unsubscribe(call: Call, p: UnsubscribeParams) -> Any:
 
 async def m_topics(call: Call, p: NoParams) -> Any:
     """Bus topics seen so far, with message counts."""
-    return dict(sorted(_server(call).bus.counts.items()))
+    srv = _server(call)
+    return await srv.port.call(lambda: dict(sorted(srv.bus.counts.items())))
 
 
 async def m_heartbeat(call: Call, p: NoParams) -> Any:
     """Keep this client's lease alive (any call does)."""
     srv = _server(call)
     return {"t": srv.sup.now(), "lease_s": srv.cfg.lease_s, "motion_owner": srv.motion_owner == call.session.id}
+
+
+def _timing(sup: Any) -> dict[str, Any]:
+    return {"t": sup.now(), "tick_hz": sup.cfg.daemon.tick_hz, "ticks": sup.tick_count,
+            "tick_late_max_ms": round(1e3 * sup.tick_late_max, 3),
+            "by_second": [[int(sec), round(1e3 * late, 3)] for sec, late in sup.tick_late_by_s]}
+
+
+async def m_control_timing(call: Call, p: NoParams) -> Any:
+    """The control tick's lateness: worst overall, and worst in each second of the last ten minutes."""
+    srv = _server(call)
+    return await srv.port.call(_timing, srv.sup)
+
+
+async def m_lease_take(call: Call, p: NoParams) -> Any:
+    """Take over the motion lease from the client holding it (recorded; the old holder is told)."""
+    return _server(call).take_lease(_session(call))
+
+
+async def m_lease_release(call: Call, p: NoParams) -> Any:
+    """Give up the motion lease (its holder only): the motion it held is paused."""
+    return _server(call).release_lease(_session(call))
 
 
 def build_dispatcher(srv: Surface) -> Dispatcher:
@@ -326,6 +411,7 @@ def build_dispatcher(srv: Surface) -> Dispatcher:
         ("subscribe", m_subscribe, SubscribeParams, V, False),
         ("unsubscribe", m_unsubscribe, UnsubscribeParams, V, False),
         ("power.status", m_power, NoParams, V, False),
+        ("control.timing", m_control_timing, NoParams, V, False),
         ("estop", m_estop, EstopParams, "none", False),
         ("config.get", m_config_get, ConfigGetParams, M, False),
         ("log.rotate", m_log_rotate, NoParams, M, False),
@@ -339,9 +425,11 @@ def build_dispatcher(srv: Surface) -> Dispatcher:
         ("tool.set", m_tool_set, ToolSetParams, OP, True),
         ("slide.move", m_slide_move, SlideMoveParams, OP, True),
         ("estop.reset", m_estop_reset, NoParams, OP, False),
+        ("lease.take", m_lease_take, NoParams, OP, False),
+        ("lease.release", m_lease_release, NoParams, OP, False),
     ]
     for name, fn, model, role, motion in table:
-        d.add(MethodSpec(name, model, fn, role, motion, (fn.__doc__ or "").strip()))
+        d.add(MethodSpec(name, model, fn, role, motion, (fn.__doc__ or "").strip(), always=name == "estop"))
 
     async def discover(call: Call, p: NoParams) -> Any:
         """This list: every method, its role and its parameters' JSON Schema."""

@@ -20,6 +20,7 @@ spec's examples are unit-tested without a socket (``tests/test_rpc_spec.py``).
 
 from __future__ import annotations
 
+import asyncio
 import json
 import math
 import time
@@ -57,6 +58,7 @@ class AppError(IntEnum):
     REQUEST_TOO_LARGE = -32005  # a line over rpc.max_request_bytes; the connection is closed after it
     LIMIT = -32006  # another cap reached (subscriptions per client)
     NOT_FOUND = -32007  # e.g. unsubscribe from an unknown subscription
+    LEASE_HELD = -32008  # motion is leased to another client (lease.take takes it over)
 
 
 class RpcError(Exception):
@@ -138,7 +140,10 @@ def jsonable(obj: Any) -> Any:
 
 
 def dumps(obj: Any) -> bytes:
-    return json.dumps(obj, separators=(",", ":"), ensure_ascii=False, allow_nan=False).encode() + b"\n"
+    try:
+        return json.dumps(obj, separators=(",", ":"), ensure_ascii=False, allow_nan=False).encode() + b"\n"
+    except UnicodeEncodeError:  # a lone surrogate echoed from a request: escape it
+        return json.dumps(obj, separators=(",", ":"), ensure_ascii=True, allow_nan=False).encode() + b"\n"
 
 
 def error_obj(code: int, message: str, id_: Any = None, data: Any = None) -> dict[str, Any]:
@@ -153,6 +158,10 @@ def notification(method: str, params: Any) -> bytes:
 
 
 # ---- the dispatcher ---------------------------------------------------------------------------
+def _is_estop(m: Any) -> bool:
+    return isinstance(m, dict) and m.get("method") == "estop"
+
+
 Handler = Callable[[Any, Any], Awaitable[Any]]  # (call context, params model) -> result
 
 
@@ -164,6 +173,9 @@ class MethodSpec:
     role: str = "viewer"
     motion: bool = False  # starts motion: the caller becomes the motion owner and holds a lease
     doc: str = ""
+    # runs whatever is wrong with its request (the e-stop): the handler then gets ``None`` for its
+    # params, and the raw params in ``Call.raw``, and must make do
+    always: bool = False
 
 
 @dataclass
@@ -173,6 +185,31 @@ class Call:
     session: Any
     spec: MethodSpec
     id: Any = None
+    raw: Any = None  # the params as sent (for an ``always`` method whose params did not validate)
+
+
+MAX_ID_INT = 2**53  # ids beyond this are not exact in most clients' JSON (doubles)
+MAX_ID_CHARS = 256
+
+
+def id_problem(id_: Any) -> str:
+    """Why an id is not one JSON-RPC allows ('' when it is fine)."""
+    if id_ is None:
+        return ""
+    if isinstance(id_, bool) or not isinstance(id_, (str, int, float)):
+        return "id must be a string, a number or null"
+    if isinstance(id_, float) and not math.isfinite(id_):
+        return "id must be a finite number"
+    if isinstance(id_, int) and abs(id_) > MAX_ID_INT:
+        return f"id must be within ±2^53 (got a {len(str(abs(id_)))}-digit number)"
+    if isinstance(id_, str):
+        if len(id_) > MAX_ID_CHARS:
+            return f"id longer than {MAX_ID_CHARS} characters"
+        try:
+            id_.encode("utf-8")
+        except UnicodeEncodeError:
+            return "id is not valid Unicode (a lone surrogate)"
+    return ""
 
 
 @dataclass
@@ -180,28 +217,58 @@ class Dispatcher:
     methods: dict[str, MethodSpec] = field(default_factory=dict)
     publish: Callable[[str, Any], None] | None = None
     now: Callable[[], float] = time.monotonic
-    # called before each method runs (leases, role checks live in the server); may raise RpcError
+    # called before each method's params are validated (role and lease checks live in the server);
+    # may raise RpcError
     before: Callable[[Call], None] | None = None
     after: Callable[[Call, Any], None] | None = None
+    # told how many requests a line held (the server's budget), before any of them runs
+    charge: Callable[[Any, int], None] | None = None
+    max_batch: int = 100
 
     def add(self, spec: MethodSpec) -> None:
         self.methods[spec.name] = spec
 
     async def handle_line(self, line: bytes, session: Any = None) -> bytes | None:
-        """One framed line in; the reply line out, or None when nothing is to be sent."""
+        """One framed line in; the reply line out, or None when nothing is to be sent. Never raises."""
+        try:
+            return await self._handle_line(line, session)
+        except RecursionError:
+            return dumps(error_obj(INVALID_REQUEST, "Invalid Request: nested too deeply"))
+
+    async def _handle_line(self, line: bytes, session: Any) -> bytes | None:
         try:
             msg = json.loads(line)
-        except (ValueError, UnicodeDecodeError) as exc:
+        except (ValueError, UnicodeDecodeError, RecursionError) as exc:
+            if self.charge is not None:
+                self.charge(session, 1)
             self._record_request(session, "", None, None, notif=False)
-            reply = error_obj(PARSE_ERROR, f"Parse error: {exc}")
+            why = "nested too deeply" if isinstance(exc, RecursionError) else str(exc)
+            reply = error_obj(PARSE_ERROR, f"Parse error: {why}")
             self._record_reply(session, "", reply, 0.0)
             return dumps(reply)
         if isinstance(msg, list):
+            if self.charge is not None:
+                self.charge(session, max(1, len(msg)))
             if not msg:
                 return dumps(error_obj(INVALID_REQUEST, "Invalid Request: empty batch"))
-            answers = [await self.handle_obj(m, session) for m in msg]
-            replies = [r for r in answers if r is not None]
+            # the spec lets a server take a batch in any order: its e-stops first, whatever else it holds
+            first = [m for m in msg if _is_estop(m)]
+            if len(msg) > self.max_batch:
+                answers = [await self.handle_obj(m, session) for m in first[:1]]
+                too_big = error_obj(INVALID_REQUEST, f"Invalid Request: batch too large ({len(msg)} requests; "
+                                                     f"rpc.max_batch is {self.max_batch})")
+                out = [r for r in answers if r is not None] + [too_big]
+                return dumps(out if len(out) > 1 else too_big)
+            rest = [m for m in msg if not _is_estop(m)]
+            replies = []
+            for m in first + rest:
+                r = await self.handle_obj(m, session)
+                if r is not None:
+                    replies.append(r)
+                await asyncio.sleep(0)  # between requests: another client's e-stop is not kept waiting
             return dumps(replies) if replies else None
+        if self.charge is not None:
+            self.charge(session, 1)
         single = await self.handle_obj(msg, session)
         return dumps(single) if single is not None else None
 
@@ -215,7 +282,11 @@ class Dispatcher:
         name = method if isinstance(method, str) else ""
         reply = self._check_envelope(msg, id_)
         if reply is not None:  # not a valid request, so not a notification either: always answered
-            self._record_request(session, name, msg.get("params"), id_, False)
+            self._record_request(session, name, msg.get("params"), reply["id"], False)
+            spec = self.methods.get(name)
+            if spec is not None and spec.always:  # the e-stop lands all the same
+                done = await self._call(name, msg.get("params"), None, session, force=True)
+                reply["error"]["data"] = {name: done.get("result", done.get("error"))}
             self._record_reply(session, name, reply, (time.perf_counter() - t0) * 1e3)
             return reply
         self._record_request(session, name, msg.get("params"), id_, notif)
@@ -224,9 +295,9 @@ class Dispatcher:
         return None if notif else reply
 
     def _check_envelope(self, msg: dict[str, Any], id_: Any) -> dict[str, Any] | None:
-        bad_id = ("id" in msg and not (id_ is None or isinstance(id_, (str, int, float)))) or isinstance(id_, bool)
-        if bad_id:
-            return error_obj(INVALID_REQUEST, "Invalid Request: id must be a string, a number or null")
+        problem = id_problem(id_)
+        if problem:
+            return error_obj(INVALID_REQUEST, f"Invalid Request: {problem}")
         if msg.get("jsonrpc") != "2.0":
             return error_obj(INVALID_REQUEST, 'Invalid Request: "jsonrpc" must be exactly "2.0"', id_)
         if not isinstance(msg.get("method"), str):
@@ -238,25 +309,25 @@ class Dispatcher:
             return error_obj(INVALID_REQUEST, f"Invalid Request: unknown member(s) {sorted(extra)}", id_)
         return None
 
-    async def _call(self, name: str, raw: Any, id_: Any, session: Any) -> dict[str, Any]:
+    async def _call(self, name: str, raw: Any, id_: Any, session: Any, force: bool = False) -> dict[str, Any]:
         spec = self.methods.get(name)
         if spec is None:
             return error_obj(METHOD_NOT_FOUND, f"Method not found: {name!r} (rpc.discover lists the methods)", id_)
-        if isinstance(raw, list):
-            names = list(spec.params.model_fields)
-            if len(raw) > len(names):
-                return error_obj(INVALID_PARAMS, f"Invalid params: {name} takes at most {len(names)} "
-                                                 f"positional parameters, got {len(raw)}", id_)
-            raw = dict(zip(names, raw, strict=False))
+        call = Call(session, spec, id_, raw)
         try:
-            params = spec.params.model_validate(raw if raw is not None else {})
-        except ValidationError as exc:
-            lines = format_validation_error(exc)
-            return error_obj(INVALID_PARAMS, f"Invalid params: {'; '.join(lines)}", id_, lines)
-        call = Call(session, spec, id_)
-        try:
-            if self.before is not None:
+            if self.before is not None:  # the role first: a refused caller costs no validation
                 self.before(call)
+            params: Params | None = None
+            if not force:
+                try:
+                    params = self._validate(spec, raw)
+                except ValidationError as exc:
+                    if not spec.always:
+                        lines = format_validation_error(exc)
+                        return error_obj(INVALID_PARAMS, f"Invalid params: {'; '.join(lines)}", id_, lines)
+                except RpcError:
+                    if not spec.always:
+                        raise
             result = await spec.fn(call, params)
             if self.after is not None:
                 self.after(call, result)
@@ -266,6 +337,16 @@ class Dispatcher:
         except Exception as exc:
             log.error("rpc_internal_error", method=name, error=repr(exc), exc_info=True)
             return error_obj(INTERNAL_ERROR, "Internal error", id_)
+
+    @staticmethod
+    def _validate(spec: MethodSpec, raw: Any) -> Params:
+        if isinstance(raw, list):
+            names = list(spec.params.model_fields)
+            if len(raw) > len(names):
+                raise RpcError(INVALID_PARAMS, f"Invalid params: {spec.name} takes at most {len(names)} "
+                                               f"positional parameters, got {len(raw)}")
+            raw = dict(zip(names, raw, strict=False))
+        return spec.params.model_validate(raw if raw is not None else {})
 
     # ---- the record: every request and reply goes on the bus ---------------------------------------
     def _record_request(self, session: Any, method: str, params: Any, id_: Any, notif: bool) -> None:

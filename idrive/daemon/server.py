@@ -6,11 +6,21 @@
 - **Peers**: ``SO_PEERCRED`` (uid, gid, pid) and ``SO_PEERGROUPS`` at connect give the role
   (``RpcConfig.role_for``). Roles are checked before a method runs.
 - **E-stop first**: ``estop`` needs no role and is served even to a client over ``max_clients``;
-  handlers never wait on each other (every motion method is one synchronous ``dispatch``), so an
-  e-stop line is acted on the moment it is read.
-- **Leases** (Viam's session heartbeat): the client whose call last started motion owns it. If it
-  calls nothing (``heartbeat`` is enough) for ``lease_s``, the mission is paused with the reason
-  "lease expired" (a manual move in IDLE is stopped). A vanished owner is the same case.
+  it runs even when its params or envelope are wrong, and a batch's e-stops run before the rest.
+- **Budgets** (``idrive.daemon.budget``): a peer with role "none" is answered without parsing
+  unless its line holds an ``estop``; every connection is held to ``rpc.rate_hz`` requests per
+  second (a batch costs its length, at most ``rpc.max_batch``), slept off before its next line is
+  read; the server yields after every line and every batch item; new connections are gated by
+  ``rpc.accept_rate_hz`` and ``rpc.max_clients_per_uid``.
+- **The control loop is not here**: everything that touches the supervisor or the bus goes
+  through the ``ControlPort`` (``idrive.daemon.port``), so on the tablet, where the control loop
+  has its own thread, no client can delay a tick.
+- **Leases** (Viam's session heartbeat): the client whose call started motion holds the lease;
+  only it renews it (any call) or releases it (``lease.release``). A motion call from another
+  client is refused while the lease is held, unless it takes the lease with ``lease.take``
+  (recorded, logged with both ids; the old holder gets a ``lease.lost`` notification). If the
+  holder calls nothing for ``lease_s``, the mission is paused with the reason "lease expired"
+  (a manual move in IDLE is stopped). A vanished holder is the same case.
 - **Telemetry**: ``subscribe`` takes a bounded bus subscription; a pump task writes notifications
   without ever awaiting the client. Past ``max_write_buffer`` queued bytes messages are dropped
   (counted); a subscriber still over it after ``slow_subscriber_s`` is cut off (counted). The
@@ -25,7 +35,7 @@ import itertools
 import os
 import socket
 import stat
-import struct
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -35,6 +45,9 @@ import structlog
 from idrive.bus import Bus
 from idrive.config import ROLE_RANK, RpcConfig
 from idrive.control._state import Event, State
+from idrive.daemon.budget import AcceptGate, TokenBucket
+from idrive.daemon.listener import Listener, Peer
+from idrive.daemon.port import ControlPort
 from idrive.daemon.protocol import (
     TOPIC_RPC_CLIENT,
     AppError,
@@ -45,6 +58,7 @@ from idrive.daemon.protocol import (
     dumps,
     error_obj,
     jsonable,
+    notification,
 )
 from idrive.daemon.surface import Session, TelemetrySub
 
@@ -53,24 +67,11 @@ if TYPE_CHECKING:
 
 log = structlog.get_logger("idrive.rpc")
 
-SO_PEERGROUPS = getattr(socket, "SO_PEERGROUPS", 59)  # Linux ≥ 4.13; Python has no constant
-
-
-def peer_credentials(sock: Any) -> tuple[int, int, int, tuple[int, ...]]:
-    """(pid, uid, gid, supplementary gids) of the peer at connect time."""
-    pid, uid, gid = struct.unpack("3i", sock.getsockopt(socket.SOL_SOCKET, socket.SO_PEERCRED, struct.calcsize("3i")))
-    groups: tuple[int, ...] = (gid,)
-    with contextlib.suppress(OSError):
-        raw = sock.getsockopt(socket.SOL_SOCKET, SO_PEERGROUPS, 4 * 256)
-        groups = (gid, *struct.unpack(f"{len(raw) // 4}I", raw))
-    return pid, uid, gid, groups
-
-
 class RpcServer:
     """Serves ``dispatcher`` on ``path``; run it as one of the supervisor's extra tasks."""
 
     def __init__(self, sup: Supervisor, path: str | Path, methods: Callable[[RpcServer], Dispatcher],
-                 cfg: RpcConfig | None = None) -> None:
+                 cfg: RpcConfig | None = None, port: ControlPort | None = None) -> None:
         """``methods`` builds the method table (``idrive.daemon.methods.build_dispatcher``).
 
         Passed in rather than imported: the methods see the server only as a ``Surface``, and the
@@ -78,34 +79,71 @@ class RpcServer:
         """
         self.sup = sup
         self.bus: Bus = sup.bus
+        self.port = port or ControlPort(sup.bus.publish)
         self.path = Path(path)
         self.cfg = cfg or RpcConfig()
         self.dispatcher = methods(self)
-        self.dispatcher.publish = self.bus.publish
+        self.dispatcher.publish = self.port.publish
         self.dispatcher.now = sup.now
         self.dispatcher.before = self._before
         self.dispatcher.after = self._after
+        self.dispatcher.charge = self._charge
+        self.dispatcher.max_batch = self.cfg.max_batch
+        self.gate = AcceptGate(self.cfg.accept_rate_hz, self.cfg.accept_burst, self.cfg.max_clients_per_uid)
         self.sessions: dict[int, Session] = {}
         self.motion_owner: int | None = None
         self.stats: dict[str, int] = {"connections": 0, "refused_clients": 0, "oversize": 0,
-                                      "lease_expired": 0, "subscribers_dropped": 0, "telemetry_dropped": 0}
+                                      "lease_expired": 0, "lease_taken": 0, "subscribers_dropped": 0,
+                                      "telemetry_dropped": 0, "throttled": 0, "forbidden_unparsed": 0,
+                                      "slow_readers_closed": 0}
         self._ids = itertools.count(1)
+        self._tasks: set[asyncio.Task[None]] = set()
         self._gone_last_seen: dict[int, float] = {}
         self._encode_cache: dict[int, tuple[Any, bytes]] = {}
-        self._server: asyncio.AbstractServer | None = None
+        self._listener: Listener | None = None
         self.listening = asyncio.Event()
         self.own_uid = os.getuid()
         self.extra: dict[str, Any] = {}  # e.g. the recorder, set by the daemon
 
     # ---- life cycle -----------------------------------------------------------------------------
     async def start(self) -> None:
-        self._remove_stale()
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._server = await asyncio.start_unix_server(self._serve, path=str(self.path),
-                                                       limit=self.cfg.max_request_bytes)
+        self.check_path()
+        self._listener = Listener(self.path, self._admit, self._serve_socket, self._serve_refused,
+                                  self._refusal)
+        self._listener.start()
         os.chmod(self.path, self.cfg.socket_mode)
         self.listening.set()
         log.info("rpc_listening", socket=str(self.path), mode=oct(self.cfg.socket_mode))
+
+    def check_path(self) -> None:
+        """The socket's place is ours: refuse before anything starts, rather than serve a squatter's path.
+
+        - its directory is created 0700 if missing; an existing one must not be writable by others
+          unless it is sticky and owned by root or us (``/tmp``), and must be owned by root or us;
+        - a socket already there that another user made is refused (someone may be posing as the
+          daemon), a live one of ours means another daemon; a dead one of ours is removed.
+        """
+        d = self.path.parent
+        if not d.exists():
+            d.mkdir(mode=0o700, parents=True)
+        st = d.stat()
+        me = os.getuid()
+        if st.st_uid not in (0, me):
+            raise OSError(f"directory {d} belongs to uid {st.st_uid}, not to root or this user (uid {me}): "
+                          "another user could replace the socket")
+        if st.st_mode & stat.S_IWOTH and not (st.st_mode & stat.S_ISVTX):
+            raise OSError(f"directory {d} is world-writable without the sticky bit: anyone could replace "
+                          "the socket; use a private directory (e.g. $XDG_RUNTIME_DIR/idrive)")
+        try:
+            lst = self.path.lstat()
+        except FileNotFoundError:
+            return
+        if not stat.S_ISSOCK(lst.st_mode):
+            raise OSError(f"{self.path} exists and is not a socket: not removing it")
+        if lst.st_uid != me:
+            raise OSError(f"{self.path} is a socket made by uid {lst.st_uid}, not by this daemon's user "
+                          f"(uid {me}): refusing to serve where someone else may be posing as the daemon")
+        self._remove_stale()
 
     def _remove_stale(self) -> None:
         """A socket file left by a dead daemon is removed; a live one (or a non-socket) is an error."""
@@ -134,8 +172,8 @@ class RpcServer:
             await self.close()
 
     async def close(self) -> None:
-        if self._server is not None:
-            self._server.close()
+        if self._listener is not None:
+            self._listener.close()
         for s in list(self.sessions.values()):
             self._drop_session(s)
             with contextlib.suppress(Exception):
@@ -145,26 +183,54 @@ class RpcServer:
                 self.path.unlink()
 
     def is_serving(self) -> bool:
-        return self._server is not None and self._server.is_serving()
+        return self._listener is not None and self._listener.serving()
 
     # ---- one connection ---------------------------------------------------------------------------
-    async def _serve(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
-        sid = next(self._ids)
-        try:
-            pid, uid, gid, groups = peer_credentials(writer.get_extra_info("socket"))
-        except OSError:
-            pid, uid, gid, groups = -1, -1, -1, ()
-        role = self.cfg.role_for(uid, groups, self.own_uid)
-        session = Session(sid, pid, uid, gid, groups, role, writer, self.sup.now(), server=self)
-        over = len(self.sessions) >= self.cfg.max_clients
+    def _admit(self, peer: Peer) -> str:
+        """The listener asks, for each new connection, before it costs anything: '' or why not."""
         self.stats["connections"] += 1
-        self.bus.publish(TOPIC_RPC_CLIENT, RpcClientRecord(self.sup.now(), sid, "refused" if over else "connected",
-                                                           uid, gid, pid, role))
-        if over:
+        if len(self.sessions) >= self.cfg.max_clients:
+            why = f"too many clients (rpc.max_clients = {self.cfg.max_clients})"
+        else:
+            why = self.gate.admit(time.monotonic(), peer.uid, peer.pid)
+        if why:  # not a client: no record per connection (a connect flood must cost almost nothing)
             self.stats["refused_clients"] += 1
-            await self._serve_over_cap(reader, session)
+        return why
+
+    def _refusal(self, why: str) -> bytes:
+        return dumps(error_obj(AppError.TOO_MANY_CLIENTS, f"{why}: only estop is served"))
+
+    def _serve_socket(self, conn: socket.socket, peer: Peer) -> None:
+        task = asyncio.get_running_loop().create_task(self._serve_stream(conn, peer))
+        self._tasks.add(task)
+        task.add_done_callback(self._tasks.discard)
+
+    async def _serve_stream(self, conn: socket.socket, peer: Peer) -> None:
+        try:
+            reader, writer = await asyncio.open_unix_connection(sock=conn, limit=self.cfg.max_request_bytes)
+        except OSError:
+            self.gate.closed(peer.uid)
+            conn.close()
             return
+        await self._serve(reader, writer, peer)
+
+    def _serve_refused(self, conn: socket.socket, peer: Peer, line: bytes, why: str) -> None:
+        task = asyncio.get_running_loop().create_task(self._serve_over_cap(conn, peer, line, why))
+        self._tasks.add(task)
+        task.add_done_callback(self._tasks.discard)
+
+    async def _serve(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter, peer: Peer) -> None:
+        sid = next(self._ids)
+        pid, uid, gid, groups = peer.pid, peer.uid, peer.gid, peer.groups
+        now = self.sup.now()
+        role = self.cfg.role_for(uid, groups, self.own_uid)
+        session = Session(sid, pid, uid, gid, groups, role, writer, now, server=self)
+        self.port.publish(TOPIC_RPC_CLIENT, RpcClientRecord(now, sid, "connected", uid, gid, pid, role))
         self.sessions[sid] = session
+        if role == "none":
+            session.bucket = TokenBucket(self.cfg.none_rate_hz, max(1.0, self.cfg.none_rate_hz))
+        else:
+            session.bucket = TokenBucket(self.cfg.rate_hz, self.cfg.burst)
         log.info("rpc_client_connected", client=sid, uid=uid, gid=gid, pid=pid, role=role)
         try:
             while True:
@@ -182,33 +248,67 @@ class RpcServer:
                     break
                 if not line.strip():
                     continue
-                reply = await self.dispatcher.handle_line(line, session)
-                if reply is not None:
-                    session.write(reply)
-                    await writer.drain()
+                estop = b'"estop"' in line
+                if role == "none" and not estop:
+                    # the role check before any costly work: no parsing, no record, a canned answer
+                    self.stats["forbidden_unparsed"] += 1
+                    session.write(self._none_reply(session))
+                    session.bucket.charge(time.monotonic())
+                else:
+                    reply = await self.dispatcher.handle_line(line, session)
+                    if reply is not None:
+                        session.write(reply)
+                if session.buffered() > self.cfg.max_write_buffer:
+                    self.stats["slow_readers_closed"] += 1
+                    log.warning("rpc_client_not_reading", client=sid, queued=session.buffered())
+                    break
+                await writer.drain()
+                wait = session.bucket.charge(time.monotonic(), 0)
+                if wait > 0:
+                    self.stats["throttled"] += 1
+                    await asyncio.sleep(min(wait, 5.0))  # its own socket fills: back-pressure on it alone
+                else:
+                    await asyncio.sleep(0)  # a buffered burst of lines must not hold the loop
         except (ConnectionError, OSError):
             pass  # the client vanished mid-request: nothing to answer
         finally:
+            self.gate.closed(uid)
             self._drop_session(session)
             with contextlib.suppress(Exception):
                 writer.close()
                 await writer.wait_closed()
             log.info("rpc_client_disconnected", client=sid)
 
-    async def _serve_over_cap(self, reader: asyncio.StreamReader, session: Session) -> None:
-        """Over the client cap: an `estop` on the first line is still honoured, anything else refused."""
-        msg = f"too many clients (rpc.max_clients = {self.cfg.max_clients}): only estop is served"
+    def _none_reply(self, s: Session) -> bytes:
+        return dumps(error_obj(AppError.FORBIDDEN, f"this client (uid {s.uid}) has no role: only estop is served"))
+
+    def _charge(self, session: Any, n: int) -> None:
+        bucket = getattr(session, "bucket", None)
+        if bucket is not None:
+            bucket.charge(time.monotonic(), n)
+
+    async def _serve_over_cap(self, conn: socket.socket, peer: Peer, line: bytes, why: str) -> None:
+        """A refused connection whose first line holds an ``estop``: that e-stop is served, then it closes."""
+        sid = next(self._ids)
+        role = self.cfg.role_for(peer.uid, peer.groups, self.own_uid)
         try:
+            _reader, writer = await asyncio.open_unix_connection(sock=conn, limit=self.cfg.max_request_bytes)
+        except OSError:
+            conn.close()
+            return
+        session = Session(sid, peer.pid, peer.uid, peer.gid, peer.groups, role, writer, self.sup.now(), server=self)
+        try:
+            reply = await self.dispatcher.handle_line(line, session)
+            self.port.publish(TOPIC_RPC_CLIENT, RpcClientRecord(self.sup.now(), sid, "refused", peer.uid, peer.gid,
+                                                                peer.pid, role, f"{why}; served its estop"))
+            session.write(reply or self._refusal(why))
             async with asyncio.timeout(1.0):
-                line = await reader.readline()
-            reply = await self.dispatcher.handle_line(line, session) if b'"estop"' in line else None
-            session.write(reply or dumps(error_obj(AppError.TOO_MANY_CLIENTS, msg)))
-            await session.writer.drain()
-        except (TimeoutError, ValueError, ConnectionError, OSError):
-            session.write(dumps(error_obj(AppError.TOO_MANY_CLIENTS, msg)))
+                await writer.drain()
+        except (TimeoutError, ConnectionError, OSError):
+            pass
         finally:
             with contextlib.suppress(Exception):
-                session.writer.close()
+                writer.close()
 
     def _drop_session(self, s: Session) -> None:
         if s.closed:
@@ -219,12 +319,13 @@ class RpcServer:
         self.sessions.pop(s.id, None)
         if s.id == self.motion_owner:
             self._gone_last_seen = {s.id: s.last_seen}
-        self.bus.publish(TOPIC_RPC_CLIENT, RpcClientRecord(self.sup.now(), s.id, "disconnected", s.uid, s.gid,
-                                                           s.pid, s.role))
+        self.port.publish(TOPIC_RPC_CLIENT, RpcClientRecord(self.sup.now(), s.id, "disconnected", s.uid, s.gid,
+                                                            s.pid, s.role))
         # A vanished motion owner keeps its lease until it runs out: a reconnecting client may take over.
 
     # ---- roles and leases -------------------------------------------------------------------------
     def _before(self, call: Call) -> None:
+        """Before params are validated or anything recorded: the role, then the lease."""
         s: Session | None = call.session
         if s is None:
             return
@@ -233,11 +334,47 @@ class RpcServer:
         if ROLE_RANK.get(s.role, 0) < ROLE_RANK[need]:
             raise RpcError(AppError.FORBIDDEN, f"{call.spec.name} needs the {need} role; this client "
                                                f"(uid {s.uid}) is {s.role}")
+        owner = self.motion_owner
+        if call.spec.motion and owner is not None and owner != s.id:
+            lost = " (it took this client's lease)" if s.lease_lost_to == owner else ""
+            raise RpcError(AppError.LEASE_HELD, f"motion is leased to client {owner}{lost}: call lease.take "
+                                                "to take it over", {"holder": owner})
 
     def _after(self, call: Call, result: Any) -> None:
         s: Session | None = call.session
         if s is not None and call.spec.motion:
             self.motion_owner = s.id
+            s.lease_lost_to = None
+
+    def take_lease(self, s: Session) -> dict[str, Any]:
+        """``lease.take``: this client holds the motion from now; the old holder is told."""
+        old = self.motion_owner
+        if old is None or old == s.id:
+            if old is None:
+                return {"held": False, "holder": None, "previous": None}
+            return {"held": True, "holder": s.id, "previous": s.id}
+        self.motion_owner = s.id
+        s.last_seen = self.sup.now()
+        self.stats["lease_taken"] += 1
+        log.warning("lease_taken", client=s.id, uid=s.uid, previous=old)
+        self.port.publish(TOPIC_RPC_CLIENT, RpcClientRecord(self.sup.now(), s.id, "lease_taken", s.uid, s.gid,
+                                                            s.pid, s.role, f"from client {old} to client {s.id}"))
+        prev = self.sessions.get(old)
+        if prev is not None:
+            prev.lease_lost_to = s.id
+            prev.write(notification("lease.lost", {"holder": s.id, "uid": s.uid,
+                                                   "t": jsonable(self.sup.now())}))
+        return {"held": True, "holder": s.id, "previous": old}
+
+    def release_lease(self, s: Session) -> dict[str, Any]:
+        """``lease.release``: only by its holder; the motion it holds is paused, as on expiry."""
+        owner = self.motion_owner
+        if owner != s.id:
+            who = "no client" if owner is None else f"client {owner}"
+            raise RpcError(AppError.LEASE_HELD, f"this client does not hold the lease ({who} does)",
+                           {"holder": owner})
+        self._end_lease(owner, "lease_released", "released by its holder")
+        return {"released": True}
 
     def _motion_active(self) -> bool:
         sup = self.sup
@@ -250,32 +387,41 @@ class RpcServer:
             owner = self.motion_owner
             if owner is None:
                 continue
-            if not self._motion_active():
-                self.motion_owner = None  # the motion it started is over (done, paused, stopped)
+            if not await self.port.call(self._motion_active):
+                if self.motion_owner == owner:
+                    self.motion_owner = None  # the motion it started is over (done, paused, stopped)
                 continue
             s = self.sessions.get(owner)
             last = s.last_seen if s is not None else self._gone_last_seen.get(owner, -1e18)
-            if self.sup.now() - last > lease:
+            if self.sup.now() - last > lease and self.motion_owner == owner:
                 self.expire_lease(owner)
 
     def expire_lease(self, owner: int) -> None:
-        self.motion_owner = None
         self.stats["lease_expired"] += 1
+        self._end_lease(owner, "lease_expired", f"no call in {self.cfg.lease_s} s")
+
+    def _end_lease(self, owner: int, event: str, why: str) -> None:
+        self.motion_owner = None
         state = self.sup.state
-        log.warning("lease_expired", client=owner, state=state.value, lease_s=self.cfg.lease_s)
-        self.bus.publish(TOPIC_RPC_CLIENT, RpcClientRecord(self.sup.now(), owner, "lease_expired",
-                                                           detail=f"no call in {self.cfg.lease_s} s, in {state}"))
+        log.warning(event, client=owner, state=state.value, lease_s=self.cfg.lease_s)
+        self.port.publish(TOPIC_RPC_CLIENT, RpcClientRecord(self.sup.now(), owner, event,
+                                                            detail=f"{why}, in {state}"))
+        self.port.post(self._stop_leased_motion, owner, "lease expired" if event == "lease_expired" else why)
+
+    def _stop_leased_motion(self, owner: int, reason: str) -> None:
+        """On the control loop: pause a running mission, stop a manual move."""
+        state = self.sup.state
         if state is State.RUNNING:
-            self.sup.dispatch(Event.PAUSE, source=f"rpc:{owner}", reason="lease expired")
+            self.sup.dispatch(Event.PAUSE, source=f"rpc:{owner}", reason=reason)
         elif state is State.IDLE:
-            self.sup.safe_stop("lease expired")  # a manual move: slide stopped, actuators held
+            self.sup.safe_stop(reason)  # a manual move: slide stopped, actuators held
 
     # ---- telemetry ----------------------------------------------------------------------------------
-    def subscribe(self, s: Session, topics: list[str] | None, max_rate_hz: float | None) -> TelemetrySub:
+    async def subscribe(self, s: Session, topics: list[str] | None, max_rate_hz: float | None) -> TelemetrySub:
         if len(s.subs) >= self.cfg.max_subscriptions:
             raise RpcError(AppError.LIMIT, f"too many subscriptions on this connection "
                                            f"(rpc.max_subscriptions = {self.cfg.max_subscriptions})")
-        sub = self.bus.subscribe(topics, maxsize=self.cfg.subscription_queue)
+        sub = await self.port.call(self.bus.subscribe, topics, maxsize=self.cfg.subscription_queue)
         ts = TelemetrySub(next(self._ids), sub, 1.0 / max_rate_hz if max_rate_hz else 0.0)
         ts.task = asyncio.get_running_loop().create_task(self._pump(s, ts), name=f"rpc-telemetry-{ts.id}")
         s.subs[ts.id] = ts
@@ -285,7 +431,7 @@ class RpcServer:
         ts = s.subs.pop(sub_id, None)
         if ts is None:
             raise RpcError(AppError.NOT_FOUND, f"no subscription {sub_id} on this connection")
-        ts.sub.close()
+        self.port.post(ts.sub.close)
         if ts.task is not None and ts.task is not asyncio.current_task():
             ts.task.cancel()
         return ts
@@ -324,7 +470,7 @@ class RpcServer:
                     elif now - ts.over_since > self.cfg.slow_subscriber_s:
                         self.stats["subscribers_dropped"] += 1
                         log.warning("rpc_subscriber_dropped", client=s.id, subscription=ts.id, queued=queued)
-                        self.bus.publish(TOPIC_RPC_CLIENT, RpcClientRecord(
+                        self.port.publish(TOPIC_RPC_CLIENT, RpcClientRecord(
                             now, s.id, "subscriber_dropped",
                             detail=f"{queued} bytes unread for {self.cfg.slow_subscriber_s} s"))
                         self.unsubscribe(s, ts.id)

@@ -1,8 +1,17 @@
 """``idrive run``: the long-running daemon on the tablet.
 
-One supervisor on the real-time loop, with the RPC server, the readiness announcement and the stop
-watcher as its extra tasks, so a failure of any of them takes the one safe-stop path of the
-supervisor. Logs are structlog JSON lines on stdout for journald (with the ``<N>`` syslog-level
+Two loops on real time. The **control loop** runs on a thread of its own (``idrive-control``):
+the supervisor's TaskGroup with the devices, the tick, the failsafe and the recorder's hand-off.
+The **front** runs on the main thread: the JSON-RPC server, the readiness announcement, the
+signal handlers. The front reaches the control loop only through the ``ControlPort``
+(``idrive.daemon.port``), so a client that floods the socket costs the front, never a tick (the
+GIL gives the control thread the interpreter at least every 5 ms). A failure on either side
+stops both through the supervisor's one safe-stop path.
+
+On virtual time (``--sim-speed``, and the in-process tests) both sides share the one loop and the
+port calls straight through: the simulator's clock has no second thread to keep in step with.
+
+Logs are structlog JSON lines on stdout for journald (with the ``<N>`` syslog-level
 prefix when stdout is the journal, so ``journalctl -p warning`` works). High-rate data goes to the
 recording, not to the journal (journald rate-limits a service at 10 000 lines per 30 s).
 
@@ -13,12 +22,15 @@ devices closed, the recording flushed and closed, exit 0.
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
 import contextlib
 import importlib.util
 import logging
 import os
 import signal
 import sys
+import threading
+import time
 from collections.abc import Callable, MutableMapping
 from pathlib import Path
 from typing import Any, TextIO
@@ -30,12 +42,14 @@ from idrive.bus import Bus
 from idrive.config import DEVICES, AppConfig, RpcConfig
 from idrive.control.supervisor import MissionFinished, Supervisor
 from idrive.daemon.methods import build_dispatcher
+from idrive.daemon.port import ControlPort
 from idrive.daemon.sdnotify import Notifier
 from idrive.daemon.server import RpcServer
 from idrive.errors import InputError
 
 log = structlog.get_logger("idrive.daemon")
 
+SWITCH_INTERVAL_S = 0.001
 SYSLOG_LEVEL = {"critical": 2, "exception": 3, "error": 3, "warning": 4, "warn": 4, "info": 6, "debug": 7}
 
 
@@ -70,13 +84,21 @@ def configure_logging(stream: TextIO | None = None, level: int = logging.INFO, j
 
 
 def default_socket_path(env: MutableMapping[str, str] | None = None) -> Path:
-    """``$RUNTIME_DIRECTORY/idrive.sock`` under systemd; else the user's runtime dir; else /tmp."""
+    """A socket in a directory only its user can write to, never a name others can take first.
+
+    ``$RUNTIME_DIRECTORY/idrive.sock`` under systemd; else ``$XDG_RUNTIME_DIR/idrive/idrive.sock``;
+    else ``/run/idrive/idrive.sock`` for root; else ``/tmp/idrive-<uid>/idrive.sock``. The daemon
+    creates a missing directory 0700 and refuses one that others could write to
+    (``RpcServer.check_path``).
+    """
     e = env if env is not None else os.environ
     if e.get("RUNTIME_DIRECTORY"):
         return Path(e["RUNTIME_DIRECTORY"].split(":")[0]) / "idrive.sock"
     if e.get("XDG_RUNTIME_DIR"):
-        return Path(e["XDG_RUNTIME_DIR"]) / "idrive.sock"
-    return Path(f"/tmp/idrive-{os.getuid()}.sock")
+        return Path(e["XDG_RUNTIME_DIR"]) / "idrive" / "idrive.sock"
+    if os.getuid() == 0:
+        return Path("/run/idrive/idrive.sock")
+    return Path(f"/tmp/idrive-{os.getuid()}/idrive.sock")
 
 
 def socket_path_for(cfg: AppConfig, override: str | None = None) -> Path:
@@ -96,7 +118,7 @@ class Daemon:
     """The pieces of one daemon run, kept reachable for tests (they run it in-process too)."""
 
     def __init__(self, cfg: AppConfig, socket_path: str | Path, env: MutableMapping[str, str] | None = None,
-                 bus: Bus | None = None) -> None:
+                 bus: Bus | None = None, threaded: bool | None = None) -> None:
         self.cfg = cfg
         self.socket_path = Path(socket_path)
         self.env = env if env is not None else os.environ
@@ -108,6 +130,10 @@ class Daemon:
         self.recorder: Any = None
         self._stop: asyncio.Event | None = None
         self.stop_reason = ""
+        self.threaded = threaded  # None: a thread of its own unless the loop runs on virtual time
+        self.port = ControlPort(self.bus.publish)
+        self.control_thread: threading.Thread | None = None
+        self.front_beat = time.monotonic()
 
     def request_stop(self, reason: str = "requested") -> None:
         if self._stop is not None and not self._stop.is_set():
@@ -125,8 +151,9 @@ class Daemon:
 
         try:
             self.recorder = Recorder.for_daemon(log_dir, clock, self.cfg)
-            self.recorder.attach(self.bus, machine=self.sup.fsm if self.sup is not None else None)
-            self.recorder.start()
+            # structlog events come from both threads: the port routes the front's to the control loop
+            self.recorder.attach(self.bus, machine=self.sup.fsm if self.sup is not None else None,
+                                 log_publish=self.port.publish)
         except Exception as exc:  # recording is worth having, not worth refusing to drive over
             log.error("recording_failed", log_dir=log_dir, error=repr(exc))
             self.recorder = None
@@ -134,18 +161,25 @@ class Daemon:
         log.info("recording", log_dir=log_dir)
 
     async def main(self) -> int:
-        loop = asyncio.get_running_loop()
+        from idrive.vtime import VirtualTimeLoop
+
+        front = asyncio.get_running_loop()
+        threaded = self.threaded if self.threaded is not None else not isinstance(front, VirtualTimeLoop)
         self._stop = asyncio.Event()
-        clock = Clock(wall_epoch=None)
+        control = asyncio.new_event_loop() if threaded else front
+        clock = Clock(control, wall_epoch=None)
         sup = self.sup = Supervisor(self.cfg, self.bus, clock)
-        server = self.server = RpcServer(sup, self.socket_path, build_dispatcher, self.rpc_cfg)
+        server = self.server = RpcServer(sup, self.socket_path, build_dispatcher, self.rpc_cfg, self.port)
         try:
-            server._remove_stale()  # fail before anything starts: no half-started daemon
-            self.socket_path.parent.mkdir(parents=True, exist_ok=True)
+            server.check_path()  # fail before anything starts: no half-started daemon
         except OSError as exc:
             log.error("socket_unusable", socket=str(self.socket_path), error=str(exc))
+            if threaded:
+                control.close()
             raise InputError("socket", [f"{self.socket_path}: {exc}"]) from None
         self.notifier.add_check("rpc server serving", server.is_serving)
+        if threaded:
+            self.notifier.add_check("front loop alive", lambda: time.monotonic() - self.front_beat < 2.0)
         sup.on_tick.append(self.notifier.on_tick)
         self._open_recorder(clock)
         if self.recorder is not None:
@@ -155,43 +189,133 @@ class Daemon:
             self.notifier.add_check("recorder alive", lambda: rec.alive() or rec.failed is not None)
         for sig in (signal.SIGTERM, signal.SIGINT):
             with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):  # ValueError: not main thread
-                loop.add_signal_handler(sig, self.request_stop, sig.name)
-
-        async def rpc(sup: Supervisor) -> None:
-            await server.run()
-
-        async def announce(sup: Supervisor) -> None:
-            await server.listening.wait()
-            self.notifier.status("waiting for devices (HAL self-test)")
-            await sup.wait_ready()
-            self.notifier.ready(sup.state.value)
-            log.info("ready", socket=str(self.socket_path), state=sup.state.value)
-
-        async def stopper(sup: Supervisor) -> None:
-            assert self._stop is not None
-            await self._stop.wait()
-            log.info("stopping", reason=self.stop_reason, state=sup.state.value)
-            self.notifier.stopping(f"stopping ({self.stop_reason})")
-            raise MissionFinished
-
-        log.info("starting", socket=str(self.socket_path), pid=os.getpid(),
+                front.add_signal_handler(sig, self.request_stop, sig.name)
+        log.info("starting", socket=str(self.socket_path), pid=os.getpid(), threaded=threaded,
                  devices={n: getattr(self.cfg.devices, n).backend for n in DEVICES})
         code = 0
         try:
-            await sup.run(None, until_done=False, extra_tasks=[rpc, announce, stopper])
-        except* Exception as eg:
-            for failure in eg.exceptions:
-                log.error("daemon_failed", error=f"{type(failure).__name__}: {failure}")
-            code = 1
+            if threaded:
+                code = await self._run_split(control)
+            else:
+                code = await self._run_one_loop()
         finally:
             for sig in (signal.SIGTERM, signal.SIGINT):
                 with contextlib.suppress(Exception):
-                    loop.remove_signal_handler(sig)
+                    front.remove_signal_handler(sig)
             if self.recorder is not None:
                 with contextlib.suppress(Exception):
                     self.recorder.close()
         log.info("stopped", code=code, state=sup.state.value)
         return code
+
+    def _front_tasks(self) -> tuple[Callable[[], Any], Callable[[], Any], Callable[[], Any]]:
+        assert self.server is not None and self.sup is not None and self._stop is not None
+        server, sup, stop = self.server, self.sup, self._stop
+
+        async def rpc() -> None:
+            await server.run()
+
+        async def announce() -> None:
+            await server.listening.wait()
+            self.notifier.status("waiting for devices (HAL self-test)")
+            while not sup.ready:  # the control loop's flag, read across threads
+                await asyncio.sleep(0.02)
+            self.notifier.ready(sup.state.value)
+            log.info("ready", socket=str(self.socket_path), state=sup.state.value)
+            while True:  # the front's heartbeat, for the watchdog's "front loop alive" check
+                self.front_beat = time.monotonic()
+                await asyncio.sleep(0.25)
+
+        async def stopper() -> None:
+            await stop.wait()
+            log.info("stopping", reason=self.stop_reason, state=sup.state.value)
+            self.notifier.stopping(f"stopping ({self.stop_reason})")
+            raise MissionFinished
+
+        return rpc, announce, stopper
+
+    async def _run_one_loop(self) -> int:
+        """Virtual time: the supervisor's TaskGroup holds the front's tasks too."""
+        assert self.sup is not None
+        if self.recorder is not None:
+            self.recorder.start()
+        rpc, announce, stopper = self._front_tasks()
+        code = 0
+        try:
+            await self.sup.run(None, until_done=False, extra_tasks=[lambda _s: rpc(), lambda _s: announce(),
+                                                                     lambda _s: stopper()])
+        except* Exception as eg:
+            for failure in eg.exceptions:
+                log.error("daemon_failed", error=f"{type(failure).__name__}: {failure}")
+            code = 1
+        return code
+
+    async def _run_split(self, control: asyncio.AbstractEventLoop) -> int:
+        """Real time: the control loop on its own thread, the front here; either one ending ends both."""
+        assert self.sup is not None
+        sup = self.sup
+        done: concurrent.futures.Future[int] = concurrent.futures.Future()
+        control_stop = asyncio.Event()  # set on the control loop, by the port
+
+        async def control_stopper(_sup: Supervisor) -> None:
+            await control_stop.wait()
+            raise MissionFinished
+
+        def control_main() -> None:
+            asyncio.set_event_loop(control)
+            self.port.claim()
+            try:
+                if self.recorder is not None:
+                    control.run_until_complete(_start_recorder(self.recorder))
+                control.run_until_complete(sup.run(None, until_done=False, extra_tasks=[control_stopper]))
+                done.set_result(0)
+            except BaseException as exc:
+                failures = exc.exceptions if isinstance(exc, BaseExceptionGroup) else [exc]
+                for failure in failures:
+                    if not isinstance(failure, MissionFinished):
+                        log.error("control_failed", error=f"{type(failure).__name__}: {failure}")
+                done.set_result(1)
+            finally:
+                with contextlib.suppress(Exception):
+                    control.run_until_complete(control.shutdown_asyncgens())
+                control.close()
+
+        self.port.bind(control)
+        sys.setswitchinterval(SWITCH_INTERVAL_S)  # the longest the front can hold the interpreter from a tick
+        self.control_thread = threading.Thread(target=control_main, name="idrive-control", daemon=True)
+        self.control_thread.start()
+        rpc, announce, stopper = self._front_tasks()
+        code = 0
+        try:
+            async with asyncio.TaskGroup() as tg:
+                tg.create_task(rpc(), name="rpc")
+                tg.create_task(announce(), name="announce")
+                tg.create_task(stopper(), name="stopper")
+
+                async def watch_control() -> None:
+                    nonlocal code
+                    code = await asyncio.wrap_future(done)
+                    log.info("control_loop_ended", code=code, state=sup.state.value)
+                    raise MissionFinished
+
+                tg.create_task(watch_control(), name="control")
+        except* MissionFinished:
+            pass
+        except* Exception as eg:
+            for failure in eg.exceptions:
+                log.error("daemon_failed", error=f"{type(failure).__name__}: {failure}")
+            code = 1
+        finally:
+            if not done.done():
+                with contextlib.suppress(RuntimeError):
+                    control.call_soon_threadsafe(control_stop.set)  # the supervisor's safe stop runs there
+                await asyncio.wrap_future(done)
+            self.control_thread.join(10.0)
+        return code
+
+
+async def _start_recorder(rec: Any) -> None:
+    rec.start()  # on the control loop: its fault reports are posted there
 
 
 def run_daemon(cfg: AppConfig, socket_path: str | Path, sim_speed: float | None = None) -> int:

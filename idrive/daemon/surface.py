@@ -13,6 +13,8 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 from idrive.bus import Bus, Subscription
 from idrive.config import RpcConfig
+from idrive.daemon.budget import TokenBucket
+from idrive.daemon.port import ControlPort
 
 if TYPE_CHECKING:
     from idrive.control.supervisor import Supervisor
@@ -44,6 +46,8 @@ class Session:
     subs: dict[int, TelemetrySub] = field(default_factory=dict)
     closed: bool = False
     server: Surface | None = None
+    bucket: TokenBucket | None = None  # its request budget (idrive.daemon.budget)
+    lease_lost_to: int | None = None  # the client that took this one's lease, until it starts motion again
 
     def write(self, data: bytes) -> None:
         if not self.closed and not self.writer.is_closing():
@@ -62,8 +66,13 @@ class Surface(Protocol):
     cfg: RpcConfig
     extra: dict[str, Any]  # e.g. the recorder, set by the daemon
     motion_owner: int | None
+    port: ControlPort
 
-    def subscribe(self, s: Session, topics: list[str] | None, max_rate_hz: float | None) -> TelemetrySub: ...
+    async def subscribe(self, s: Session, topics: list[str] | None, max_rate_hz: float | None) -> TelemetrySub: ...
+
+    def take_lease(self, s: Session) -> dict[str, Any]: ...
+
+    def release_lease(self, s: Session) -> dict[str, Any]: ...
 
     def unsubscribe(self, s: Session, sub_id: int) -> TelemetrySub: ...
 

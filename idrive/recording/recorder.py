@@ -118,6 +118,7 @@ class Recorder:
         self._bus: Any = None
         self._entry: Any = None
         self._loop: asyncio.AbstractEventLoop | None = None
+        self._loop_thread: int | None = None
         self._thread: threading.Thread | None = None
         self._undo_logs: Callable[[], None] | None = None
         self._tf_period_ns = int(1e9 / tf_hz) - 1_000_000  # a transform for the 3D panel; /pose has them all
@@ -156,12 +157,15 @@ class Recorder:
                    fsync=fsync, **kw)
 
     # ---- the control-loop side ----------------------------------------------------------------
-    def attach(self, bus: Any, machine: Any = None, logs: bool = True) -> None:
+    def attach(self, bus: Any, machine: Any = None, logs: bool = True,
+               log_publish: Callable[[str, Any], None] | None = None) -> None:
         """Listen to every topic. Attach before the supervisor starts, so that each message is
         recorded before what it causes (replay relies on the file's order being the bus's).
 
         ``machine`` (the supervisor's ``fsm``) gets its inputs published on ``/fsm/input`` for
-        ``idrive log replay``; ``logs`` publishes structlog events on ``/log``.
+        ``idrive log replay``; ``logs`` publishes structlog events on ``/log``: those of this thread
+        only, unless ``log_publish`` is a publisher that may be called from any thread (the daemon's
+        ``ControlPort.publish``).
         """
         from idrive.recording.tap import install_log_tap, tap_machine
 
@@ -170,11 +174,13 @@ class Recorder:
         if machine is not None:
             tap_machine(machine, bus.publish)
         if logs:
-            self._undo_logs = install_log_tap(bus.publish, self.clock.now)
+            self._undo_logs = install_log_tap(log_publish or bus.publish, self.clock.now,
+                                              any_thread=log_publish is not None)
 
     def start(self) -> None:
         with contextlib.suppress(RuntimeError):
             self._loop = asyncio.get_running_loop()
+        self._loop_thread = threading.get_ident()
         from idrive.vtime import VirtualTimeLoop
 
         if self.backpressure is None:
@@ -330,7 +336,7 @@ class Recorder:
                 self.on_fault(rec)
 
         loop = self._loop
-        if loop is not None and threading.current_thread() is not threading.main_thread() and loop.is_running():
+        if loop is not None and threading.get_ident() != self._loop_thread and loop.is_running():
             with contextlib.suppress(RuntimeError):
                 loop.call_soon_threadsafe(report)
                 return

@@ -6,7 +6,8 @@
   a fresh Machine and compare its decisions with the recorded ``/fsm/transition`` ones.
 - ``install_log_tap``: a structlog processor (and a stdlib handler for third-party loggers) that
   publishes each event as a ``LogRecord`` on ``/log``; the recorder writes it as ``foxglove.Log``.
-  Only events logged on the bus's own thread are published (the bus is not thread-safe).
+  Only events logged on the bus's own thread are published (the bus is not thread-safe), unless
+  the publisher given may be called from any thread (``any_thread``).
 """
 
 from __future__ import annotations
@@ -68,14 +69,18 @@ def tap_machine(machine: Any, publish: Callable[[str, Any], None]) -> None:
 class _LogTap:
     """structlog processor: publish, then pass the event on unchanged."""
 
-    def __init__(self, publish: Callable[[str, Any], None], now: Callable[[], float]) -> None:
+    def __init__(self, publish: Callable[[str, Any], None], now: Callable[[], float], any_thread: bool = False) -> None:
         self.publish = publish
         self.now = now
         self.thread = threading.get_ident()
+        self.any_thread = any_thread
         self.enabled = True
 
+    def here(self) -> bool:
+        return self.any_thread or threading.get_ident() == self.thread
+
     def __call__(self, logger: Any, method: str, event_dict: MutableMapping[str, Any]) -> MutableMapping[str, Any]:
-        if self.enabled and threading.get_ident() == self.thread:
+        if self.enabled and self.here():
             fields = {k: str(v) for k, v in event_dict.items() if k not in ("event", "level", "timestamp")}
             name = getattr(logger, "name", None)
             if name and "logger" not in fields:
@@ -91,15 +96,16 @@ class _Handler(logging.Handler):
         self.tap = tap
 
     def emit(self, record: logging.LogRecord) -> None:
-        if not self.tap.enabled or threading.get_ident() != self.tap.thread:
+        if not self.tap.enabled or not self.tap.here():
             return
         self.tap.publish(TOPIC_LOG, LogRecord(self.tap.now(), record.levelname.lower(), record.getMessage(), {
             "logger": record.name, "file": record.pathname, "line": str(record.lineno)}))
 
 
-def install_log_tap(publish: Callable[[str, Any], None], now: Callable[[], float]) -> Callable[[], None]:
+def install_log_tap(publish: Callable[[str, Any], None], now: Callable[[], float],
+                    any_thread: bool = False) -> Callable[[], None]:
     """Insert the tap before structlog's renderer and on the root stdlib logger; returns the undo."""
-    tap = _LogTap(publish, now)
+    tap = _LogTap(publish, now, any_thread)
     old = list(structlog.get_config()["processors"])
     new = [*old[:-1], tap, old[-1]] if old else [tap]
     structlog.configure(processors=new)

@@ -1,0 +1,316 @@
+"""``idrive bench abuse``: hostile local clients against ``idrive run``, and what another client still gets.
+
+The set-up a user runs: ``idrive run`` as its own process on the real drivers (Roboteq, VN-100,
+Trimble on ptys served by ``python -m idrive.bench.serve`` in a third process; the LA25s on their
+driver over the in-process virtual CAN bus, which cannot leave the daemon's process). Each attack
+runs in its own process (``python -m idrive.bench.abuse attack NAME``) for a few seconds while this
+process, as a second client, e-stops and resets the robot at 20 Hz on one connection and, once a
+second, e-stops on a fresh connection as ``idrive ctl estop`` does. Per attack it prints:
+
+- the e-stop reply latency p50 / p99 / max (persistent connection), and fresh-connection e-stops
+  that failed;
+- the worst lateness of the control tick during the attack (``control.timing``);
+- faults raised while it ran (``/fault``), and the state after it: it must be IDLE with no reason;
+- the daemon's RSS before and after, and whether it is still alive.
+
+Goals (issue 12): e-stop p99 ≤ 20 ms and tick lateness ≤ 20 ms under every attack, no fault, RSS
+growth ≤ 10 MB.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import os
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from idrive.config import ROOT
+
+ATTACKS: dict[str, str] = {
+    "batch_discover": "one line: a batch of 1,500 rpc.discover notifications, again and again",
+    "status_notifications": "status notifications in a loop",
+    "none_role_batches": "batches of 21k {} from a peer whose role is none",
+    "connect_flood": "connects and disconnects as fast as 4 processes can (~45k in 15 s before)",
+    "estop_flood": "e-stops with 500-character reasons, as fast as one client can",
+    "deep_and_odd": "3,000-deep nesting, NaN / 1e999 / lone-surrogate ids, over and over",
+}
+GOAL_MS = 20.0
+GOAL_RSS_MB = 10.0
+NOBODY = 65534
+
+
+# ---- the attackers (each in its own process) -----------------------------------------------------
+def _connect(path: str) -> socket.socket:
+    s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    s.connect(path)
+    return s
+
+
+def _drain(s: socket.socket) -> None:
+    s.setblocking(False)
+    with contextlib.suppress(BlockingIOError, OSError):
+        while s.recv(1 << 20):
+            pass
+    s.setblocking(True)
+
+
+def _send_loop(path: str, seconds: float, line: bytes) -> int:
+    """Write ``line`` as fast as the daemon takes it; read (and drop) whatever comes back."""
+    s = _connect(path)
+    s.settimeout(1.0)
+    sent = 0
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        try:
+            s.sendall(line)
+            sent += 1
+        except (TimeoutError, OSError):
+            with contextlib.suppress(OSError):
+                s.close()
+            s = _connect(path)
+            s.settimeout(1.0)
+        _drain(s)
+    s.close()
+    return sent
+
+
+def attack(name: str, path: str, seconds: float) -> dict[str, Any]:
+    if name == "batch_discover":
+        line = json.dumps([{"jsonrpc": "2.0", "method": "rpc.discover"}] * 1500).encode() + b"\n"
+        return {"lines": _send_loop(path, seconds, line)}
+    if name == "status_notifications":
+        return {"lines": _send_loop(path, seconds, b'{"jsonrpc":"2.0","method":"status"}\n' * 50)}
+    if name == "none_role_batches":
+        os.setgid(NOBODY)
+        os.setuid(NOBODY)
+        return {"lines": _send_loop(path, seconds, b"[" + b",".join([b"{}"] * 21000) + b"]\n")}
+    if name == "estop_flood":
+        reason = "x" * 500
+        line = json.dumps({"jsonrpc": "2.0", "method": "estop", "params": {"reason": reason}, "id": 1}).encode()
+        return {"lines": _send_loop(path, seconds, line + b"\n")}
+    if name == "deep_and_odd":
+        lines = (b"[" * 3000 + b"\n" + b'{"jsonrpc":"2.0","method":"status","id":NaN}\n'
+                 + b'{"jsonrpc":"2.0","method":"status","id":1e999}\n'
+                 + b'{"jsonrpc":"2.0","method":"status","id":"\\ud800"}\n')
+        return {"lines": _send_loop(path, seconds, lines)}
+    if name == "connect_flood":
+        n = 0
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            try:
+                _connect(path).close()
+                n += 1
+            except OSError:
+                time.sleep(0.0005)
+        return {"connects": n}
+    raise SystemExit(f"unknown attack {name!r}")
+
+
+# ---- the second client ---------------------------------------------------------------------------
+def _pct(xs: list[float], q: float) -> float:
+    s = sorted(xs)
+    return s[min(len(s) - 1, round(q * (len(s) - 1)))] if s else float("nan")
+
+
+def _rss_mb(pid: int) -> float:
+    with open(f"/proc/{pid}/status", encoding="ascii") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+async def _probe(path: Path, seconds: float) -> dict[str, Any]:
+    """E-stop + reset at 20 Hz on one connection; an e-stop on a fresh connection each second."""
+    from idrive.daemon.ctl import Client, CtlError
+
+    client = await Client.connect(path)
+    lat: list[float] = []
+    failed = 0
+    fresh_ok, fresh_failed, fresh_lat = 0, 0, []
+    faults: list[str] = []
+    watcher = await Client.connect(path)
+    await watcher.call("subscribe", {"topics": ["/fault"], "max_rate_hz": None})
+    t_start = (await client.call("control.timing"))["t"]
+    end = time.monotonic() + seconds
+    next_fresh = time.monotonic() + 0.5
+    while time.monotonic() < end:
+        t0 = time.perf_counter()
+        try:
+            await client.call("estop", {"reason": "bench probe"}, timeout=5.0)
+            lat.append(time.perf_counter() - t0)
+            await client.call("estop.reset", timeout=5.0)
+        except CtlError:
+            failed += 1
+        if time.monotonic() >= next_fresh:
+            next_fresh += 1.0
+            t1 = time.perf_counter()
+            try:
+                c = await Client.connect(path)
+                try:
+                    await c.call("estop", {"reason": "bench fresh"}, timeout=5.0)
+                    fresh_lat.append(time.perf_counter() - t1)
+                    fresh_ok += 1
+                    await c.call("estop.reset", timeout=5.0)
+                finally:
+                    await c.close()
+            except CtlError:
+                fresh_failed += 1
+        await asyncio.sleep(0.05)
+    timing = await client.call("control.timing")
+    while not watcher.notifications.empty():
+        note = watcher.notifications.get_nowait()
+        msg = note.get("params", {}).get("msg", {})
+        faults.append(f"{msg.get('cause') or msg.get('device')}: {msg.get('reason')}")
+    st = await client.call("status")
+    await watcher.close()
+    await client.close()
+    late = [ms for sec, ms in timing["by_second"] if sec >= int(t_start)]
+    ms = [x * 1e3 for x in lat]
+    return {
+        "estop_p50_ms": round(_pct(ms, 0.5), 2), "estop_p99_ms": round(_pct(ms, 0.99), 2),
+        "estop_max_ms": round(max(ms), 2) if ms else None, "estops": len(ms), "estop_failures": failed,
+        "fresh_estops": fresh_ok, "fresh_estop_failures": fresh_failed,
+        "fresh_estop_p50_ms": round(1e3 * statistics.median(fresh_lat), 2) if fresh_lat else None,
+        "tick_late_max_ms": round(max(late), 2) if late else None,
+        "faults": faults, "state_after": st["state"], "reasons_after": st["reasons"],
+    }
+
+
+def _write_config(tmp: Path, endpoints: dict[str, Any]) -> Path:
+    lines = ["[rpc]", "default_role = \"none\"", "", "[sim]", "seed = 1", ""]
+    for name, backend in (("slide", "roboteq"), ("imu", "vn100"), ("position", "trimble")):
+        lines.append(f"[devices.{name}]")
+        lines.append(f'backend = "{backend}"')
+        for k, v in endpoints[name].items():
+            lines.append(f"settings.{k} = {json.dumps(v)}")
+        lines.append("")
+    for name in ("spike_left", "spike_right", "tool"):
+        lines += [f"[devices.{name}]", 'backend = "la25"', 'simulator = "la25"', 'settings.interface = "virtual"', ""]
+    p = tmp / "abuse.toml"
+    p.write_text("\n".join(lines), encoding="utf-8")
+    return p
+
+
+def run_abuse(seconds: float = 10.0, attacks: list[str] | None = None,
+              out: Any = None) -> dict[str, Any]:
+    say = out or (lambda s: print(s, file=sys.stderr))
+    names = attacks or list(ATTACKS)
+    results: dict[str, Any] = {"seconds_per_attack": seconds, "set_up": (
+        "idrive run (own process) on the Roboteq, VN-100 and Trimble drivers against their protocol "
+        "simulators in a third process (python -m idrive.bench.serve), LA25 drivers on the in-process virtual CAN")}
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    with tempfile.TemporaryDirectory(prefix="idrive-abuse-") as tmp_s:
+        tmp = Path(tmp_s)
+        os.chmod(tmp, 0o711)  # the "none" attacker (uid nobody) may reach the socket inside
+        serve = subprocess.Popen([sys.executable, "-m", "idrive.bench.serve", "--devices", "slide,imu,position"],
+                                 stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env, cwd=ROOT)
+        daemon: subprocess.Popen[bytes] | None = None
+        try:
+            assert serve.stdout is not None
+            endpoints = json.loads(serve.stdout.readline())
+            cfg = _write_config(tmp, endpoints)
+            sock = tmp / "idrive.sock"
+            log = open(tmp / "daemon.log", "wb")  # noqa: SIM115 — closed below
+            daemon = subprocess.Popen([sys.executable, "-m", "idrive.cli", "run", "--config", str(cfg),
+                                       "--socket", str(sock)], stdout=log, stderr=subprocess.STDOUT, env=env,
+                                      cwd=ROOT)
+            asyncio.run(_wait_ready(sock, daemon))
+            os.chown(sock, -1, NOBODY)  # group nobody may connect (0660): the role-"none" peer
+            for name in names:
+                rss0 = _rss_mb(daemon.pid)
+                attacker = subprocess.Popen([sys.executable, "-m", "idrive.bench.abuse", "attack", name, str(sock),
+                                             str(seconds)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                            env=env, cwd=ROOT)
+                helpers = [subprocess.Popen([sys.executable, "-m", "idrive.bench.abuse", "attack", name, str(sock),
+                                             str(seconds)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                            env=env, cwd=ROOT) for _ in range(3 if name == "connect_flood" else 0)]
+                time.sleep(0.3)
+                probe = asyncio.run(_probe(sock, max(1.0, seconds - 0.6)))
+                a_out, a_err = attacker.communicate(timeout=seconds + 30)
+                for h in helpers:
+                    h.wait(timeout=seconds + 30)
+                alive = daemon.poll() is None
+                r = {"attack": ATTACKS[name], **probe, "attacker": _last_json(a_out) or a_err.decode()[-300:],
+                     "rss_before_mb": round(rss0, 1), "rss_after_mb": round(_rss_mb(daemon.pid), 1) if alive else None,
+                     "daemon_alive": alive}
+                r["rss_growth_mb"] = round(r["rss_after_mb"] - rss0, 1) if alive else None
+                late = probe["tick_late_max_ms"] or 0.0
+                r["ok"] = bool(alive and probe["estop_p99_ms"] <= GOAL_MS and late <= GOAL_MS
+                               and not probe["faults"] and probe["state_after"] == "IDLE"
+                               and not probe["fresh_estop_failures"] and r["rss_growth_mb"] <= GOAL_RSS_MB)
+                results[name] = r
+                say(_line(name, r))
+                for f in probe["faults"][:3]:
+                    say(f"    fault: {f}")
+                if not alive:
+                    break
+        finally:
+            for p in (daemon, serve):
+                if p is not None and p.poll() is None:
+                    p.terminate()
+                    try:
+                        p.wait(10)
+                    except subprocess.TimeoutExpired:
+                        p.kill()
+                        p.wait()
+    results["all_ok"] = all(results[n]["ok"] for n in names if n in results)
+    return results
+
+
+def _last_json(raw: bytes) -> Any:
+    with contextlib.suppress(ValueError, IndexError):
+        return json.loads(raw.decode().strip().splitlines()[-1])
+    return None
+
+
+async def _wait_ready(sock: Path, daemon: subprocess.Popen[bytes], timeout: float = 60.0) -> None:
+    from idrive.daemon.ctl import Client, CtlError
+
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if daemon.poll() is not None:
+            raise RuntimeError(f"idrive run exited with {daemon.returncode}")
+        if sock.exists():
+            with contextlib.suppress(CtlError, OSError):
+                c = await Client.connect(sock)
+                try:
+                    if (await c.call("status"))["ready"]:
+                        return
+                finally:
+                    await c.close()
+        await asyncio.sleep(0.2)
+    raise RuntimeError("idrive run did not become ready")
+
+
+def _line(name: str, r: dict[str, Any]) -> str:
+    return (f"{name:<22} estop p50 {r['estop_p50_ms']:6.2f} ms p99 {r['estop_p99_ms']:6.2f} ms "
+            f"(fresh: {r['fresh_estops']} ok, {r['fresh_estop_failures']} failed)  tick late max "
+            f"{r['tick_late_max_ms']} ms  faults {len(r['faults'])}  after {r['state_after']}  "
+            f"RSS {r['rss_before_mb']} -> {r['rss_after_mb']} MB  alive {r['daemon_alive']}  "
+            f"{'ok' if r['ok'] else 'MISSED'}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m idrive.bench.abuse")
+    sub = p.add_subparsers(dest="cmd", required=True)
+    a = sub.add_parser("attack")
+    a.add_argument("name", choices=sorted(ATTACKS))
+    a.add_argument("socket")
+    a.add_argument("seconds", type=float)
+    args = p.parse_args(argv)
+    print(json.dumps(attack(args.name, args.socket, args.seconds)))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,182 @@
+"""The socket's accept loop, by hand: a connection costs nothing until the gate has admitted it.
+
+``asyncio.start_unix_server`` gives every connection a transport, a stream reader, a writer and
+a task before any code of ours sees it; a process connecting in a loop then fills the loop with
+thousands of them (measured: 1,000 tasks still queued a second after a 3 s flood, RSS +30 MB).
+Here the listening socket is read with ``add_reader``: at most ``ACCEPT_BATCH`` connections per
+loop iteration, each one's peer credentials read at once, and only an admitted one becomes a
+stream. A refused one waits, without a task, in a small room (``ROOM`` sockets, ``WAIT_S`` each)
+for its first line: an ``estop`` there is still served, anything else gets one canned refusal
+and the socket is closed. When the room is full the connection is refused at once.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import socket
+import struct
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+SO_PEERGROUPS = getattr(socket, "SO_PEERGROUPS", 59)  # Linux ≥ 4.13; Python has no constant
+ACCEPT_BATCH = 32
+ROOM = 64
+WAIT_S = 0.25
+FIRST_LINE_MAX = 65536
+
+
+@dataclass(frozen=True, slots=True)
+class Peer:
+    pid: int
+    uid: int
+    gid: int
+    groups: tuple[int, ...]
+
+
+def peer_credentials(sock: socket.socket) -> Peer:
+    """(pid, uid, gid, supplementary gids) of the peer at connect time."""
+    try:
+        pid, uid, gid = struct.unpack("3i", sock.getsockopt(socket.SOL_SOCKET, socket.SO_PEERCRED,
+                                                            struct.calcsize("3i")))
+    except OSError:
+        return Peer(-1, -1, -1, ())
+    groups: tuple[int, ...] = (gid,)
+    with contextlib.suppress(OSError):
+        raw = sock.getsockopt(socket.SOL_SOCKET, SO_PEERGROUPS, 4 * 256)
+        groups = (gid, *struct.unpack(f"{len(raw) // 4}I", raw))
+    return Peer(pid, uid, gid, groups)
+
+
+@dataclass
+class _Waiting:
+    sock: socket.socket
+    peer: Peer
+    why: str
+    buf: bytearray = field(default_factory=bytearray)
+    timer: asyncio.TimerHandle | None = None
+
+
+class Listener:
+    def __init__(self, path: Path, admit: Callable[[Peer], str], serve: Callable[[socket.socket, Peer], None],
+                 serve_first_line: Callable[[socket.socket, Peer, bytes, str], None],
+                 refusal: Callable[[str], bytes], backlog: int = 1024) -> None:
+        self.path = path
+        self.admit = admit
+        self.serve = serve
+        self.serve_first_line = serve_first_line
+        self.refusal = refusal
+        self.backlog = backlog
+        self._sock: socket.socket | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._room: dict[int, _Waiting] = {}
+        self.accepted = 0
+        self.refused = 0
+        self.refused_at_once = 0
+
+    def start(self) -> None:
+        self._loop = asyncio.get_running_loop()
+        s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        try:
+            s.bind(str(self.path))
+            s.listen(self.backlog)
+            s.setblocking(False)
+        except OSError:
+            s.close()
+            raise
+        self._sock = s
+        self._loop.add_reader(s.fileno(), self._on_ready)
+
+    def serving(self) -> bool:
+        return self._sock is not None
+
+    def close(self) -> None:
+        if self._sock is not None and self._loop is not None:
+            with contextlib.suppress(Exception):
+                self._loop.remove_reader(self._sock.fileno())
+            self._sock.close()
+            self._sock = None
+        for fd in list(self._room):
+            self._close_waiting(fd)
+
+    def _on_ready(self) -> None:
+        assert self._sock is not None
+        for _ in range(ACCEPT_BATCH):  # then yield: the next batch comes on the next loop iteration
+            try:
+                conn, _addr = self._sock.accept()
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:  # EMFILE and the like: try again on the next iteration
+                return
+            peer = peer_credentials(conn)
+            why = self.admit(peer)
+            if not why:
+                self.accepted += 1
+                self.serve(conn, peer)
+                continue
+            self.refused += 1
+            conn.setblocking(False)
+            if len(self._room) >= ROOM:
+                self.refused_at_once += 1
+                self._refuse(conn, why)
+                continue
+            self._wait(conn, peer, why)
+
+    # ---- the waiting room: refused connections, read for one line -----------------------------------
+    def _wait(self, conn: socket.socket, peer: Peer, why: str) -> None:
+        assert self._loop is not None
+        fd = conn.fileno()
+        w = self._room[fd] = _Waiting(conn, peer, why)
+        self._loop.add_reader(fd, self._on_waiting, fd)
+        w.timer = self._loop.call_later(WAIT_S, self._expire, fd)
+        self._on_waiting(fd)  # the line may be there already
+
+    def _on_waiting(self, fd: int) -> None:
+        w = self._room.get(fd)
+        if w is None:
+            return
+        try:
+            chunk = w.sock.recv(FIRST_LINE_MAX - len(w.buf))
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError:
+            chunk = b""
+        w.buf += chunk
+        nl = w.buf.find(b"\n")
+        if nl < 0 and chunk and len(w.buf) < FIRST_LINE_MAX:
+            return
+        self._forget(fd)
+        line = bytes(w.buf[: nl + 1 if nl >= 0 else len(w.buf)])
+        if b'"estop"' in line:
+            w.sock.setblocking(True)
+            self.serve_first_line(w.sock, w.peer, line, w.why)
+        else:
+            self._refuse(w.sock, w.why)
+
+    def _expire(self, fd: int) -> None:
+        w = self._room.get(fd)
+        if w is not None:
+            self._forget(fd)
+            self._refuse(w.sock, w.why)
+
+    def _forget(self, fd: int) -> None:
+        w = self._room.pop(fd, None)
+        if w is None or self._loop is None:
+            return
+        with contextlib.suppress(Exception):
+            self._loop.remove_reader(fd)
+        if w.timer is not None:
+            w.timer.cancel()
+
+    def _close_waiting(self, fd: int) -> None:
+        w = self._room.get(fd)
+        self._forget(fd)
+        if w is not None:
+            w.sock.close()
+
+    def _refuse(self, conn: socket.socket, why: str) -> None:
+        with contextlib.suppress(OSError):
+            conn.send(self.refusal(why), socket.MSG_DONTWAIT)
+        conn.close()
+
