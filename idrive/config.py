@@ -114,7 +114,8 @@ class RpcConfig(BaseModel):
                                                                     "peer process")
     accept_burst: float = Field(20.0, ge=1, le=100_000, description="new connections at once from one process")
     max_clients_per_uid: int = Field(8, ge=1, le=1024, description="connections one peer uid may hold")
-    uid_roles: dict[int, Role] = Field(default_factory=dict, description="peer uid -> role (wins over gid_roles)")
+    uid_roles: dict[int, Role | Literal["none"]] = Field(
+        default_factory=dict, description="peer uid -> role (wins over gid_roles); \"none\": e-stop only")
     gid_roles: dict[int, Role] = Field(default_factory=dict, description="peer gid or supplementary gid -> role")
     default_role: Role | Literal["none"] = Field("viewer", description="role of a peer matched by no mapping")
     owner_role: Role = Field("maintainer", description="role of root and of the daemon's own uid, if unmapped")

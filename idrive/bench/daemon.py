@@ -94,10 +94,9 @@ def bench_estop(samples: int = 200, subscribers: int = 10, wire: bool | None = N
         d = Daemon(cfg, path, env={})
         d.bus.listen(on_cmd, ["/slide/cmd", "/slide/raw"])
         task = asyncio.get_running_loop().create_task(d.main())
-        while d.sup is None or d.server is None or not d.server.listening.is_set():
-            await asyncio.sleep(0.01)
-        await d.sup.wait_ready()
+        await d.wait_ready()
         await asyncio.to_thread(clients, str(path))
+        assert d.server is not None
         stats = d.server.summary()
         d.request_stop("bench over")
         await task

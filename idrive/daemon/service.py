@@ -135,6 +135,11 @@ class Daemon:
         self.control_thread: threading.Thread | None = None
         self.front_beat = time.monotonic()
 
+    async def wait_ready(self) -> None:
+        """Until the socket listens and every device has reported; from the front's loop, either way."""
+        while self.server is None or self.sup is None or not self.server.listening.is_set() or not self.sup.ready:
+            await asyncio.sleep(0.01)
+
     def request_stop(self, reason: str = "requested") -> None:
         if self._stop is not None and not self._stop.is_set():
             self.stop_reason = reason
