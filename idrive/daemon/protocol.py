@@ -224,9 +224,11 @@ class Dispatcher:
     # told how many requests a line held (the server's budget), before any of them runs
     charge: Callable[[Any, int], None] | None = None
     max_batch: int = 100
+    _discovered: dict[str, Any] | None = None  # rpc.discover's answer: the schemas cost ms to build
 
     def add(self, spec: MethodSpec) -> None:
         self.methods[spec.name] = spec
+        self._discovered = None
 
     async def handle_line(self, line: bytes, session: Any = None) -> bytes | None:
         """One framed line in; the reply line out, or None when nothing is to be sent. Never raises."""
@@ -370,6 +372,11 @@ class Dispatcher:
 
     def discover(self) -> dict[str, Any]:
         """``rpc.discover``: every method with its role and its parameters' JSON Schema."""
+        if self._discovered is None:
+            self._discovered = self._discover()
+        return self._discovered
+
+    def _discover(self) -> dict[str, Any]:
         return {
             "jsonrpc": "2.0",
             "methods": [

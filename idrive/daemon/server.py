@@ -262,7 +262,13 @@ class RpcServer:
                     self.stats["slow_readers_closed"] += 1
                     log.warning("rpc_client_not_reading", client=sid, queued=session.buffered())
                     break
-                await writer.drain()
+                try:
+                    async with asyncio.timeout(self.cfg.slow_subscriber_s):
+                        await writer.drain()
+                except TimeoutError:  # it does not read its replies: it gives up its place
+                    self.stats["slow_readers_closed"] += 1
+                    log.warning("rpc_client_not_reading", client=sid, queued=session.buffered())
+                    break
                 wait = session.bucket.charge(time.monotonic(), 0)
                 if wait > 0:
                     self.stats["throttled"] += 1
