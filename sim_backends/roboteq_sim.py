@@ -7,6 +7,12 @@ with the real scaling (amps and volts x10, 5 V in mV), the 0x05 -> 0x06 presence
 command resumes the old speed, as the v1.8 manual says), ``!EX`` latched until ``!MG`` with FF
 bit 16, and the 16-entry query history with ``#``, ``# C`` and ``# nn``.
 
+E-stop as the real controller does it: ``!EX`` turns the motor off but the controller keeps the
+command it held, and ``!MG`` applies that command again, so a release alone restarts the motor at
+its pre-e-stop speed until ``^RWD`` trips. A ``!G``/``!MS`` sent while latched replaces the held
+command (``estop_commands="held"``, the default) or, for firmware that drops it, is ignored
+(``"ignored"``); the manual does not say which, so both are here for driver tests.
+
 The port handed to the driver is a symlink in a temporary directory, so ``unplug()`` (close the
 master: the driver's reads fail with EIO) and ``replug()`` (a new pty behind the same path) test
 the driver's reconnect without the path changing. ``mode`` "garbage" or "silent" stands in for a
@@ -30,6 +36,7 @@ from sim_backends.world import World, rng_for, world_for
 
 FACTORY_RWD_MS = 1000
 HISTORY_SIZE = 16
+RX_LOG_LINES = 10_000  # received lines kept for tests (~50 s of 20 Hz polling); older ones drop off
 _QRY, _ACK = 0x05, 0x06
 _GARBAGE = bytes([0xF8, 0x80, 0x7E, 0xE0, 0xFE, 0x0D, 0x98, 0x3F, 0xC0, 0x0D])
 
@@ -45,9 +52,11 @@ class RoboteqSimulator(DeviceSimulator):
         zero_count: int = 0,
         encoder_ppr: int = 100,
         noise: bool = True,
+        estop_commands: Literal["held", "ignored"] = "held",
     ) -> None:
         super().__init__(name, ctx)
         self.mode = mode
+        self.estop_commands = estop_commands
         self.baud = baud
         self.zero_count = zero_count
         self.encoder_ppr = encoder_ppr
@@ -58,7 +67,9 @@ class RoboteqSimulator(DeviceSimulator):
         self._master = self._slave = -1
         self._rng = rng_for(ctx.sim.seed, f"{name}.roboteq")
         self.injected_faults = 0  # extra ?FF bits, for fault-injection tests
-        self.rx_lines: list[tuple[float, bytes]] = []  # every line (and 0x05 probe) received
+        # The last RX_LOG_LINES lines (and 0x05 probes) received, with their time: bounded, so a
+        # day-long simulation does not keep every poll.
+        self.rx_lines: deque[tuple[float, bytes]] = deque(maxlen=RX_LOG_LINES)
         self.tx_bytes = 0
         self.overflows = 0
         self._power_on()
@@ -72,7 +83,7 @@ class RoboteqSimulator(DeviceSimulator):
         self._hist_i = 0
         self._hist_timer: asyncio.TimerHandle | None = None
         self._line = bytearray()
-        self.setpoint = 0.0  # last !G of the slide channel, -1..1
+        self.setpoint = 0.0  # the command the controller holds for the slide channel, -1..1
 
     # ---- endpoint ----------------------------------------------------------------------------
     async def start(self) -> dict[str, Any]:
@@ -224,18 +235,20 @@ class RoboteqSimulator(DeviceSimulator):
         assert w is not None
         # Any ! command refreshes the watchdog and, after a timeout, resumes the previous speed.
         w.drive(self.setpoint)
+        hold = not (w.estopped and self.estop_commands == "ignored")
         if name == "G" and len(args) == 2 and -1000 <= args[1] <= 1000:
-            if args[0] == 1:
+            if args[0] == 1 and hold:
                 self.setpoint = args[1] / 1000.0
-                w.drive(self.setpoint)
+                w.drive(self.setpoint)  # the world keeps the motor off while latched
         elif name == "MS" and len(args) == 1:
-            if args[0] == 1:
+            if args[0] == 1 and hold:
                 self.setpoint = 0.0
                 w.drive(0.0)
         elif name == "EX" and not args:
-            w.emergency_stop()
+            w.emergency_stop()  # motor off; self.setpoint is still the held command
         elif name == "MG" and not args:
             w.release()
+            w.drive(self.setpoint)  # the held command applies again: the pre-e-stop one unless replaced
         elif name in ("C", "VAR", "B", "R", "S", "M"):
             pass  # accepted, not modelled
         else:

@@ -45,10 +45,10 @@ from drivers.roboteq.protocol import (
     encode_motor_stop,
     encode_presence_probe,
     encode_query,
-    encode_release_estop,
     encode_set_echo,
     encode_watchdog,
     flag_names,
+    release_lines,
     temperatures,
     voltages,
 )
@@ -485,9 +485,17 @@ class RoboteqSlide(SlideDrive):
         self._stop_first = True
 
     def release(self) -> None:
-        if self._send([encode_release_estop()]):
+        """``!G ch 0``, ``!MG``, ``!G ch 0`` in one write: the latch comes off with a stop already held.
+
+        The SDC2130 resumes the command it held before ``!EX`` once ``!MG`` arrives (until ``^RWD``
+        trips, up to ``rwd_ms`` later), so the stop must be the held command *before* the release,
+        and in the same write: a separate one can arrive late under load (issue 12). The trailing
+        stop covers firmware that ignores ``!G`` while latched (the manual does not say); 8 bytes.
+        """
+        if self._send(release_lines(self.cfg.channel)):
             self._last_bang_t = self._now()
+            self._stop_first = False
         else:
             self.dropped_commands += 1
+            self._stop_first = True
         self._last_setpoint = 0
-        self._stop_first = True

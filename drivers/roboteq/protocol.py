@@ -253,8 +253,22 @@ def encode_emergency_stop() -> bytes:
 
 
 def encode_release_estop() -> bytes:
-    """``!MG``: release the emergency-stop latch."""
+    """``!MG``: release the emergency-stop latch.
+
+    The controller then applies the motor command it holds, which is the one from before ``!EX``
+    unless a new ``!G``/``!MS`` came since: send the stop first, in the same write (:func:`release_lines`).
+    """
     return encode_command("MG")
+
+
+def release_lines(channel: int) -> list[bytes]:
+    """The lines of one release write: ``!G cc 0``, ``!MG``, ``!G cc 0``.
+
+    The leading stop replaces the held pre-e-stop command before the latch comes off; the trailing
+    one covers firmware that would ignore ``!G`` while latched (the manual does not say which).
+    """
+    stop = encode_go(channel, 0)
+    return [stop, encode_release_estop(), stop]
 
 
 def encode_set_echo(enabled: bool) -> bytes:

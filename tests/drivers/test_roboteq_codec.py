@@ -47,6 +47,7 @@ from drivers.roboteq import (
     flag_names,
     motor_amps,
     motor_flags,
+    release_lines,
     status_flags,
     temperatures,
     voltages,
@@ -264,6 +265,7 @@ def test_runtime_commands() -> None:
     assert encode_motor_stop(1) == b"!MS 1\r"
     assert encode_emergency_stop() == b"!EX\r"
     assert encode_release_estop() == b"!MG\r"
+    assert release_lines(2) == [b"!G 2 0\r", b"!MG\r", b"!G 2 0\r"]  # the stop is held before the latch opens
     assert encode_command("r", 2) == b"!R 2\r"  # names are upper-cased
     assert encode_command("M", 300, -300) == b"!M 300 -300\r"
 

@@ -260,10 +260,46 @@ def test_emergency_stop_is_one_write_and_latches() -> None:
             writes.clear()
             r.drv.release()
             await r.until(lambda: not r.world.estopped, timeout=1.0)
-            assert r.world.command == 0.0
+            assert r.world.command == 0.0  # the 0.5 sent while latched was replaced by the release's stop
             r.drv.drive(0.3)
-            assert writes == [b"!MG\r", b"!G 1 0\r!G 1 300\r"]
+            # One write, the stop held before the latch opens; the next setpoint needs no stop of its own.
+            assert writes == [b"!G 1 0\r!MG\r!G 1 0\r", b"!G 1 300\r"]
             await r.until(lambda: r.telemetry()[-1].fault_flags == 0, timeout=1.0)
+
+    run(main())
+
+
+@pytest.mark.parametrize("latched", ["held", "ignored"])
+def test_release_after_estop_at_speed_does_not_move_the_motor(latched: str) -> None:
+    """The controller resumes its pre-e-stop command on !MG (until ^RWD trips); the release must not let it."""
+    async def main() -> None:
+        async with rig(sim_kw={"noise": False, "estop_commands": latched}) as r:
+            for _ in range(10):  # the slide starts at the front: drive it back at speed
+                r.drv.drive(-0.8)
+                await asyncio.sleep(0.05)
+            assert r.world.command == -0.8 and r.world.v == pytest.approx(-0.8 * r.world.cfg.slide_speed_mps)
+            r.drv.emergency_stop()
+            await r.until(lambda: r.world.estopped and r.world.v == 0.0, timeout=1.0)
+            assert r.sim.setpoint == -0.8  # the controller still holds the pre-e-stop command
+            ticks: list[tuple[float, float, float, float]] = []
+            step = r.world.step
+
+            def spy(dt: float) -> None:
+                step(dt)
+                ticks.append((r.clock.now(), r.world.command, r.world.v, r.world.u))
+
+            r.world.step = spy  # type: ignore[method-assign]
+            u0 = r.world.u
+            t_release = r.clock.now()
+            r.drv.release()  # and nothing after it: the supervisor sends no setpoint until the next stroke
+            await r.until(lambda: not r.world.estopped, timeout=1.0)
+            await asyncio.sleep(1.0)  # twice ^RWD (0.5 s): long enough for a resumed command to show
+            after = [tk for tk in ticks if tk[0] >= t_release]
+            assert len(after) >= 50  # every 20 ms world tick for a second
+            moving = [tk for tk in after if tk[1] != 0.0 or tk[2] != 0.0]
+            assert moving == [], f"motor moved after release: {moving[:3]} ... ({len(moving)} ticks)"
+            assert r.world.u == u0 and r.sim.setpoint == 0.0
+            assert r.drv.watchdog_trips_driving == 0
 
     run(main())
 
