@@ -12,6 +12,8 @@ module only sequences them on a port (``drivers.roboteq.transport``):
   per round, published when the round's last reply arrives;
 * the watchdog is fed only by the supervisor's own setpoints (``drive``/``stop``): no keep-alive
   timer, so a stuck daemon stops the motor within ``rwd_ms``;
+* e-stop is ``!EX`` in a write of its own; release is ``!G ch 0``, ``!MG``, ``!G ch 0`` in one write,
+  because ``!MG`` re-applies the command the controller held before ``!EX``;
 * a lost link (EIO/EOF on unplug, or no valid reply for ``silence_timeout_s``) publishes
   ``LinkState(up=False)``, then reconnects with exponential backoff and redoes the whole set-up.
 """
