@@ -9,14 +9,25 @@ set-up to get data again.
 What it implements (``/work/shared/reference/protocols.md`` §2): ``$VNRRG``/``$VNWRG`` for binary
 output registers 75..77 (reply = the header and register echoed with the register's contents;
 field masks as ``%04X`` — the sensor's exact number formatting is UNCONFIRMED, drivers compare
-values), reads of register 1 (model) and 5 (baud); ``$VNASY,0|1`` pause/resume (no reply:
-UNCONFIRMED whether the sensor answers it); ``$VNERR,12`` when the configured outputs together
-would not fit the simulated baud (the codec's ``fits_baud``, 10 bits per byte), ``$VNERR,3`` for a
-bad checksum, ``8`` for other registers, ``7`` for bad values, ``4`` for other commands.  Packets
-come from a world sensor at the 800 Hz base rate, one every RateDivisor ticks per register, built
-with the codec's encoder from the world state — the inverse of the driver's conversion
+values), registers 6 (ASCII async output type) and 7 (its rate), reads of register 1 (model) and
+5 (baud); ``$VNASY,0|1`` pause/resume of all async output (no reply: UNCONFIRMED whether the sensor
+answers it); ``$VNERR,12`` when the configured outputs together — binary packets and ASCII
+sentences — would not fit the simulated baud (the codec's ``fits_baud``, 10 bits per byte),
+``$VNERR,3`` for a bad checksum, ``5``/``6`` for too few/many values, ``8`` for other registers,
+``7`` for bad values, ``4`` for other commands.
+
+It starts like a unit from the factory: binary outputs off, ASCII VNYMR at 40 Hz on, so a driver
+that does not turn it off finds those sentences interleaved with its packets and their 48800 bit/s
+counted against its binary output. Register 6 takes the sentence types whose layout the codec
+knows (``ASCII_OUTPUT_BYTES``); a real unit has more, the simulator refuses those with ``$VNERR,7``.
+An optional second value in a register-6 write (the serial port, 1 or 2; UNCONFIRMED) is accepted
+and ignored: the simulator has one port.
+
+Packets come from a world sensor at the 800 Hz base rate, one every RateDivisor ticks per register,
+built with the codec's encoder from the world state — the inverse of the driver's conversion
 (``drivers.vn100.convert``): yaw_ned = -heading, pitch_ned = -pitch, roll_ned = roll, body
-vectors (x, -y, -z), with noise and yaw-rate bias seeded like ``SimImu``.
+vectors (x, -y, -z), with noise and yaw-rate bias seeded like ``SimImu``. ASCII sentences carry
+the same attitude, rates and accelerations, and a nominal magnetic field (0.2 G north, 0.45 G down).
 """
 
 from __future__ import annotations
@@ -33,7 +44,17 @@ from typing import Any
 from drivers.vn100.binary import encode_binary_packet
 from drivers.vn100.fields import Vn100Error, field_defs, fits_baud
 from drivers.vn100.outputconfig import BINARY_OUTPUT_REGISTERS, IMU_RATE_HZ, BinaryOutputConfig
-from drivers.vn100.sentences import AsciiSentence, RegisterReply
+from drivers.vn100.sentences import (
+    ASCII_OUTPUT_BYTES,
+    ASCII_OUTPUT_RATE_REGISTER,
+    ASCII_OUTPUT_RATES_HZ,
+    ASCII_OUTPUT_TYPE_REGISTER,
+    FACTORY_ASCII_OUTPUT,
+    FACTORY_ASCII_RATE_HZ,
+    AsciiSentence,
+    RegisterReply,
+    ascii_output_sentence,
+)
 from drivers.vn100.stream import Decoder, Rejected
 from hal.interfaces import DeviceContext, DeviceSimulator
 from sim_backends.world import World, rng_for, world_for
@@ -41,6 +62,7 @@ from sim_backends.world import World, rng_for, world_for
 GRAVITY = 9.80665
 MODEL = "VN-100T-CR"
 _OFF = ("0", "0", "0")  # factory value of registers 75..77: async mode 0, divisor 0, no groups
+_MAG_NED_GAUSS = (0.2, 0.0, 0.45)  # a nominal mid-latitude field for the ASCII sentences' mag fields
 
 
 def _frame(body: str) -> bytes:
@@ -66,6 +88,7 @@ class Vn100Simulator(DeviceSimulator):
         self.ticks = 0
         self.rx = bytearray()  # everything the host sent, for tests
         self.packets_sent = 0
+        self.ascii_sent = 0  # ASCII async sentences sent (VNYMR from the factory)
         self.dropped_bytes = 0
         self._power_on = 0.0
         rng = rng_for(ctx.sim.seed, name)
@@ -124,6 +147,8 @@ class Vn100Simulator(DeviceSimulator):
 
     def _power_cycle(self) -> None:
         self.outputs = dict.fromkeys(BINARY_OUTPUT_REGISTERS)
+        self.ascii_type = FACTORY_ASCII_OUTPUT  # register 6
+        self.ascii_rate_hz = FACTORY_ASCII_RATE_HZ  # register 7
         self.async_on = True
         self._power_on = self.ctx.clock.now()
 
@@ -174,6 +199,13 @@ class Vn100Simulator(DeviceSimulator):
                 if err:
                     return _frame(f"VNERR,{err:02d}")
             return _frame(f"{head},{reg:02d},{','.join(self._output_values(reg))}")
+        if reg in (ASCII_OUTPUT_TYPE_REGISTER, ASCII_OUTPUT_RATE_REGISTER):
+            if ev.write:
+                err = self._write_ascii(reg, ev.values)
+                if err:
+                    return _frame(f"VNERR,{err:02d}")
+            value = self.ascii_type if reg == ASCII_OUTPUT_TYPE_REGISTER else self.ascii_rate_hz
+            return _frame(f"{head},{reg:02d},{value}")
         if not ev.write and reg == 1:
             return _frame(f"VNRRG,01,{MODEL}")
         if not ev.write and reg == 5:
@@ -189,12 +221,41 @@ class Vn100Simulator(DeviceSimulator):
             cfg = BinaryOutputConfig.from_reply(ev)
         except Vn100Error:
             return 7
-        others = [c for r, c in self.outputs.items() if r != reg and c is not None]
-        load = sum(c.rate_hz * c.packet_size for c in [*others, cfg])
-        if not fits_baud(load, 1, self.baud):
+        if not self._fits({**self.outputs, reg: cfg}, self.ascii_type, self.ascii_rate_hz):
             return 12
         self.outputs[reg] = cfg
         return 0
+
+    def _write_ascii(self, reg: int, values: tuple[str, ...]) -> int:
+        """Apply a register 6 (type[, port]) or 7 (Hz) write; the $VNERR code, or 0."""
+        most = 2 if reg == ASCII_OUTPUT_TYPE_REGISTER else 1
+        if not values:
+            return 5
+        if len(values) > most:
+            return 6
+        try:
+            nums = [int(v) for v in values]
+        except ValueError:
+            return 7
+        kind, rate = self.ascii_type, self.ascii_rate_hz
+        if reg == ASCII_OUTPUT_TYPE_REGISTER:
+            kind = nums[0]
+            if kind not in ASCII_OUTPUT_BYTES or (len(nums) == 2 and nums[1] not in (1, 2)):
+                return 7
+        else:
+            rate = nums[0]
+            if rate not in ASCII_OUTPUT_RATES_HZ:
+                return 7
+        if not self._fits(self.outputs, kind, rate):
+            return 12
+        self.ascii_type, self.ascii_rate_hz = kind, rate
+        return 0
+
+    def _fits(self, outputs: dict[int, BinaryOutputConfig | None], ascii_type: int, ascii_rate_hz: int) -> bool:
+        """The sensor's own check: every async output together within the baud (10 bits per byte)."""
+        binary = sum(c.rate_hz * c.packet_size for c in outputs.values() if c is not None)
+        return fits_baud(binary, 1, self.baud, ascii_rate_hz=ascii_rate_hz if ascii_type else 0,
+                         ascii_bytes=ASCII_OUTPUT_BYTES[ascii_type])
 
     def _output_values(self, reg: int) -> tuple[str, ...]:
         cfg = self.outputs[reg]
@@ -210,6 +271,10 @@ class Vn100Simulator(DeviceSimulator):
         if self.master is None or not self.async_on:
             return
         state: dict[str, Any] | None = None
+        if self.ascii_type and not self.ticks % (IMU_RATE_HZ // self.ascii_rate_hz):
+            state = self._state(t)
+            self._send(self._ascii(state))
+            self.ascii_sent += 1
         for cfg in self.outputs.values():
             if cfg is None or self.ticks % cfg.rate_divisor:
                 continue
@@ -224,6 +289,14 @@ class Vn100Simulator(DeviceSimulator):
                 values[d.key] = v
             self._send(encode_binary_packet(values))
             self.packets_sent += 1
+
+    def _ascii(self, state: dict[str, Any]) -> bytes:
+        """The register-6 sentence for ``state`` (the same measurements as the binary packets)."""
+        yaw = math.radians(state["YawPitchRoll"][0])
+        n, e, d = _MAG_NED_GAUSS
+        mag = (n * math.cos(yaw) + e * math.sin(yaw), -n * math.sin(yaw) + e * math.cos(yaw), d)
+        return ascii_output_sentence(self.ascii_type, ypr=state["YawPitchRoll"], mag=mag,
+                                     accel=state["Accel"], gyro=state["AngularRate"])
 
     def _state(self, t: float) -> dict[str, Any]:
         """World -> what the VN-100 would measure, in its own NED / FRD convention."""

@@ -4,12 +4,19 @@ Set-up on every (re)connect, because a power-cycled or replugged sensor comes ba
 factory output configuration unless someone saved settings on it (``$VNWNV``, which we never do):
 
 1. ``$VNASY,0`` pause asynchronous output, so the register reply is not buried under packets;
-2. ``$VNWRG,<reg>,<port>,<divisor>,1,129`` binary output on register 75 (configurable 75..77) with
+2. ``$VNWRG,06,0`` ASCII asynchronous output off, read back with ``$VNRRG,06`` (must be 0): a factory
+   unit sends VNYMR at 40 Hz (48800 bit/s) on its own, which shares the line with the binary output
+   and counts against the sensor's own baud check, so a binary rate our check accepted would get
+   ``$VNERR,12`` (or a line too full to read) if it were left on;
+3. ``$VNWRG,<reg>,<port>,<divisor>,1,129`` binary output on register 75 (configurable 75..77) with
    the common-group fields the HAL needs: TimeStartup, YawPitchRoll, AngularRate, Accel
    (a 50-byte packet), at 800 Hz / divisor; the echoed reply must hold the values we wrote
-   (resent up to ``setup_retries`` times on no reply); ``$VNERR,12`` means the output does not
-   fit the baud rate and is reported with the numbers and the settings to change;
-3. ``$VNASY,1`` resume.
+   (each command resent up to ``setup_retries`` times on no reply); ``$VNERR,12`` means the output
+   does not fit the baud rate and is reported with the numbers and the settings to change;
+4. only with ``ascii_output`` set: ``$VNWRG,07,<Hz>`` then ``$VNWRG,06,<type>``, read back;
+5. ``$VNASY,1`` resume.
+
+The settings' baud check counts both outputs: binary packets plus the configured ASCII sentences.
 
 Then every binary packet with attitude becomes one ``ImuSample`` in the HAL convention
 (``drivers.vn100.convert``).  Every received byte is published as ``RawFrame`` rx — one frame
@@ -36,9 +43,20 @@ from hal.messages import DeviceFault, ImuSample, LinkState, RawFrame
 
 from .binary import BinaryPacket
 from .convert import attitude_to_hal, body_to_hal
-from .fields import ERR_INSUFFICIENT_BAUD_RATE, Vn100Error, fits_baud
+from .fields import ERR_INSUFFICIENT_BAUD_RATE, Vn100Error, fits_baud, line_bits_per_s
 from .outputconfig import IMU_RATE_HZ, BinaryOutputConfig, binary_output
-from .sentences import RegisterReply, VnError, async_output_pause, async_output_resume
+from .sentences import (
+    ASCII_OUTPUT_BYTES,
+    ASCII_OUTPUT_RATE_REGISTER,
+    ASCII_OUTPUT_TYPE_REGISTER,
+    RegisterReply,
+    VnError,
+    ascii_output_code,
+    async_output_pause,
+    async_output_resume,
+    read_register,
+    write_register,
+)
 from .stream import Decoder, Event, Rejected
 from .transport import SerialLink
 
@@ -63,6 +81,12 @@ class Vn100Settings(BaseModel):
     output_register: Literal[75, 76, 77] = Field(75, description="binary output register to configure")
     async_port: Literal[1, 2, 3] = Field(
         1, description="sensor UART(s) that send the packets: 1, 2 or 3 = both (register AsyncMode)")
+    ascii_output: Literal["off", "VNYPR", "VNMAG", "VNACC", "VNGYR", "VNMAR", "VNYMR"] = Field(
+        "off", description="ASCII sentence the sensor sends by itself beside the binary packets (register 6). "
+                           "off (default) is written at every set-up: the factory VNYMR at 40 Hz is 48800 bit/s "
+                           "of the line that nothing in idrive reads. Counted in the baud check")
+    ascii_rate_hz: Literal[1, 2, 4, 5, 10, 20, 25, 40, 50, 100, 200] = Field(
+        40, description="rate of ascii_output (register 7); unused when ascii_output is off")
     yaw_offset_deg: float = Field(
         0.0, ge=-360, le=360,
         description="added to the converted yaw: the IMU's magnetic yaw vs the total station grid x axis")
@@ -85,10 +109,19 @@ class Vn100Settings(BaseModel):
     @model_validator(mode="after")
     def _fits(self) -> Vn100Settings:
         size = packet_bytes()
-        if not fits_baud(self.rate_hz, size, self.baud):
+        a_hz, a_bytes = self.ascii_load
+        if not fits_baud(self.rate_hz, size, self.baud, ascii_rate_hz=a_hz, ascii_bytes=a_bytes):
+            binary = line_bits_per_s(self.rate_hz, size)
+            if not a_bytes:
+                raise ValueError(
+                    f"rate_hz {self.rate_hz:g} x {size}-byte packets needs {binary:.0f} bit/s, "
+                    f"more than baud {self.baud}: lower rate_hz or raise baud (and the sensor's register 5)")
+            ascii_bits = line_bits_per_s(0, 0, ascii_rate_hz=a_hz, ascii_bytes=a_bytes)
             raise ValueError(
-                f"rate_hz {self.rate_hz:g} x {size}-byte packets needs {self.rate_hz * size * 10:.0f} bit/s, "
-                f"more than baud {self.baud}: lower rate_hz or raise baud (and the sensor's register 5)")
+                f"rate_hz {self.rate_hz:g} x {size}-byte packets ({binary:.0f} bit/s) plus ascii_output "
+                f"{self.ascii_output} at ascii_rate_hz {a_hz:g} x {a_bytes} bytes ({ascii_bits:.0f} bit/s) "
+                f"needs {binary + ascii_bits:.0f} bit/s, more than baud {self.baud}: lower rate_hz or "
+                f"ascii_rate_hz, set ascii_output = \"off\", or raise baud (and the sensor's register 5)")
         if self.reconnect_max_s < self.reconnect_min_s:
             raise ValueError("reconnect_max_s must be >= reconnect_min_s")
         return self
@@ -96,6 +129,17 @@ class Vn100Settings(BaseModel):
     @property
     def rate_divisor(self) -> int:
         return round(IMU_RATE_HZ / self.rate_hz)
+
+    @property
+    def ascii_code(self) -> int:
+        """Register-6 value for ``ascii_output`` (0 = off)."""
+        return ascii_output_code(self.ascii_output)
+
+    @property
+    def ascii_load(self) -> tuple[float, int]:
+        """(sentences per second, bytes per sentence) of the configured ASCII output; (0, 0) when off."""
+        code = self.ascii_code
+        return (float(self.ascii_rate_hz), ASCII_OUTPUT_BYTES[code]) if code else (0.0, 0)
 
 
 def packet_bytes() -> int:
@@ -108,6 +152,14 @@ def _reason(exc: BaseException) -> str:
     if isinstance(code, int) and code in errno_mod.errorcode:
         return os.strerror(code)
     return str(exc) or type(exc).__name__
+
+
+def _first_int(values: tuple[str, ...]) -> int | None:
+    """The register's first field as a number ("0", "00" and "+0" alike), None if there is none."""
+    try:
+        return int(values[0])
+    except (IndexError, ValueError):
+        return None
 
 
 class _SetupFailed(Exception):
@@ -205,26 +257,22 @@ class Vn100Imu(Imu):
         self.ctx.publish(LinkState(self.ctx.clock.now(), self.name, False, f"{self.s.port}: {reason}"))
 
     async def _setup(self, link: SerialLink) -> None:
-        port, want = self.s.port, self.output
+        want = self.output
         self._send(link, async_output_pause())
-        cmd = want.to_command()
-        reply: RegisterReply | VnError | None = None
-        for _ in range(self.s.setup_retries):
-            self._send(link, cmd)
-            try:
-                reply = await self._await_reply(link, want.register)
-                break
-            except TimeoutError:
-                continue
-            except (OSError, _SetupFailed) as exc:
-                raise DeviceError(self.name, f"{port} went away during set-up: {_reason(exc)}",
-                                  self._field("port")) from None
-        if reply is None:
-            raise DeviceError(
-                self.name,
-                f"no reply from {port} to $VNWRG,{want.register} after {self.s.setup_retries} tries of "
-                f"{self.s.reply_timeout_s:g} s: is it a VN-100, powered, and at {self.s.baud} baud?",
-                self._field("baud"))
+        # ASCII async output off first: it shares the line (and the sensor's baud check) with the
+        # binary output about to be configured. Read back, not just echoed: it is the one register
+        # whose wrong value goes unnoticed until the line is full.
+        await self._set_register(link, ASCII_OUTPUT_TYPE_REGISTER, 0, "ascii_output")
+        await self._binary_output(link, want)
+        code = self.s.ascii_code
+        if code:
+            await self._set_register(link, ASCII_OUTPUT_RATE_REGISTER, self.s.ascii_rate_hz, "ascii_rate_hz")
+            await self._set_register(link, ASCII_OUTPUT_TYPE_REGISTER, code, "ascii_output")
+        self._send(link, async_output_resume())
+
+    async def _binary_output(self, link: SerialLink, want: BinaryOutputConfig) -> None:
+        port, cmd = self.s.port, want.to_command()
+        reply = await self._exchange(link, cmd, want.register, write=True)
         if isinstance(reply, VnError):
             if reply.code == ERR_INSUFFICIENT_BAUD_RATE:
                 need = want.rate_hz * want.packet_size * 10
@@ -244,16 +292,54 @@ class Vn100Imu(Imu):
         if got != want:
             raise DeviceError(self.name, f"{port} register {want.register} reads {','.join(reply.values)} "
                               f"after writing {cmd.decode().strip()}", self._field("output_register"))
-        self._send(link, async_output_resume())
 
-    async def _await_reply(self, link: SerialLink, register: int) -> RegisterReply | VnError:
+    async def _set_register(self, link: SerialLink, register: int, value: int, setting: str) -> None:
+        """Write one-value register 6 or 7, then read it back; a refusal or a mismatch names ``setting``."""
+        port, cmd = self.s.port, write_register(register, value)
+        what = {ASCII_OUTPUT_TYPE_REGISTER: "ASCII output type", ASCII_OUTPUT_RATE_REGISTER: "ASCII output rate"}
+        label = f"register {register} ({what.get(register, 'register')})"
+        for write in (True, False):
+            reply = await self._exchange(link, cmd if write else read_register(register), register, write=write)
+            if isinstance(reply, VnError):
+                hint = ""
+                if reply.code == ERR_INSUFFICIENT_BAUD_RATE:
+                    hint = (f": the ASCII output does not fit {self.s.baud} baud beside the binary output; lower "
+                            f"{self._field('ascii_rate_hz')} or set {self._field('ascii_output')} = \"off\"")
+                raise DeviceError(self.name, f"{port} refused {label} = {value}: $VNERR,{reply.code} "
+                                  f"({reply.name}){hint}", self._field(setting))
+            if _first_int(reply.values) != value:
+                raise DeviceError(
+                    self.name,
+                    f"{port} {label} reads {','.join(reply.values) or 'nothing'} after writing "
+                    f"{cmd.decode().strip()}", self._field(setting))
+
+    async def _exchange(self, link: SerialLink, cmd: bytes, register: int, *,
+                        write: bool) -> RegisterReply | VnError:
+        """Send ``cmd`` until its reply (or a ``$VNERR``) arrives, at most ``setup_retries`` times."""
+        for _ in range(self.s.setup_retries):
+            self._send(link, cmd)
+            try:
+                return await self._await_reply(link, register, write)
+            except TimeoutError:
+                continue
+            except (OSError, _SetupFailed) as exc:
+                raise DeviceError(self.name, f"{self.s.port} went away during set-up: {_reason(exc)}",
+                                  self._field("port")) from None
+        head = "VNWRG" if write else "VNRRG"
+        raise DeviceError(
+            self.name,
+            f"no reply from {self.s.port} to ${head},{register:02d} after {self.s.setup_retries} tries of "
+            f"{self.s.reply_timeout_s:g} s: is it a VN-100, powered, and at {self.s.baud} baud?",
+            self._field("baud"))
+
+    async def _await_reply(self, link: SerialLink, register: int, write: bool) -> RegisterReply | VnError:
         async with asyncio.timeout(self.s.reply_timeout_s):
             while True:
                 chunk = await link.read()
                 if not chunk:
                     raise _SetupFailed("end of file")
                 for ev in self._ingest(chunk, during_setup=True):
-                    if isinstance(ev, RegisterReply) and ev.register == register:
+                    if isinstance(ev, RegisterReply) and ev.register == register and ev.write == write:
                         return ev
                     if isinstance(ev, VnError):
                         return ev

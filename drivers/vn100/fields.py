@@ -236,8 +236,21 @@ def packet_size(groups: GroupSpec) -> int:
     return 2 + 2 * len(masks) + sum(d.size for d in field_defs(masks)) + 2
 
 
-def fits_baud(rate_hz: float, packet_bytes: int, baud: int) -> bool:
-    """True if ``rate_hz`` packets of ``packet_bytes`` fit the line (10 bits per byte, 8N1)."""
+def line_bits_per_s(rate_hz: float, packet_bytes: int, *, ascii_rate_hz: float = 0.0,
+                    ascii_bytes: int = 0) -> float:
+    """Bits per second on an 8N1 line (10 bits per byte) of binary packets plus ASCII async output."""
+    if min(rate_hz, packet_bytes, ascii_rate_hz, ascii_bytes) < 0:
+        raise Vn100Error("rates and sizes must be >= 0")
+    return (rate_hz * packet_bytes + ascii_rate_hz * ascii_bytes) * 10
+
+
+def fits_baud(rate_hz: float, packet_bytes: int, baud: int, *, ascii_rate_hz: float = 0.0,
+              ascii_bytes: int = 0) -> bool:
+    """True if ``rate_hz`` packets of ``packet_bytes`` fit the line (10 bits per byte, 8N1).
+
+    The sensor's ASCII async output (registers 6/7) shares the line, so a configured one counts
+    too: ``ascii_rate_hz`` sentences of ``ascii_bytes``. With register 6 at 0 only binary counts.
+    """
     if baud <= 0 or rate_hz < 0 or packet_bytes < 0:
         raise Vn100Error("baud must be > 0 and rate/packet size >= 0")
-    return rate_hz * packet_bytes * 10 <= baud
+    return line_bits_per_s(rate_hz, packet_bytes, ascii_rate_hz=ascii_rate_hz, ascii_bytes=ascii_bytes) <= baud

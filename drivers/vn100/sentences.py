@@ -1,4 +1,5 @@
-"""VN-100 ASCII sentences: ``$VN...*hh`` parsing and the register/async commands the host sends.
+"""VN-100 ASCII sentences: ``$VN...*hh`` parsing, the register/async commands the host sends, and the
+ASCII async output (registers 6/7) a sensor sends on its own, with its sentence sizes for the baud check.
 
 Why a module of its own: the command side of the sensor is line-oriented text with its own checksum
 and error codes, independent of the binary packet format; the driver's set-up, the simulator's
@@ -17,12 +18,21 @@ from .binary import crc16
 from .fields import ERROR_NAMES, Vn100Error
 
 __all__ = [
+    "ASCII_OUTPUT_BYTES",
+    "ASCII_OUTPUT_NAMES",
+    "ASCII_OUTPUT_RATES_HZ",
+    "ASCII_OUTPUT_RATE_REGISTER",
+    "ASCII_OUTPUT_TYPE_REGISTER",
+    "FACTORY_ASCII_OUTPUT",
+    "FACTORY_ASCII_RATE_HZ",
     "MAX_ASCII",
     "AsciiSentence",
     "RegisterReply",
     "SentenceEvent",
     "VnError",
     "Ymr",
+    "ascii_output_code",
+    "ascii_output_sentence",
     "async_output_pause",
     "async_output_resume",
     "checksum8",
@@ -184,3 +194,62 @@ def async_output_pause() -> bytes:
 def async_output_resume() -> bytes:
     """``$VNASY,1``: resume async output."""
     return _ascii_frame("VNASY,1")
+
+
+# ------------------------------------------------------------------ ASCII asynchronous output
+
+#: Register 6, Async Data Output Type (ADOR): which ``$VN...`` sentence the sensor sends by itself,
+#: and register 7, Async Data Output Frequency (ADOF), how often (protocols.md §2.2 register table).
+ASCII_OUTPUT_TYPE_REGISTER = 6
+ASCII_OUTPUT_RATE_REGISTER = 7
+#: A factory VN-100 sends VNYMR at 40 Hz on its own until register 6 is written.
+FACTORY_ASCII_OUTPUT = 14
+FACTORY_ASCII_RATE_HZ = 40
+#: The rates register 7 accepts (VN-100 firmware; the same list in several public drivers).
+ASCII_OUTPUT_RATES_HZ = (1, 2, 4, 5, 10, 20, 25, 40, 50, 100, 200)
+#: Register 6 codes (VectorNav library VNASYNC_* enum); 0 = off.
+ASCII_OUTPUT_NAMES: dict[int, str] = {
+    0: "off", 1: "VNYPR", 2: "VNQTN", 3: "VNQTM", 4: "VNQTA", 5: "VNQTR", 6: "VNQMA", 7: "VNQAR",
+    8: "VNQMR", 9: "VNDCM", 10: "VNMAG", 11: "VNACC", 12: "VNGYR", 13: "VNMAR", 14: "VNYMR",
+    15: "VNYCM", 16: "VNYBA", 17: "VNYIA", 18: "VNICM", 19: "VNIMU", 20: "VNGPS", 22: "VNINS",
+    252: "VNRAW", 253: "VNCMV", 254: "VNSTV", 255: "VNCOV",
+}
+
+# Fixed-width field formats, read off the VNYMR example of protocols.md §2.3 (``+100.949`` yaw,
+# ``-00.0049`` Gauss, ``-01.258`` m/s², ``-00.000018`` rad/s); the sentences below are built only
+# from those four kinds of field, so their length is known without a capture of each.
+_YPR, _MAG, _ACC, _GYR = "{:+08.3f}", "{:+08.4f}", "{:+07.3f}", "{:+010.6f}"
+_ASCII_LAYOUT: dict[int, tuple[str, ...]] = {
+    1: ("ypr",), 10: ("mag",), 11: ("accel",), 12: ("gyro",),
+    13: ("mag", "accel", "gyro"), 14: ("ypr", "mag", "accel", "gyro"),
+}
+_FORMATS = {"ypr": _YPR, "mag": _MAG, "accel": _ACC, "gyro": _GYR}
+Vec3: TypeAlias = tuple[float, float, float]
+
+
+def ascii_output_sentence(code: int, *, ypr: Vec3 = (0.0, 0.0, 0.0), mag: Vec3 = (0.0, 0.0, 0.0),
+                          accel: Vec3 = (0.0, 0.0, 0.0), gyro: Vec3 = (0.0, 0.0, 0.0)) -> bytes:
+    """The sentence a sensor with register 6 = ``code`` sends, e.g. ``$VNYMR,...*hh\r\n``.
+
+    Only the types made of yaw/pitch/roll, magnetic, acceleration and angular-rate fields
+    (:data:`ASCII_OUTPUT_BYTES`) can be built; other codes raise :class:`Vn100Error`.
+    """
+    layout = _ASCII_LAYOUT.get(code)
+    if layout is None:
+        raise Vn100Error(f"no sentence layout for ASCII output type {code!r}")
+    vecs = {"ypr": ypr, "mag": mag, "accel": accel, "gyro": gyro}
+    fields = [_FORMATS[k].format(v) for k in layout for v in vecs[k]]
+    return _ascii_frame(",".join([ASCII_OUTPUT_NAMES[code], *fields]))
+
+
+#: Bytes of one sentence (``$`` to CR LF) per register-6 code whose layout is known; 0 for off.
+#: A value past a field's width (e.g. 100 m/s²) would be longer: these are the nominal sizes.
+ASCII_OUTPUT_BYTES: dict[int, int] = {0: 0, **{c: len(ascii_output_sentence(c)) for c in _ASCII_LAYOUT}}
+
+
+def ascii_output_code(name: str) -> int:
+    """Register-6 code of a sentence name (``"VNYMR"`` -> 14, ``"off"`` -> 0)."""
+    for code, n in ASCII_OUTPUT_NAMES.items():
+        if n == name:
+            return code
+    raise Vn100Error(f"unknown ASCII output type {name!r}")

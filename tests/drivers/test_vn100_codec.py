@@ -10,6 +10,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from drivers.vn100 import (
+    ASCII_OUTPUT_BYTES,
+    ASCII_OUTPUT_NAMES,
     AsciiSentence,
     BinaryOutputConfig,
     BinaryPacket,
@@ -20,6 +22,7 @@ from drivers.vn100 import (
     Vn100Error,
     VnError,
     Ymr,
+    ascii_output_sentence,
     async_output_pause,
     async_output_resume,
     binary_output,
@@ -28,6 +31,7 @@ from drivers.vn100 import (
     crc16,
     encode_binary_packet,
     fits_baud,
+    line_bits_per_s,
     output_size,
     packet_size,
     read_register,
@@ -35,6 +39,7 @@ from drivers.vn100 import (
 )
 from drivers.vn100.bench import bench_decode
 from drivers.vn100.fields import FIELDS, FIELDS_BY_KEY, MAX_PACKET_SIZE
+from drivers.vn100.sentences import ascii_output_code
 
 OFFICIAL = bytes.fromhex("FA 01 09 00 70 05 00 03 0A 00 00 00 48 0E 2C 42 08 4C 37 C1 10 38 8B C2 D4 CB")
 SYNTH = bytes.fromhex(
@@ -285,6 +290,45 @@ def test_output_size_and_fits_baud() -> None:
     assert fits_baud(800, 50, 460800)
     assert fits_baud(230.4, 50, 115200)  # exactly the line rate
     assert not fits_baud(230.5, 50, 115200)
+    # The factory ASCII output (VNYMR, 122 bytes, 40 Hz = 48800 bit/s) shares the line: 200 Hz of
+    # 50-byte packets (100000 bit/s) fits 115200 alone and not beside it.
+    assert line_bits_per_s(200, 50, ascii_rate_hz=40, ascii_bytes=122) == 148800
+    assert fits_baud(200, 50, 115200) and not fits_baud(200, 50, 115200, ascii_rate_hz=40, ascii_bytes=122)
+    assert fits_baud(50, 50, 115200, ascii_rate_hz=40, ascii_bytes=122)  # 74200 bit/s
+    with pytest.raises(Vn100Error):
+        line_bits_per_s(1, 1, ascii_rate_hz=-1)
+
+
+# ------------------------------------------------------------------------------- ASCII async output
+
+
+def test_ascii_output_sentence_matches_the_documented_vnymr() -> None:
+    line = ascii_output_sentence(14, ypr=(100.949, -7.33, 0.715), mag=(-0.0049, -0.2449, 0.5397),
+                                 accel=(-1.258, -0.1, -9.701), gyro=(-0.000018, 0.001122, -0.000551))
+    assert line == YMR  # byte for byte, checksum included (protocols.md §2.3)
+    assert ASCII_OUTPUT_BYTES[14] == len(YMR) == 122
+    assert ASCII_OUTPUT_BYTES == {0: 0, 1: 38, 10: 38, 11: 35, 12: 44, 13: 95, 14: 122}
+    assert ASCII_OUTPUT_NAMES[14] == "VNYMR" and ascii_output_code("VNYMR") == 14 and ascii_output_code("off") == 0
+    (ypr,) = decode(ascii_output_sentence(1, ypr=(-170.5, 2.25, -3.125)))
+    assert ypr == AsciiSentence("VNYPR", ("-170.500", "+002.250", "-003.125"))
+    for bad in (lambda: ascii_output_sentence(2), lambda: ascii_output_sentence(0),
+                lambda: ascii_output_code("VNNOPE")):
+        with pytest.raises(Vn100Error):
+            bad()
+
+
+@given(st.tuples(*[st.floats(-179.999, 179.999)] * 3), st.tuples(*[st.floats(-9.9999, 9.9999)] * 3),
+       st.tuples(*[st.floats(-99.999, 99.999)] * 3), st.tuples(*[st.floats(-99.999999, 99.999999)] * 3))
+def test_ascii_output_sentence_round_trips_at_its_nominal_size(
+        ypr: tuple[float, float, float], mag: tuple[float, float, float],
+        accel: tuple[float, float, float], gyro: tuple[float, float, float]) -> None:
+    line = ascii_output_sentence(14, ypr=ypr, mag=mag, accel=accel, gyro=gyro)
+    assert len(line) == ASCII_OUTPUT_BYTES[14]  # fixed width for every in-range value
+    (ev,) = decode(line)
+    assert isinstance(ev, Ymr)
+    assert (ev.yaw, ev.pitch, ev.roll) == pytest.approx(ypr, abs=5e-4)
+    assert ev.mag == pytest.approx(mag, abs=5e-5) and ev.accel == pytest.approx(accel, abs=5e-4)
+    assert ev.gyro == pytest.approx(gyro, abs=5e-7)
 
 
 # ------------------------------------------------------------------------------- property tests

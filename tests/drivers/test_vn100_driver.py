@@ -22,7 +22,7 @@ from drivers.vn100 import Decoder, async_output_pause, async_output_resume, enco
 from drivers.vn100.backend import Vn100Imu, Vn100Settings
 from drivers.vn100.binary import BinaryPacket
 from drivers.vn100.convert import attitude_to_hal, body_to_hal, wrap_deg
-from drivers.vn100.sentences import read_register, write_register
+from drivers.vn100.sentences import AsciiSentence, RegisterReply, VnError, Ymr, read_register, write_register
 from hal.clock import Clock
 from hal.config import RobotGeometry, SimConfig
 from hal.errors import DeviceError
@@ -32,12 +32,14 @@ from idrive.bench.simulate import simulate
 from idrive.cli import main as cli_main
 from idrive.config import validate_config
 from idrive.control.mission import load_mission, parse_mission
+from idrive.errors import InputError
 from idrive.vtime import run_virtual
 from sim_backends.vn100_sim import Vn100Simulator
 from sim_backends.world import World, world_for
 
 MISSIONS = Path(__file__).resolve().parents[2] / "configs" / "missions"
-SETUP_50HZ = [b"$VNASY,0*4F\r\n", write_register(75, 1, 16, "1", "129"), b"$VNASY,1*4E\r\n"]
+ASCII_OFF = [write_register(6, 0), read_register(6)]  # register 6 = 0, read back, before any binary output
+SETUP_50HZ = [b"$VNASY,0*4F\r\n", *ASCII_OFF, write_register(75, 1, 16, "1", "129"), b"$VNASY,1*4E\r\n"]
 
 
 def run(main: Any) -> Any:
@@ -121,18 +123,141 @@ def test_setup_sequence_on_the_wire() -> None:
             assert bytes(r.sim.rx) == b"".join(SETUP_50HZ)
             cfg = r.sim.outputs[75]
             assert cfg is not None and cfg.rate_divisor == 16 and cfg.masks == {0x01: 0x0129}
-            assert r.sim.async_on
+            assert r.sim.async_on and r.sim.ascii_type == 0
+            assert SETUP_50HZ[1] == b"$VNWRG,06,0*6C\r\n" and SETUP_50HZ[2] == b"$VNRRG,06*75\r\n"
+            rx = [m.data for m in r.of(RawFrame) if m.direction == "rx"]
+            assert _line("VNWRG,06,0") in rx and _line("VNRRG,06,0") in rx
             links = r.of(LinkState)
             assert len(links) == 1 and links[0].up and "115200 baud, 50 Hz" in links[0].reason
 
     run(main())
 
 
+def _requests(sent: bytes) -> list[tuple[int, bool]]:
+    """The register requests (number, write?) in what the host sent, in order."""
+    return [(e.register, e.write) for e in Decoder().feed(sent) if isinstance(e, RegisterReply)]
+
+
+def test_register_6_is_written_and_read_back_before_binary_output() -> None:
+    async def main() -> None:
+        async with rig(start=False) as r:
+            await asyncio.sleep(0.5)  # a factory unit: VNYMR at 40 Hz before anyone asks
+            assert r.sim.ascii_type == 14 and r.sim.ascii_rate_hz == 40
+            assert r.sim.ascii_sent == pytest.approx(20, abs=1)
+            await r.drv.start()
+            assert _requests(bytes(r.sim.rx)) == [(6, True), (6, False), (75, True)]
+            assert r.sim.ascii_type == 0
+
+    run(main())
+
+
+def test_factory_ascii_output_is_off_after_setup_and_the_stream_is_binary_only() -> None:
+    async def main() -> None:
+        async with rig() as r:
+            t_up = r.of(LinkState)[-1].t
+            sent_at_setup = r.sim.ascii_sent
+            await asyncio.sleep(3.0)
+            assert r.sim.ascii_sent == sent_at_setup  # not one VNYMR since
+            rx = b"".join(m.data for m in r.of(RawFrame) if m.direction == "rx")
+            events = Decoder().feed(rx)
+            packets = [e for e in events if isinstance(e, BinaryPacket)]
+            assert len(packets) == r.drv.counters["packets"] > 140 and r.of(RawFrame)[-1].t > t_up + 2.9
+            assert r.sim.packets_sent - len(packets) in (0, 1)  # the last one may still be on its way
+            # Everything else is the set-up's three replies, and any VNYMR sent before $VNASY,0 arrived.
+            others = [e for e in events if not isinstance(e, BinaryPacket | Ymr)]
+            assert others == [RegisterReply(6, ("0",), True), RegisterReply(6, ("0",), False),
+                              RegisterReply(75, ("1", "16", "1", "0129"), True)]
+            assert len([e for e in events if isinstance(e, Ymr)]) == sent_at_setup
+            assert r.drv.counters["rejected"] == 0 and r.drv.counters["discarded_bytes"] == 0
+            assert len(r.of(ImuSample, t_up + 0.5, t_up + 2.5)) == pytest.approx(100, abs=1)
+
+    run(main())
+
+
+def test_200hz_fits_115200_once_the_factory_ascii_output_is_off() -> None:
+    async def main() -> None:
+        # 200 Hz x 50 bytes = 100000 bit/s fits 115200 alone; beside the factory VNYMR (48800 bit/s)
+        # the sensor refuses it with $VNERR,12 — what a driver that leaves register 6 alone gets.
+        async with rig(rate_hz=200.0) as r:
+            assert r.sim.outputs[75] is not None and r.sim.ascii_type == 0
+            await asyncio.sleep(3.0)
+            t_up = r.of(LinkState)[-1].t
+            assert len(r.of(ImuSample, t_up + 0.5, t_up + 2.5)) == pytest.approx(400, abs=2)
+            assert r.drv.counters["rejected"] == 0 and r.sim.dropped_bytes == 0
+
+    run(main())
+
+
+def test_settings_baud_check_counts_the_ascii_output() -> None:
+    Vn100Settings(port="/dev/x", rate_hz=200)  # binary alone: 100000 bit/s
+    Vn100Settings(port="/dev/x", rate_hz=50, ascii_output="VNYMR", ascii_rate_hz=40)  # 25000 + 48800
+    Vn100Settings(port="/dev/x", rate_hz=200, ascii_output="off", ascii_rate_hz=200)  # off: its rate is unused
+    with pytest.raises(ValidationError) as ei:
+        Vn100Settings(port="/dev/x", rate_hz=200, ascii_output="VNYMR", ascii_rate_hz=40)
+    msg = str(ei.value)
+    assert ("rate_hz 200 x 50-byte packets (100000 bit/s) plus ascii_output VNYMR at ascii_rate_hz 40 x 122 bytes "
+            "(48800 bit/s) needs 148800 bit/s, more than baud 115200") in msg
+    assert 'set ascii_output = "off"' in msg
+    with pytest.raises(ValidationError, match=r"ascii_output VNYPR at ascii_rate_hz 200 x 38 bytes \(76000 bit/s\)"):
+        Vn100Settings(port="/dev/x", rate_hz=100, ascii_output="VNYPR", ascii_rate_hz=200)  # 50000 + 76000
+    with pytest.raises(ValidationError, match="ascii_rate_hz"):
+        Vn100Settings(port="/dev/x", ascii_rate_hz=30)  # type: ignore[arg-type]
+    with pytest.raises(ValidationError, match="ascii_output"):
+        Vn100Settings(port="/dev/x", ascii_output="VNQTN")  # type: ignore[arg-type]
+    with pytest.raises(InputError, match=r"devices\.imu\.settings: rate_hz 200 .* plus ascii_output VNYMR"):
+        validate_config({"devices": {"imu": {"backend": "vn100", "settings": {
+            "port": "/dev/x", "rate_hz": 200, "ascii_output": "VNYMR"}}}})
+
+
+def test_configured_ascii_output_is_set_after_binary_and_read_back() -> None:
+    async def main() -> None:
+        async with rig(ascii_output="VNYMR", ascii_rate_hz=10) as r:
+            assert r.tx() == [b"$VNASY,0*4F\r\n", *ASCII_OFF, write_register(75, 1, 16, "1", "129"),
+                              write_register(7, 10), read_register(7), write_register(6, 14), read_register(6),
+                              b"$VNASY,1*4E\r\n"]
+            assert (r.sim.ascii_type, r.sim.ascii_rate_hz) == (14, 10)
+            t_up = r.of(LinkState)[-1].t
+            await asyncio.sleep(2.5)
+            rx = b"".join(m.data for m in r.of(RawFrame, t_up) if m.direction == "rx")
+            events = Decoder().feed(rx)
+            ymr = [e for e in events if isinstance(e, Ymr)]
+            assert len(ymr) == pytest.approx(25, abs=1)  # 10 Hz beside the 50 Hz packets
+            assert statistics.median(-e.yaw for e in ymr) == pytest.approx(r.world.pose.theta * 57.29578, abs=0.5)
+            assert len(r.of(ImuSample, t_up + 0.5, t_up + 2.5)) == pytest.approx(100, abs=1)
+            assert r.drv.counters["rejected"] == 0
+
+    run(main())
+
+
+def test_register_6_that_does_not_take_is_refused_naming_the_setting() -> None:
+    async def main() -> None:
+        async with rig(start=False) as r:
+            r.sim._write_ascii = lambda reg, values: 0  # type: ignore[method-assign]  # echoes, keeps VNYMR
+            with pytest.raises(DeviceError) as ei:
+                await r.drv.start()
+            assert str(ei.value).startswith(f"imu: {r.sim.path} register 6 (ASCII output type) reads 14 after "
+                                            "writing $VNWRG,06,0*6C")
+            assert ei.value.field == "devices.imu.settings.ascii_output"
+            assert _requests(bytes(r.sim.rx)) == [(6, True)]  # refused at the write's echo: no binary output set
+            assert r.sim.outputs[75] is None
+
+    async def refused() -> None:
+        async with rig(start=False) as r:
+            r.sim._write_ascii = lambda reg, values: 8  # type: ignore[method-assign]  # a model without it
+            with pytest.raises(DeviceError) as ei:
+                await r.drv.start()
+            assert "refused register 6 (ASCII output type) = 0: $VNERR,8 (invalid register)" in str(ei.value)
+            assert ei.value.field == "devices.imu.settings.ascii_output"
+
+    run(main())
+    run(refused())
+
+
 @pytest.mark.parametrize(("rate", "divisor"), [(50.0, 16), (200.0, 4)])
 def test_samples_at_configured_rate(rate: float, divisor: int) -> None:
     async def main() -> None:
         async with rig(rate_hz=rate) as r:
-            assert r.tx()[1] == write_register(75, 1, divisor, "1", "129")
+            assert r.tx()[3] == write_register(75, 1, divisor, "1", "129")
             await asyncio.sleep(6.0)
             n = len(r.of(ImuSample, 1.0, 6.0))
             assert n == pytest.approx(rate * 5.0, rel=0.05)
@@ -371,6 +496,68 @@ def test_simulator_registers_and_errors() -> None:
             os.close(fd)
             await sim.close()
         assert not os.path.lexists(ep["port"])
+
+    run(main())
+
+
+def test_simulator_starts_like_a_factory_unit_and_honours_registers_6_and_7() -> None:
+    async def main() -> None:
+        clock = Clock()
+        ctx = DeviceContext(clock, lambda m: None, RobotGeometry(), SimConfig())
+        world = world_for(clock, ctx.geometry, ctx.sim, ctx.resources)
+        sim = Vn100Simulator("imu", ctx, baud=115200)
+        ep = await sim.start()
+        ticking = asyncio.create_task(world.run())
+        fd = os.open(ep["port"], os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+        tty.setraw(fd)
+        got = bytearray()
+
+        async def drain(seconds: float) -> list[Any]:
+            got.clear()
+            t_end = clock.now() + seconds
+            while clock.now() < t_end:
+                await asyncio.sleep(0.005)
+                with contextlib.suppress(BlockingIOError):
+                    got.extend(os.read(fd, 65536))
+            return Decoder().feed(bytes(got))
+
+        async def ask(cmd: bytes) -> list[Any]:
+            os.write(fd, cmd)
+            return [e for e in await drain(0.05) if isinstance(e, RegisterReply | VnError)]
+
+        try:
+            ymr = await drain(1.0)
+            assert all(isinstance(e, Ymr) for e in ymr) and len(ymr) == pytest.approx(40, abs=1)
+            assert len(got) == len(ymr) * 122  # 48800 bit/s of the line, before any set-up
+            assert await ask(read_register(6)) == [RegisterReply(6, ("14",), False)]
+            assert await ask(read_register(7)) == [RegisterReply(7, ("40",), False)]
+            assert await ask(write_register(75, 1, 4, "1", "129")) == [VnError(12, "insufficient baud rate")]
+            assert await ask(write_register(6, 99)) == [VnError(7, "invalid parameter")]
+            assert await ask(write_register(6, 2)) == [VnError(7, "invalid parameter")]  # VNQTN: not simulated
+            assert await ask(write_register(7, 30)) == [VnError(7, "invalid parameter")]
+            assert await ask(write_register(6, 0, 1, 2)) == [VnError(6, "too many parameters")]
+            assert await ask(b"$VNWRG,06*XX\r\n") == [VnError(5, "not enough parameters")]
+            assert await ask(write_register(7, 200)) == [VnError(12, "insufficient baud rate")]  # 244000 bit/s
+            assert (sim.ascii_type, sim.ascii_rate_hz) == (14, 40)  # refused writes change nothing
+            assert await ask(write_register(6, 0, 1)) == [RegisterReply(6, ("0",), True)]
+            assert await ask(write_register(75, 1, 4, "1", "129")) == [RegisterReply(75, ("1", "4", "1", "0129"), True)]
+            assert await ask(write_register(6, 14)) == [VnError(12, "insufficient baud rate")]  # now beside 200 Hz
+            assert await ask(write_register(7, 5)) == [RegisterReply(7, ("5",), True)]
+            assert await ask(write_register(6, 1)) == [RegisterReply(6, ("1",), True)]
+            events = await drain(1.0)
+            ypr = [e for e in events if isinstance(e, AsciiSentence) and e.name == "VNYPR"]
+            assert len(ypr) == pytest.approx(5, abs=1)
+            assert len([e for e in events if isinstance(e, BinaryPacket)]) == pytest.approx(200, abs=2)
+            os.write(fd, async_output_pause())  # pauses the ASCII output with the binary
+            await drain(0.05)
+            assert await drain(0.5) == []
+            sim.replug()  # a power cycle: back to the factory output
+            assert (sim.ascii_type, sim.ascii_rate_hz, sim.outputs[75]) == (14, 40, None)
+        finally:
+            os.close(fd)
+            ticking.cancel()
+            await asyncio.gather(ticking, return_exceptions=True)
+            await sim.close()
 
     run(main())
 
