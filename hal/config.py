@@ -13,19 +13,31 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+# The physical limits the ranges below come from (shared/reference/protocols.md, paper-figures.md).
+MOTOR_MAX_A = 20.0  # Roboteq SDC2130: 20 A per channel
+ACTUATOR_MAX_A = 10.0  # LINAK LA25 at 24 V draws a few amps at full load; 10 A is a shorted motor
+STROKE_MAX_MM = 300.0  # the LA25 comes in strokes of 20-200 mm: room for a longer custom one, not a typo
+GRID_MAX_M = 100_000.0  # a total station measures a few km; the local grid stays inside +-100 km
+
 
 class Strict(BaseModel):
-    """Unknown keys are errors: a typo in a config must not silently fall back to a default."""
+    """Unknown keys are errors: a typo in a config must not silently fall back to a default.
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    ``strict``: a value of the wrong type is an error, not coerced (``"60"`` is not a number, ``1`` is
+    not ``true``; an integer is still a valid float). ``allow_inf_nan=False``: NaN and infinity are
+    never a length, a rate or a timeout, and would pass every ``ge``/``le`` bound unnoticed (a NaN
+    compares false with everything).
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
 
 
 class PrismMount(Strict):
     """Where the prism sits on the frame, relative to the reference point (x forward, y left, z up)."""
 
-    x_m: float = -0.10
-    y_m: float = -0.20
-    z_m: float = 0.80
+    x_m: float = Field(-0.10, ge=-3, le=3, description="on the 2 m frame, or a mast on it")
+    y_m: float = Field(-0.20, ge=-3, le=3)
+    z_m: float = Field(0.80, ge=-1, le=5)
 
     def offset_world(self, yaw: float, pitch: float, roll: float) -> tuple[float, float, float]:
         """The mount vector in the local grid, R_z(yaw) R_y(pitch) R_x(roll) (radians): the lever arm
@@ -43,17 +55,22 @@ class PrismMount(Strict):
 class ActuatorPositions(Strict):
     """Actuator extension (mm) for each spike mode and tool position."""
 
-    retracted_mm: float = Field(0.0, ge=0)
-    passive_mm: float = Field(50.0, ge=0)
-    active_mm: float = Field(100.0, ge=0)
-    tool_raised_mm: float = Field(0.0, ge=0)
-    tool_lowered_mm: float = Field(100.0, ge=0)
-    tolerance_mm: float = Field(2.0, gt=0)
+    retracted_mm: float = Field(0.0, ge=0, le=STROKE_MAX_MM, description="LA25 strokes are 20-200 mm")
+    passive_mm: float = Field(50.0, ge=0, le=STROKE_MAX_MM)
+    active_mm: float = Field(100.0, ge=0, le=STROKE_MAX_MM)
+    tool_raised_mm: float = Field(0.0, ge=0, le=STROKE_MAX_MM)
+    tool_lowered_mm: float = Field(100.0, ge=0, le=STROKE_MAX_MM)
+    tolerance_mm: float = Field(2.0, gt=0, le=20, description="closer than this counts as reached")
 
     @model_validator(mode="after")
     def _ordered(self) -> ActuatorPositions:
         if not self.retracted_mm < self.passive_mm < self.active_mm:
             raise ValueError("spike positions must satisfy retracted_mm < passive_mm < active_mm")
+        gaps = (self.passive_mm - self.retracted_mm, self.active_mm - self.passive_mm,
+                abs(self.tool_lowered_mm - self.tool_raised_mm))
+        if min(gaps) <= 2 * self.tolerance_mm:
+            raise ValueError("positions closer than 2 x tolerance_mm cannot be told apart "
+                             "(retracted/passive/active, tool_raised/tool_lowered)")
         return self
 
 
@@ -67,18 +84,18 @@ class RobotGeometry(Strict):
     they "should be calibrated in the field".
     """
 
-    length_m: float = Field(2.0, gt=0)
-    width_m: float = Field(0.55, gt=0)
-    stroke_m: float = Field(1.12, gt=0)
-    spike_lateral_m: float = Field(0.25, gt=0, description="s: lateral offset of each spike from the axis")
-    resistance_x_m: float = Field(-0.60, description="A: body x of the frame's centre of resistance")
-    x1_m: float = Field(1.55, gt=0)
-    x2_m: float = Field(0.43, gt=0)
-    y1_m: float = 0.25
-    y2_m: float = 0.30
-    z1_m: float = 0.03
-    z2_m: float = 0.03
-    counts_per_m: float = Field(20000.0, gt=0, description="chain encoder counts per metre of slide travel")
+    length_m: float = Field(2.0, gt=0, le=10)
+    width_m: float = Field(0.55, gt=0, le=5)
+    stroke_m: float = Field(1.12, gt=0, le=5, description="slide travel, back end to front end")
+    spike_lateral_m: float = Field(0.25, gt=0, le=2.5, description="s: lateral offset of each spike from the axis")
+    resistance_x_m: float = Field(-0.60, ge=-10, le=10, description="A: body x of the frame's centre of resistance")
+    x1_m: float = Field(1.55, gt=0, le=10)
+    x2_m: float = Field(0.43, gt=0, le=10)
+    y1_m: float = Field(0.25, ge=-5, le=5)
+    y2_m: float = Field(0.30, ge=-5, le=5)
+    z1_m: float = Field(0.03, ge=-2.5, le=2.5)
+    z2_m: float = Field(0.03, ge=-2.5, le=2.5)
+    counts_per_m: float = Field(20000.0, ge=10, le=1e7, description="chain encoder counts per metre of slide travel")
     prism: PrismMount = PrismMount()
     actuators: ActuatorPositions = ActuatorPositions()
 
@@ -105,48 +122,49 @@ class SoilConfig(Strict):
     """How the ground answers the spikes. Presets in ``sim_backends.soil``; every value overridable."""
 
     preset: Literal["soil", "concrete"] = "soil"
-    slip_pull_m: float | None = Field(None, ge=0, description="slip before both spikes grip pulling the tool")
-    slip_turn_m: float | None = Field(None, ge=0, description="slip before one active spike grips")
-    slip_passive_m: float | None = Field(None, ge=0, description="slip before a passive spike digs in")
-    slip_jitter: float | None = Field(None, ge=0, description="relative spread of the slip per spike and stroke")
+    slip_pull_m: float | None = Field(None, ge=0, le=2, description="slip before both spikes grip pulling the tool")
+    slip_turn_m: float | None = Field(None, ge=0, le=2, description="slip before one active spike grips")
+    slip_passive_m: float | None = Field(None, ge=0, le=2, description="slip before a passive spike digs in")
+    slip_jitter: float | None = Field(None, ge=0, le=1,
+                                      description="relative spread of the slip per spike and stroke")
     castor_gain0: float | None = Field(None, gt=0, le=1, description="turn gain before the castors swivel")
-    castor_lag_deg: float | None = Field(None, gt=0, description="turning that swivels the castors (1/e)")
-    hard_gain: float | None = Field(None, ge=0, description="relative slip change per unit of soil hardness")
-    hard_wavelength_m: float | None = Field(None, gt=0, description="size of the patches of harder soil")
+    castor_lag_deg: float | None = Field(None, gt=0, le=360, description="turning that swivels the castors (1/e)")
+    hard_gain: float | None = Field(None, ge=0, le=10, description="relative slip change per unit of soil hardness")
+    hard_wavelength_m: float | None = Field(None, gt=0, le=10_000, description="size of the patches of harder soil")
     slip_event_p: float | None = Field(None, ge=0, le=1, description="chance per grip that the soil gives way")
-    slip_event_m: float | None = Field(None, gt=0.02, description="longest such slip")
+    slip_event_m: float | None = Field(None, gt=0.02, le=2, description="longest such slip")
 
 
 class SimConfig(Strict):
     """The simulated world: deterministic for a seed, on the injected clock."""
 
-    seed: int = 1
+    seed: int = Field(1, ge=0, lt=2**63)
     tick_s: float = Field(0.02, gt=0, le=0.1, description="physics and sensor scheduling step")
     soil: SoilConfig = SoilConfig()
-    slide_speed_mps: float = Field(0.0415, gt=0, description="slide speed at full command")
-    slide_accel_mps2: float = Field(0.2, gt=0)
-    actuator_speed_mmps: float = Field(12.5, gt=0, description="LA25 speed under load")
+    slide_speed_mps: float = Field(0.0415, gt=0, le=1, description="slide speed at full command")
+    slide_accel_mps2: float = Field(0.2, gt=0, le=10)
+    actuator_speed_mmps: float = Field(12.5, gt=0, le=500, description="LA25 speed under load")
     imu_rate_hz: float = Field(50.0, gt=0, le=400)
     prism_rate_hz: float = Field(5.0, gt=0, le=20)
     slide_rate_hz: float = Field(20.0, gt=0, le=100)
     actuator_rate_hz: float = Field(10.0, gt=0, le=100)
-    imu_yaw_noise_deg: float = Field(0.05, ge=0)
-    imu_tilt_noise_deg: float = Field(0.05, ge=0)
-    imu_gyro_bias_dps: float = Field(0.002, ge=0, description="yaw drift, deg/s (spread of the seeded bias)")
-    prism_noise_m: float = Field(0.004, ge=0)
-    current_noise_a: float = Field(0.05, ge=0)
+    imu_yaw_noise_deg: float = Field(0.05, ge=0, le=10)
+    imu_tilt_noise_deg: float = Field(0.05, ge=0, le=10)
+    imu_gyro_bias_dps: float = Field(0.002, ge=0, le=1, description="yaw drift, deg/s (spread of the seeded bias)")
+    prism_noise_m: float = Field(0.004, ge=0, le=1)
+    current_noise_a: float = Field(0.05, ge=0, le=5)
     # Electrical model (paper section IV): drive amps by load, actuator amps, base load.
-    motor_return_a: float = Field(1.5, ge=0, description="slide returning, no spike gripping")
-    motor_pull_tool_a: float = Field(3.0, ge=0, description="pulling the frame with the tool lowered")
-    motor_pull_a: float = Field(2.0, ge=0, description="pulling the frame with the tool raised")
-    motor_turn_a: float = Field(2.0, ge=0, description="one spike gripping")
-    actuator_move_a: float = Field(0.45, ge=0)
-    actuator_dig_a: float = Field(0.9, ge=0, description="spike pushed into the soil")
-    battery_ah: float = Field(17.0, gt=0)
+    motor_return_a: float = Field(1.5, ge=0, le=MOTOR_MAX_A, description="slide returning, no spike gripping")
+    motor_pull_tool_a: float = Field(3.0, ge=0, le=MOTOR_MAX_A, description="pulling the frame with the tool lowered")
+    motor_pull_a: float = Field(2.0, ge=0, le=MOTOR_MAX_A, description="pulling the frame with the tool raised")
+    motor_turn_a: float = Field(2.0, ge=0, le=MOTOR_MAX_A, description="one spike gripping")
+    actuator_move_a: float = Field(0.45, ge=0, le=ACTUATOR_MAX_A)
+    actuator_dig_a: float = Field(0.9, ge=0, le=ACTUATOR_MAX_A, description="spike pushed into the soil")
+    battery_ah: float = Field(17.0, gt=0, le=1000)
     battery_soc: float = Field(0.95, ge=0, le=1)
-    battery_resistance_ohm: float = Field(0.1, ge=0)
-    electronics_a: float = Field(0.8, ge=0, description="tablet, controller logic, sensors")
-    start_x_m: float = 0.0
-    start_y_m: float = 0.0
-    start_heading_deg: float = 0.0
-    start_slide_m: float | None = Field(None, ge=0, description="default: at the front")
+    battery_resistance_ohm: float = Field(0.1, ge=0, le=10)
+    electronics_a: float = Field(0.8, ge=0, le=20, description="tablet, controller logic, sensors")
+    start_x_m: float = Field(0.0, ge=-GRID_MAX_M, le=GRID_MAX_M, description="local grid x (total station frame)")
+    start_y_m: float = Field(0.0, ge=-GRID_MAX_M, le=GRID_MAX_M, description="local grid y")
+    start_heading_deg: float = Field(0.0, ge=-360, le=360)
+    start_slide_m: float | None = Field(None, ge=0, le=5, description="default: at the front")

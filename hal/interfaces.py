@@ -35,7 +35,7 @@ class Runnable(Protocol):
 
 
 class NoSettings(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
 
 
 class SharedResources:

@@ -7,12 +7,14 @@ are validated by the backend's own model (looked up by name in the HAL registry)
 
 from __future__ import annotations
 
+import math
+import os
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from hal.config import RobotGeometry, SimConfig
+from hal.config import ACTUATOR_MAX_A, MOTOR_MAX_A, RobotGeometry, SimConfig
 from hal.errors import BackendNotFound
 from hal.interfaces import Device
 from hal.registry import backend_class, simulator_class
@@ -33,82 +35,182 @@ DEVICES: dict[str, str] = {
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    """Unknown keys, wrong types (``"60"`` for a number), NaN and infinity are errors (see hal.config.Strict)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
 
 
 class DeviceConfig(_Strict):
-    backend: str = "sim"
-    settings: dict[str, Any] = Field(default_factory=dict)
+    backend: str = Field("sim", min_length=1, description="HAL backend: sim, or the device's real driver")
+    settings: dict[str, Any] = Field(default_factory=dict, description="the backend's own settings (its model)")
     simulator: str | None = Field(
         None, description="run this device's real driver against the named protocol simulator"
     )
 
+    @property
+    def is_hardware(self) -> bool:
+        """A real driver talking to a real device (not the ``sim`` backend, not a protocol simulator)."""
+        return self.backend != "sim" and self.simulator is None
+
 
 class DevicesConfig(_Strict):
+    """``[devices.X]``: one section per part of the robot.
+
+    A config that drives real hardware anywhere must give every device with its backend: a device left
+    out would otherwise run on the simulator without a word (an IMU that always reads level, on the
+    real robot). ``simulate_missing = true`` asks for that on purpose (a bench with one real part).
+    ``validate_config`` enforces it (``unnamed``): it is a rule about what a file says, not about values."""
+
     slide: DeviceConfig = DeviceConfig()
     spike_left: DeviceConfig = DeviceConfig()
     spike_right: DeviceConfig = DeviceConfig()
     tool: DeviceConfig = DeviceConfig()
     imu: DeviceConfig = DeviceConfig()
     position: DeviceConfig = DeviceConfig()
+    simulate_missing: bool = Field(
+        False, description="with real hardware in the config: run the devices not given on the simulator")
+
+    def hardware(self) -> list[str]:
+        """The devices given on a real driver (not ``sim``, not a protocol simulator)."""
+        return [n for n in DEVICES if n in self.model_fields_set and getattr(self, n).is_hardware]
+
+    def unnamed(self) -> list[str]:
+        """``devices.X`` errors for a config with real hardware that leaves a device to the simulator."""
+        hardware = self.hardware()
+        if not hardware or self.simulate_missing:
+            return []
+        why = (f"this config drives real hardware ({', '.join(f'{n}: {getattr(self, n).backend}' for n in hardware)}),"
+               ' so every device must be given with its backend (backend = "sim" for one simulated on purpose, '
+               "or devices.simulate_missing = true)")
+        out = []
+        for n in DEVICES:
+            if n not in self.model_fields_set:
+                out.append(f"devices.{n}: missing: {why}")
+            elif "backend" not in getattr(self, n).model_fields_set:
+                out.append(f"devices.{n}.backend: not given, so it would be the simulator: {why}")
+        return out
 
 
 class LimitsConfig(_Strict):
+    """What the safety logic holds the robot to. Each bound is what the hardware can do, with room."""
+
     stroke_end_margin_m: float = Field(0.005, ge=0, le=0.1, description="stop this far from each end")
-    slow_zone_m: float = Field(0.04, gt=0, description="ramp the speed down over this distance")
+    slow_zone_m: float = Field(0.04, gt=0, le=0.5, description="ramp the speed down over this distance")
     min_speed: float = Field(0.15, gt=0, le=1, description="slowest setpoint while approaching")
-    position_tolerance_m: float = Field(0.002, gt=0)
-    stroke_timeout_s: float = Field(60.0, gt=0)
-    actuator_timeout_s: float = Field(20.0, gt=0)
-    motor_current_limit_a: float = Field(10.0, gt=0)
-    actuator_current_limit_a: float = Field(2.0, gt=0)
-    max_heading_cycles: int = Field(8, ge=1)
-    heading_lead_s: float = Field(0.15, ge=0, description="stop early by this much of the yaw rate")
+    position_tolerance_m: float = Field(0.002, gt=0, le=0.05, description="closer than this: the stroke is done")
+    stroke_timeout_s: float = Field(60.0, ge=1, le=600, description="a stroke not done in this long is a fault "
+                                    "(1.12 m at the paper's 0.04 m/s takes 27 s)")
+    actuator_timeout_s: float = Field(20.0, ge=1, le=120, description="an actuator not in position in this long "
+                                      "is a fault (100 mm at 12.5 mm/s takes 8 s)")
+    motor_current_limit_a: float = Field(10.0, gt=0, le=MOTOR_MAX_A,
+                                         description="slide motor amps that stop it (SDC2130: 20 A per channel)")
+    actuator_current_limit_a: float = Field(2.0, gt=0, le=ACTUATOR_MAX_A, description="actuator amps that stop it")
+    max_heading_cycles: int = Field(8, ge=1, le=100, description="a heading turn gives up after this many cycles")
+    heading_lead_s: float = Field(0.15, ge=0, le=2, description="stop early by this much of the yaw rate")
 
 
 class PowerConfig(_Strict):
-    base_load_a: float = Field(0.8, ge=0, description="electronics not measured by the Roboteq")
-    battery_ah: float = Field(17.0, gt=0)
-    nominal_volts: float = Field(24.0, gt=0)
+    base_load_a: float = Field(0.8, ge=0, le=20, description="electronics not measured by the Roboteq")
+    battery_ah: float = Field(17.0, gt=0, le=1000)
+    nominal_volts: float = Field(24.0, ge=10, le=30, description="the SDC2130 runs on 10-30 V")
 
 
 class NavConfig(_Strict):
     """Row following (see idrive.control.row)."""
 
     row_control: bool = Field(True, description="false: straight strokes only (to see what control does)")
-    lookahead_m: float = Field(1.5, gt=0, description="aim at the line this far ahead")
-    deadband_deg: float = Field(0.15, ge=0, description="smaller corrections are not worth a stroke")
+    lookahead_m: float = Field(1.5, gt=0, le=50, description="aim at the line this far ahead")
+    deadband_deg: float = Field(0.15, ge=0, le=10, description="smaller corrections are not worth a stroke")
     max_correction_deg: float = Field(8.0, gt=0, le=20)
     turn_efficiency: float = Field(0.85, gt=0, le=1.5, description="measured / modelled turn of a correction")
 
 
+# The failsafe table is evaluated on the supervisor's tick; its shortest stale bound is 0.2 s
+# (idrive.control.failsafe.Limits.stale_min_s), so the tick must come at least that often.
+TICK_MIN_HZ = 5.0
+SUN_PATH_MAX = 107  # bytes of a unix socket path (sun_path is 108, with the NUL)
+
+
+def _directory_or_creatable(path: str) -> str:
+    """``path`` is a directory, or the nearest part of it that exists is one (so it can be created).
+
+    Not a permission check: that needs the daemon's user (``config check --strict`` and ``idrive run``
+    try it)."""
+    if not path.strip() or "\0" in path:
+        raise ValueError("give a directory path, or leave the key out")
+    p = Path(path)
+    if os.path.lexists(p) and not os.path.isdir(p):
+        raise ValueError(f"{path} exists and is not a directory")
+    for parent in p.parents:
+        if os.path.lexists(parent):
+            if not os.path.isdir(parent):
+                raise ValueError(f"cannot be created: {parent} is not a directory")
+            break
+    return path
+
+
 class DaemonConfig(_Strict):
-    tick_hz: float = Field(10.0, gt=0, le=200)
-    socket: str | None = None
-    log_dir: str | None = None
+    tick_hz: float = Field(10.0, ge=TICK_MIN_HZ, le=200,
+                           description="supervisor tick: timeouts and the failsafe table are evaluated on it")
+    socket: str | None = Field(None, description="JSON-RPC unix socket path (default: $RUNTIME_DIRECTORY/idrive.sock)")
+    log_dir: str | None = Field(None, description="record every bus message to MCAP files here (a directory, "
+                                "created if missing); unset: no recording")
+
+    @field_validator("socket")
+    @classmethod
+    def _socket_path(cls, v: str | None) -> str | None:
+        if v is None:
+            return v
+        if not v.strip() or "\0" in v:
+            raise ValueError("give a socket path, or leave the key out")
+        if len(os.fsencode(v)) > SUN_PATH_MAX:
+            raise ValueError(f"longer than the {SUN_PATH_MAX} bytes a unix socket path may have")
+        if os.path.isdir(v):
+            raise ValueError(f"{v} is a directory (give the socket's file path)")
+        return v
+
+    @field_validator("log_dir")
+    @classmethod
+    def _log_dir(cls, v: str | None) -> str | None:
+        return v if v is None else _directory_or_creatable(v)
 
 
 Role = Literal["viewer", "operator", "maintainer"]
 ROLE_RANK: dict[str, int] = {"none": 0, "viewer": 1, "operator": 2, "maintainer": 3}
+# uid/gid keys: TOML keys are strings ("1000"), so they are the one place a number is parsed from text.
+Id = Annotated[int, Field(strict=False, ge=0, lt=2**32)]
 
 
-class RpcConfig(BaseModel):
+class RpcConfig(_Strict):
     """``[rpc]``: the socket's limits, client leases, and who may do what."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
-    socket_mode: int = Field(0o660, ge=0, le=0o777, description="file mode of the socket (0660: owner and group)")
+    socket_mode: int = Field(0o660, ge=0, le=0o777,
+                             description="file mode of the socket, in octal (0o660: owner and group); never "
+                                         "world-writable, since connecting is writing")
     max_request_bytes: int = Field(65536, ge=1024, le=16 * 1024 * 1024, description="longest request line")
     max_clients: int = Field(16, ge=1, le=1024)
     lease_s: float = Field(2.0, ge=0.05, le=60.0, description="a motion owner must call something this often")
     max_subscriptions: int = Field(8, ge=1, le=64, description="per client")
     subscription_queue: int = Field(256, ge=8, le=100_000, description="messages buffered per subscription")
-    max_write_buffer: int = Field(1 << 20, ge=4096, description="bytes queued to a client before telemetry drops")
-    slow_subscriber_s: float = Field(2.0, gt=0, description="a subscriber not reading for this long is dropped")
+    max_write_buffer: int = Field(1 << 20, ge=4096, le=64 << 20,
+                                  description="bytes queued to a client before telemetry drops (per client)")
+    slow_subscriber_s: float = Field(2.0, ge=0.1, le=60,
+                                     description="a subscriber not reading for this long is dropped")
     max_rate_hz: float = Field(200.0, gt=0, le=10_000, description="highest telemetry rate a client may ask for")
-    uid_roles: dict[int, Role] = Field(default_factory=dict, description="peer uid -> role (wins over gid_roles)")
-    gid_roles: dict[int, Role] = Field(default_factory=dict, description="peer gid or supplementary gid -> role")
+    uid_roles: dict[Id, Role] = Field(default_factory=dict, description="peer uid -> role (wins over gid_roles)")
+    gid_roles: dict[Id, Role] = Field(default_factory=dict, description="peer gid or supplementary gid -> role")
     default_role: Role | Literal["none"] = Field("viewer", description="role of a peer matched by no mapping")
     owner_role: Role = Field("maintainer", description="role of root and of the daemon's own uid, if unmapped")
+
+    @field_validator("socket_mode")
+    @classmethod
+    def _not_world_writable(cls, v: int) -> int:
+        if v & 0o002:
+            raise ValueError(f"0o{v:03o} is world-writable: every local user could command the robot "
+                             "(0o660: owner and group)")
+        if v & 0o600 != 0o600:
+            raise ValueError(f"0o{v:03o}: the owner (the daemon's user) needs read and write (0o6..)")
+        return v
 
     def role_for(self, uid: int, gids: tuple[int, ...], own_uid: int) -> str:
         """uid mapping first; else the highest role among the peer's groups; else owner/default."""
@@ -132,6 +234,15 @@ class AppConfig(_Strict):
     daemon: DaemonConfig = DaemonConfig()
     rpc: RpcConfig = RpcConfig()
 
+    @model_validator(mode="after")
+    def _fits_the_robot(self) -> AppConfig:
+        stroke = self.robot.stroke_m
+        if 2 * self.limits.stroke_end_margin_m >= stroke:
+            raise ValueError(f"limits.stroke_end_margin_m: two margins leave nothing of the {stroke} m stroke")
+        if self.sim.start_slide_m is not None and self.sim.start_slide_m > stroke:
+            raise ValueError(f"sim.start_slide_m: {self.sim.start_slide_m} m is beyond the {stroke} m stroke")
+        return self
+
 
 def resolve_backend(
     name: str, dev: DeviceConfig, overrides: dict[str, Any] | None = None
@@ -149,6 +260,10 @@ def resolve_backend(
             simulator_class(dev.simulator)
         except BackendNotFound as exc:
             raise InputError("config", [f"devices.{name}.simulator: {exc}"]) from None
+    bad = non_finite(dev.settings)
+    if bad:  # whatever the backend's model says: NaN or infinity is never a setting
+        raise InputError("config", [f"devices.{name}.settings.{path}: must be a finite number (got {v})"
+                                    for path, v in bad])
     try:
         settings = cls.Settings.model_validate({**dev.settings, **(overrides or {})})
     except ValidationError as exc:
@@ -158,6 +273,21 @@ def resolve_backend(
             return cls, cls.Settings.model_construct(**dev.settings)
         raise InputError("config", format_validation_error(exc, f"devices.{name}.settings")) from None
     return cls, settings
+
+
+def non_finite(data: Any) -> list[tuple[str, float]]:
+    """(dotted path, value) of every NaN or infinite float in a parsed TOML tree (iterative)."""
+    out: list[tuple[str, float]] = []
+    stack: list[tuple[Any, str]] = [(data, "")]
+    while stack:
+        node, path = stack.pop()
+        if isinstance(node, float) and not math.isfinite(node):
+            out.append((path, node))
+        elif isinstance(node, dict):
+            stack.extend((v, f"{path}.{k}" if path else str(k)) for k, v in node.items())
+        elif isinstance(node, list):
+            stack.extend((v, f"{path}.{i}" if path else str(i)) for i, v in enumerate(node))
+    return sorted(out)
 
 
 def validate_config(data: dict[str, Any], source: str = "config") -> AppConfig:
@@ -171,6 +301,7 @@ def validate_config(data: dict[str, Any], source: str = "config") -> AppConfig:
             resolve_backend(name, getattr(cfg.devices, name))
         except InputError as exc:
             errors += exc.errors
+    errors += cfg.devices.unnamed()
     if errors:
         raise InputError(source, errors)
     return cfg
@@ -179,6 +310,9 @@ def validate_config(data: dict[str, Any], source: str = "config") -> AppConfig:
 def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None = None) -> AppConfig:
     p = Path(path) if path is not None else DEFAULT_CONFIG
     data = read_toml(p)
+    if not data:
+        raise InputError(str(p), ["the file is empty: nothing is configured (configs/sim.toml is the all-simulated "
+                                  "robot, configs/tablet.toml the real one)"])
     for dotted, value in (overrides or {}).items():
         node = data
         *parents, leaf = dotted.split(".")

@@ -22,6 +22,12 @@ class InputError(Exception):
         return "\n".join(f"{self.source}: {e}" for e in self.errors)
 
 
+def _short(value: Any, limit: int = 80) -> str:
+    """The repr of a bad value, cut short: a hostile file's 1 MB string is not worth printing."""
+    text = repr(value) if not isinstance(value, list | tuple) or len(value) <= 16 else f"<{len(value)} items>"
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
 def format_validation_error(exc: ValidationError, prefix: str = "") -> list[str]:
     """pydantic's errors as ``dotted.path: message (got value)`` lines."""
     lines = []
@@ -29,21 +35,61 @@ def format_validation_error(exc: ValidationError, prefix: str = "") -> list[str]
         loc = ".".join(str(p) for p in (*([prefix] if prefix else []), *err["loc"]))
         msg = err["msg"].removeprefix("Value error, ")
         got = err.get("input")
-        shown = "" if err["type"] in ("missing", "model_type") or isinstance(got, dict) else f" (got {got!r})"
-        lines.append(f"{loc or '<top>'}: {msg}{shown}")
+        shown = "" if err["type"] in ("missing", "model_type") or isinstance(got, dict) else f" (got {_short(got)})"
+        if not loc and err["type"] == "value_error":
+            lines.append(msg)  # a check across sections: its message names the fields
+        else:
+            lines.append(f"{loc or '<top>'}: {msg}{shown}")
     return lines
 
 
+#: Deepest nesting of tables and arrays a config or mission may have. The deepest real one is
+#: ``devices.spike_left.settings.layout.command.position.offset`` (7); deeper is a hostile or broken
+#: file, refused before anything walks it recursively (pydantic, repr, JSON for the recording).
+MAX_DEPTH = 16
+MAX_FILE_BYTES = 4 * 1024 * 1024  # a config or a mission is a few kB; refuse before reading a huge file
+
+
+def too_deep(data: Any, limit: int = MAX_DEPTH) -> str | None:
+    """The dotted path where ``data`` nests deeper than ``limit`` (tables and arrays), else None.
+
+    Iterative, so it cannot itself run out of stack on the input it is there to refuse."""
+    stack: list[tuple[Any, tuple[str, ...]]] = [(data, ())]
+    while stack:
+        node, path = stack.pop()
+        if len(path) > limit:
+            return ".".join(path[: limit + 1])
+        if isinstance(node, dict):
+            stack.extend((v, (*path, str(k))) for k, v in node.items())
+        elif isinstance(node, list):
+            stack.extend((v, (*path, str(i))) for i, v in enumerate(node))
+    return None
+
+
 def read_toml(path: Path) -> dict[str, Any]:
-    """A TOML file as a dict, or an ``InputError`` that says why not (missing, unreadable, syntax)."""
+    """A TOML file as a dict, or an ``InputError`` that says why not (missing, unreadable, too big,
+    syntax, nested too deeply)."""
     try:
-        return tomllib.loads(path.read_text(encoding="utf-8"))
+        if path.is_dir():
+            raise InputError(str(path), ["is a directory, not a TOML file"])
+        with path.open("rb") as f:
+            raw = f.read(MAX_FILE_BYTES + 1)
+        if len(raw) > MAX_FILE_BYTES:
+            raise InputError(str(path), [f"larger than {MAX_FILE_BYTES // (1024 * 1024)} MiB: not a config"])
+        data = tomllib.loads(raw.decode("utf-8"))
     except FileNotFoundError:
         raise InputError(str(path), ["file not found"]) from None
     except (OSError, UnicodeDecodeError) as exc:
         raise InputError(str(path), [f"cannot read: {exc}"]) from None
     except tomllib.TOMLDecodeError as exc:
         raise InputError(str(path), [f"not valid TOML: {exc}"]) from None
+    except RecursionError:
+        raise InputError(str(path), [f"nested too deeply (more than {MAX_DEPTH} levels of arrays or "
+                                     "inline tables)"]) from None
+    deep = too_deep(data)
+    if deep is not None:
+        raise InputError(str(path), [f"{deep}: nested too deeply (more than {MAX_DEPTH} levels)"])
+    return data
 
 
 class Exit(IntEnum):

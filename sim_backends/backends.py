@@ -18,12 +18,12 @@ from sim_backends.world import ROLES, World, rng_for, world_for
 
 
 class SimSlideSettings(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-    watchdog_ms: int = Field(500, ge=0, description="like Roboteq ^RWD: stop without setpoints; 0 = off")
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
+    watchdog_ms: int = Field(500, ge=0, le=65000, description="like Roboteq ^RWD: stop without setpoints; 0 = off")
 
 
 class SimActuatorSettings(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
     role: str | None = Field(None, description=f"one of {', '.join(ROLES)}; default: the device name")
 
 

@@ -146,7 +146,7 @@ def test_ctl_exit_codes_and_sigint(tmp_path: Path) -> None:
 def test_hidden_sim_speed_runs_the_daemon_on_virtual_time(tmp_path: Path) -> None:
     sock = tmp_path / "idrive.sock"
     cfg = tmp_path / "plain.toml"
-    cfg.write_text("", encoding="utf-8")  # the default, paper-speed simulated robot
+    cfg.write_text("[sim]\nseed = 1\n", encoding="utf-8")  # the default, paper-speed simulated robot
     d = DaemonProcess(cfg, sock, extra_args=["--sim-speed", "20"])
     try:
         d.wait_socket()

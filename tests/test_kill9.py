@@ -96,8 +96,8 @@ def test_kill9_daemon_simulated_roboteq_stops_within_rwd(tmp_path: Path) -> None
         ep = server.endpoints()
         port, t0_mono, tick = ep["slide"]["port"], ep["serve"]["monotonic_t0"], ep["serve"]["tick_s"]
         cfg = tmp_path / "daemon.toml"
-        cfg.write_text(FAST_SIM + f'\n[devices.slide]\nbackend = "roboteq"\nsettings.port = "{port}"\n',
-                       encoding="utf-8")
+        cfg.write_text(FAST_SIM + '\n[devices]\nsimulate_missing = true\n'  # only the slide is "real"
+                       f'[devices.slide]\nbackend = "roboteq"\nsettings.port = "{port}"\n', encoding="utf-8")
         daemon = DaemonProcess(cfg, tmp_path / "idrive.sock")
         daemon.wait_socket()
         moving = asyncio.run(start_mission_and_wait_moving(daemon.sock))

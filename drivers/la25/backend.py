@@ -20,7 +20,7 @@ The LA25-on-CAN byte tables are not public: every position, scale and code comes
 from __future__ import annotations
 
 import math
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Literal
 
 import can
 from pydantic import BaseModel, ConfigDict, Field, field_validator
@@ -73,12 +73,18 @@ class La25Layout(BaseModel):
         return v
 
 
+#: CAN bit rates (CiA 301) up to the 500 kbit/s LINAK actuators autobaud to (protocols.md §4.1).
+CAN_BITRATES = (10_000, 20_000, 50_000, 125_000, 250_000, 500_000)
+
+
 class La25Settings(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    # strict: "115200" is not a number; allow_inf_nan: NaN/inf pass every bound unnoticed (idrive.config)
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
 
     interface: str = Field("socketcan", description="python-can interface (socketcan, pcan, virtual, ...)")
-    channel: str = Field("can0", description="CAN channel, e.g. can0")
-    bitrate: int = Field(250000, gt=0, description="bit/s; LINAK: autobaud up to 500k, 250k on the EDS")
+    channel: str = Field("can0", min_length=1, description="CAN channel, e.g. can0")
+    bitrate: Literal[10_000, 20_000, 50_000, 125_000, 250_000, 500_000] = Field(
+        250000, description="bit/s; LINAK: autobaud up to 500k, 250k on the EDS")
     profile: Profile = Field("j1939", description="j1939 | canopen")
     address: int | None = Field(None, ge=0, le=0xFD, description=(
         "J1939 source address of the actuator; default spike_left 0x20, spike_right 0x21, tool 0x22"))
@@ -92,18 +98,19 @@ class La25Settings(BaseModel):
     address_claim: bool = Field(True, description=(
         "J1939: claim our address, request and learn the actuators' claims; off = fixed addresses"))
     command_period_s: float = Field(0.1, gt=0, le=1.0, description="command repetition (dead-man) period")
-    feedback_timeout_s: float = Field(0.5, gt=0, description="no feedback this long -> link down")
+    feedback_timeout_s: float = Field(0.5, gt=0, le=10, description="no feedback this long -> link down")
     canopen_heartbeat_ms: int = Field(300, ge=0, le=0xFFFF, description=(
         "CANopen: consumer heartbeat time set in the actuator (0 = off)"))
-    current_limit_a: float | None = Field(None, gt=0, description="current limit sent with commands; None: default")
+    current_limit_a: float | None = Field(None, gt=0, le=20,
+                                          description="current limit sent with commands; None: default")
     speed_pct: float | None = Field(None, gt=0, le=100, description="cap on move speed; None: as commanded")
-    soft_start_ms: float | None = Field(None, ge=0, description="soft start; None: the actuator's default")
-    soft_stop_ms: float | None = Field(None, ge=0, description="soft stop; None: the actuator's default")
+    soft_start_ms: float | None = Field(None, ge=0, le=10_000, description="soft start; None: the actuator's default")
+    soft_stop_ms: float | None = Field(None, ge=0, le=10_000, description="soft stop; None: the actuator's default")
     layout: La25Layout = Field(default_factory=La25Layout, description="byte layouts and ids (UNCONFIRMED)")
     reader: ReaderMode = Field("auto", description="auto (poll for virtual, Notifier otherwise) | notifier | poll")
     poll_period_s: float = Field(0.01, gt=0, le=0.1, description="poll reader period")
     notifier_timeout_s: float = Field(0.1, gt=0, le=1.0, description="Notifier thread recv timeout")
-    reconnect_backoff_s: float = Field(0.5, gt=0, description="first wait before rebuilding a failed bus")
+    reconnect_backoff_s: float = Field(0.5, gt=0, le=60, description="first wait before rebuilding a failed bus")
 
 
 class La25Actuator(Actuator):

@@ -70,11 +70,17 @@ TELEMETRY_QUERIES: tuple[tuple[str, bool], ...] = (
 )
 
 
+#: RS232 rates the SDC2130 can be set to (^RSBR, protocols.md §1.1); USB CDC ignores the rate.
+SDC2130_BAUDS = (9600, 19200, 38400, 57600, 115200)
+
+
 class RoboteqSettings(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    # strict: "115200" is not a number; allow_inf_nan: NaN/inf pass every bound unnoticed (idrive.config)
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
 
     port: str = Field(..., description="serial device of the controller, e.g. /dev/ttyACM0 (USB) or a udev symlink")
-    baud: int = Field(115200, gt=0, description="RS232/USB rate; the controller's factory default is 115200 8N1")
+    baud: Literal[9600, 19200, 38400, 57600, 115200] = Field(
+        115200, description="RS232/USB rate, one the SDC2130 supports (^RSBR); factory default 115200 8N1")
     channel: int = Field(1, ge=1, le=2, description="motor channel of the slide on the SDC2130")
     rwd_ms: int = Field(500, ge=10, le=65000,
                         description="controller serial watchdog ^RWD (ms): no setpoint for this long stops the "
@@ -88,10 +94,12 @@ class RoboteqSettings(BaseModel):
     probe_attempts: int = Field(3, ge=1, le=20, description="presence probes before giving up")
     silence_timeout_s: float = Field(1.0, gt=0, le=60,
                                      description="no valid reply for this long = link lost (reconnect, set-up redone)")
-    reconnect_initial_s: float = Field(0.5, gt=0, description="first reconnect delay after the link is lost")
-    reconnect_max_s: float = Field(10.0, gt=0, description="reconnect delay cap (the delay doubles per failure)")
-    zero_count: int = Field(0, description="encoder count (?C) with the slide at position 0 (the back)")
-    encoder_ppr: int = Field(100, gt=0, description="encoder pulses per revolution as set in the controller "
+    reconnect_initial_s: float = Field(0.5, gt=0, le=60, description="first reconnect delay after the link is lost")
+    reconnect_max_s: float = Field(10.0, gt=0, le=600,
+                                   description="reconnect delay cap (the delay doubles per failure)")
+    zero_count: int = Field(0, ge=-(2**31), lt=2**31,
+                            description="encoder count (?C) with the slide at position 0 (the back); 32-bit")
+    encoder_ppr: int = Field(100, ge=1, le=65535, description="encoder pulses per revolution as set in the controller "
                                                    "(^EPPR); converts ?S RPM to m/s with 4 counts per pulse")
     max_command: int = Field(1000, ge=1, le=1000, description="!G value sent for a setpoint of 1.0 (1000 = full)")
     stop_command: Literal["go_zero", "motor_stop"] = Field(

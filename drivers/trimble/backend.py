@@ -57,7 +57,8 @@ _READ_SIZE = 4096
 
 
 class TrimbleSettings(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    # strict: "115200" is not a number; allow_inf_nan: NaN/inf pass every bound unnoticed (idrive.config)
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
 
     url: str = Field(
         description="where the stream comes from: serial:///dev/ttyUSB0?baud=38400 (baud default 38400) "
@@ -69,7 +70,7 @@ class TrimbleSettings(BaseModel):
     )
     rate_hz: float = Field(5.0, gt=0, le=50, description="the instrument's configured output rate")
     fix_timeout_periods: float = Field(
-        3.0, ge=1.0, description="no fix for this many output periods -> publish an invalid fix"
+        3.0, ge=1.0, le=100, description="no fix for this many output periods -> publish an invalid fix"
     )
     local_zone_north_first: bool = Field(
         LOCAL_ZONE_NORTH_FIRST_DEFAULT,
@@ -80,10 +81,10 @@ class TrimbleSettings(BaseModel):
     y_sign: Literal[1, -1] = Field(1, description="multiply local y by this (after swap_xy)")
     z_sign: Literal[1, -1] = Field(1, description="multiply the height by this")
     default_sigma_m: float = Field(
-        0.004, gt=0, description="sigma reported when the stream carries no GST / GSOF sigma record"
+        0.004, gt=0, le=10, description="sigma reported when the stream carries no GST / GSOF sigma record"
     )
-    reconnect_initial_s: float = Field(0.5, gt=0, description="first wait before reopening a lost link")
-    reconnect_max_s: float = Field(5.0, gt=0, description="longest wait between reopen attempts (doubling)")
+    reconnect_initial_s: float = Field(0.5, gt=0, le=60, description="first wait before reopening a lost link")
+    reconnect_max_s: float = Field(5.0, gt=0, le=600, description="longest wait between reopen attempts (doubling)")
 
     @field_validator("url")
     @classmethod

@@ -53,7 +53,8 @@ FAULT_CODES = {1: "hard_fault", 10: "watchdog_reset"}
 
 
 class Vn100Settings(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    # strict: "115200" is not a number; allow_inf_nan: NaN/inf pass every bound unnoticed (idrive.config)
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
 
     port: str = Field(description="serial device of the VN-100, e.g. /dev/serial/by-id/usb-FTDI_...-port0")
     baud: Literal[9600, 19200, 38400, 57600, 115200, 128000, 230400, 460800, 921600] = Field(

@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING, Any
 import structlog
 
 from hal.messages import ActuatorState, DeviceFault, ImuSample, LinkState, Message, PrismFix, SlideTelemetry, topic_for
+from idrive.config import DEVICES
 from idrive.control._state import Event
 from idrive.control.devices import ROLE_OF, mode_at
 from idrive.control.failsafe import Report
@@ -64,14 +65,13 @@ class Intake:
         self.bus.publish(topic_for(msg), msg)
 
     def _listen(self) -> None:
-        c = self.cfg.devices
         assert self.devices is not None
         self.bus.listen(self._on_slide, [f"/{self.devices.slide.name}/telemetry"])
         self.bus.listen(self._on_actuator, [f"/{n}/state" for n in ROLE_OF])
         self.bus.listen(self._on_imu, [f"/{self.devices.imu.name}/imu"])
         self.bus.listen(self._on_fix, [f"/{self.devices.position.name}/fix"])
-        self.bus.listen(self._on_link, [f"/{n}/link" for n in type(c).model_fields])
-        self.bus.listen(self._on_device_fault, [f"/{n}/fault" for n in type(c).model_fields])
+        self.bus.listen(self._on_link, [f"/{n}/link" for n in DEVICES])
+        self.bus.listen(self._on_device_fault, [f"/{n}/fault" for n in DEVICES])
         self.bus.on_error = self._on_listener_error
         self.bus.listen(self._on_rpc_client, ["/rpc/client"])
 

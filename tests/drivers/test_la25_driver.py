@@ -354,7 +354,7 @@ def test_cannot_open_names_the_channel_and_field() -> None:
 
 
 def _config(settings: dict[str, Any]) -> dict[str, Any]:
-    return {"devices": {"spike_left": {"backend": "la25", "settings": settings}}}
+    return {"devices": {"spike_left": {"backend": "la25", "settings": settings}, "simulate_missing": True}}
 
 
 def test_config_errors_name_the_field() -> None:

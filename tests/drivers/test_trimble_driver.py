@@ -324,7 +324,7 @@ def test_bad_url_is_a_validation_error_naming_the_field(url: str, why: str) -> N
     with pytest.raises(ValidationError) as e:
         TrimbleSettings(url=url)
     assert why in str(e.value) and "url" in str(e.value)
-    data = {"devices": {"position": {"backend": "trimble", "settings": {"url": url}}}}
+    data = {"devices": {"position": {"backend": "trimble", "settings": {"url": url}}, "simulate_missing": True}}
     with pytest.raises(InputError) as ie:
         validate_config(data)
     assert any(line.startswith("devices.position.settings.url") and why in line for line in ie.value.errors)
