@@ -84,17 +84,17 @@ class RobotGeometry(Strict):
     they "should be calibrated in the field".
     """
 
-    length_m: float = Field(2.0, gt=0, le=10)
-    width_m: float = Field(0.55, gt=0, le=5)
+    length_m: float = Field(2.0, gt=0, le=10, description="frame length")
+    width_m: float = Field(0.55, gt=0, le=5, description="frame width (the spikes must fit inside it)")
     stroke_m: float = Field(1.12, gt=0, le=5, description="slide travel, back end to front end")
     spike_lateral_m: float = Field(0.25, gt=0, le=2.5, description="s: lateral offset of each spike from the axis")
     resistance_x_m: float = Field(-0.60, ge=-10, le=10, description="A: body x of the frame's centre of resistance")
-    x1_m: float = Field(1.55, gt=0, le=10)
-    x2_m: float = Field(0.43, gt=0, le=10)
-    y1_m: float = Field(0.25, ge=-5, le=5)
-    y2_m: float = Field(0.30, ge=-5, le=5)
-    z1_m: float = Field(0.03, ge=-2.5, le=2.5)
-    z2_m: float = Field(0.03, ge=-2.5, le=2.5)
+    x1_m: float = Field(1.55, gt=0, le=10, description="A to the spikes, slide at the front")
+    x2_m: float = Field(0.43, gt=0, le=10, description="A to the spikes, slide at the back (x1_m - x2_m = stroke_m)")
+    y1_m: float = Field(0.25, ge=-5, le=5, description="forward shift of A at full expansion (calibrated)")
+    y2_m: float = Field(0.30, ge=-5, le=5, description="forward shift of A at full contraction (calibrated)")
+    z1_m: float = Field(0.03, ge=-2.5, le=2.5, description="lateral shift of A towards the gripping spike, expansion")
+    z2_m: float = Field(0.03, ge=-2.5, le=2.5, description="lateral shift of A, contraction")
     counts_per_m: float = Field(20000.0, ge=10, le=1e7, description="chain encoder counts per metre of slide travel")
     prism: PrismMount = PrismMount()
     actuators: ActuatorPositions = ActuatorPositions()
@@ -139,7 +139,7 @@ class SimConfig(Strict):
     """The simulated world: deterministic for a seed, on the injected clock."""
 
     seed: int = Field(1, ge=0, lt=2**63)
-    tick_s: float = Field(0.02, gt=0, le=0.1, description="physics and sensor scheduling step")
+    tick_s: float = Field(0.02, ge=0.001, le=0.1, description="physics and sensor scheduling step")
     soil: SoilConfig = SoilConfig()
     slide_speed_mps: float = Field(0.0415, gt=0, le=1, description="slide speed at full command")
     slide_accel_mps2: float = Field(0.2, gt=0, le=10)

@@ -1,9 +1,12 @@
 """``idrive``: the command line. Every failure a user can cause ends in one clear message and a
-non-zero exit, never a traceback (set IDRIVE_DEBUG=1 to see one)."""
+non-zero exit, never a traceback (set IDRIVE_DEBUG=1 to see one). The exit codes are one table for
+every verb (``idrive.errors.Exit``), printed at the end of every ``--help``; every numeric argument
+is range-checked before any work starts (``idrive.cliargs``)."""
 
 from __future__ import annotations
 
 import argparse
+import errno
 import importlib
 import json
 import os
@@ -12,12 +15,14 @@ from collections.abc import Sequence
 from typing import Any
 
 from hal.errors import HalError
+from idrive.cliargs import number, seed, with_exit_table, writable_file
 from idrive.config import ROOT, load_config
 from idrive.control.mission import load_mission
-from idrive.errors import InputError
+from idrive.errors import Exit, InputError
 
-EXIT_INPUT = 2
-EXIT_DEVICE = 1
+# An OSError with one of these is a path the user gave that is not usable: bad input, not a failure.
+_PATH_ERRNOS = {errno.ENOENT, errno.EACCES, errno.EPERM, errno.EISDIR, errno.ENOTDIR, errno.EROFS,
+                errno.ENAMETOOLONG, errno.ELOOP, errno.EEXIST}
 
 # Modules that add their own subcommands: each has ``add_commands(subparsers)``. One line per
 # capability, so the CLI grows without every feature editing this file.
@@ -36,9 +41,32 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def cmd_config_check(args: argparse.Namespace) -> int:
-    load_config(args.file)
-    print("ok")
-    return 0
+    cfg = load_config(args.file)
+    if not args.strict:
+        print("ok")
+        return Exit.OK
+    from idrive.preflight import run_probes
+
+    probes = run_probes(cfg)
+    for pr in probes:
+        print(pr.line())
+    bad = [pr for pr in probes if not pr.ok]
+    if bad:
+        print(f"{len(bad)} of {len(probes)} missing or unusable: "
+              + ", ".join(f"{pr.target} ({pr.fields[0]})" for pr in bad), file=sys.stderr)
+        return Exit.CHECK
+    print("ok" if probes else "ok (nothing to open: every device simulated, no log_dir or socket)")
+    return Exit.OK
+
+
+def cmd_config_schema(args: argparse.Namespace) -> int:
+    from idrive.config_doc import json_schema, markdown
+
+    if args.markdown:
+        sys.stdout.write(markdown())
+    else:
+        print(json.dumps(json_schema(), indent=2))
+    return Exit.OK
 
 
 def cmd_fsm(args: argparse.Namespace) -> int:
@@ -74,7 +102,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         from idrive.bench.demo import print_summary
 
         print_summary(result)
-    return 0 if result["final_state"] == "IDLE" and not result["faults"] else 3
+    return Exit.OK if result["final_state"] == "IDLE" and not result["faults"] else Exit.MISSION
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
@@ -103,9 +131,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     cfg = sub.add_parser("config", help="configuration tools")
     cfg_sub = cfg.add_subparsers(dest="config_command", required=True)
-    chk = cfg_sub.add_parser("check", help="validate a config file: prints ok, or every error")
+    chk = cfg_sub.add_parser("check", help="validate a config file: prints ok, or every error (exit 2)")
     chk.add_argument("file")
+    chk.add_argument("--strict", action="store_true",
+                     help="also open the serial ports, CAN channels, TCP endpoints, socket directory and log_dir "
+                          "it names, here and now; exit 4 naming each one missing")
     chk.set_defaults(fn=cmd_config_check)
+    sch = cfg_sub.add_parser("schema", help="print the config's JSON Schema (every key, type, default, range)")
+    sch.add_argument("--markdown", action="store_true", help="the markdown reference instead (docs/config.md)")
+    sch.set_defaults(fn=cmd_config_schema)
 
     f = sub.add_parser("fsm", help="print the state tables")
     f.add_argument("--format", choices=["markdown", "mermaid", "both"], default="both")
@@ -114,18 +148,19 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("simulate", help="run a mission on the simulated robot, as fast as possible")
     s.add_argument("mission")
     s.add_argument("--config", default=None)
-    s.add_argument("--seed", type=int, default=None)
+    s.add_argument("--seed", type=seed(), default=None, help="the simulated world's seed (0 .. 2^63-1)")
     s.add_argument("--json", action="store_true", help="print one JSON object")
-    s.add_argument("--log", default=None, metavar="FILE.mcap", help="record every message to MCAP")
-    s.add_argument("--speed", type=float, default=None, help="simulated seconds per wall second (default: max)")
+    s.add_argument("--log", type=writable_file, default=None, metavar="FILE.mcap", help="record every message to MCAP")
+    s.add_argument("--speed", type=number(gt=0, le=1e6), default=None,
+                   help="simulated seconds per wall second, > 0 (default: as fast as possible)")
     s.add_argument("--faults", default=None, metavar="FILE.toml", help="inject the [[fault]] schedule of this file")
     s.set_defaults(fn=cmd_simulate)
 
     d = sub.add_parser("demo", help="watch the simulated robot drive demo.toml")
     d.add_argument("--mission", default=str(ROOT / "configs" / "missions" / "demo.toml"))
     d.add_argument("--config", default=None)
-    d.add_argument("--seed", type=int, default=None)
-    d.add_argument("--speed", type=float, default=60.0, help="simulated seconds per wall second")
+    d.add_argument("--seed", type=seed(), default=None, help="the simulated world's seed (0 .. 2^63-1)")
+    d.add_argument("--speed", type=number(gt=0, le=1e5), default=60.0, help="simulated seconds per wall second, > 0")
     d.set_defaults(fn=cmd_demo)
 
     dc = sub.add_parser("decode", help="decode a device byte capture to JSON lines")
@@ -146,19 +181,22 @@ def build_parser() -> argparse.ArgumentParser:
                 continue  # that capability is not installed in this tree
             raise
         module.add_commands(sub)
-    return p
+    return with_exit_table(p)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as exc:  # --help (0) or a usage error argparse has printed (2): a code, not an exit
+        return exc.code if isinstance(exc.code, int) else Exit.USAGE
     try:
         return int(args.fn(args))
     except InputError as exc:
         print(exc.report(), file=sys.stderr)
-        return EXIT_INPUT
+        return Exit.USAGE
     except HalError as exc:
         print(f"error: {exc}", file=sys.stderr)
-        return EXIT_DEVICE
+        return Exit.FAILED
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
@@ -166,11 +204,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         # the reader went away (`idrive ... | head`): not an error of ours; silence the final flush
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141
+    except OSError as exc:
+        if os.environ.get("IDRIVE_DEBUG"):
+            raise
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"error: {where}{exc.strerror or exc}", file=sys.stderr)
+        return Exit.USAGE if exc.errno in _PATH_ERRNOS else Exit.FAILED
     except Exception as exc:
         if os.environ.get("IDRIVE_DEBUG"):
             raise
         print(f"internal error: {type(exc).__name__}: {exc} (IDRIVE_DEBUG=1 shows the traceback)", file=sys.stderr)
-        return 70
+        return Exit.INTERNAL
 
 
 if __name__ == "__main__":

@@ -54,12 +54,13 @@ class DeviceConfig(_Strict):
 
 
 class DevicesConfig(_Strict):
-    """``[devices.X]``: one section per part of the robot.
+    """One section per part of the robot.
 
     A config that drives real hardware anywhere must give every device with its backend: a device left
     out would otherwise run on the simulator without a word (an IMU that always reads level, on the
-    real robot). ``simulate_missing = true`` asks for that on purpose (a bench with one real part).
-    ``validate_config`` enforces it (``unnamed``): it is a rule about what a file says, not about values."""
+    real robot). simulate_missing = true asks for that on purpose (a bench with one real part)."""
+
+    # enforced by validate_config through unnamed(): a rule about what a file says, not about values
 
     slide: DeviceConfig = DeviceConfig()
     spike_left: DeviceConfig = DeviceConfig()

@@ -103,3 +103,16 @@ class Exit(IntEnum):
     UNREACHABLE = 5  # the daemon cannot be reached (no socket, refused, no reply)
     PARTIAL = 6  # the input was read only in part (a damaged recording): the result covers what was readable
     INTERNAL = 70  # a bug: an unexpected exception (EX_SOFTWARE)
+
+
+#: What each exit code means, for ``--help`` and the README (a test keeps the README's table equal).
+EXIT_MEANINGS: dict[Exit, str] = {
+    Exit.OK: "ok",
+    Exit.FAILED: "failed: a device or the daemon reported an error (an RPC error reply, a port that would not open)",
+    Exit.USAGE: "bad input or usage: an argument out of range, a config, mission or file that is not what it should be",
+    Exit.MISSION: "the mission ended in FAULT or ESTOP",
+    Exit.CHECK: "a check found a problem (config check --strict, log check, log replay differences, soak)",
+    Exit.UNREACHABLE: "the daemon cannot be reached (no socket, refused, no reply)",
+    Exit.PARTIAL: "the input was read only in part (a damaged recording): the result covers what was readable",
+    Exit.INTERNAL: "internal error, a bug (IDRIVE_DEBUG=1 shows the traceback)",
+}

@@ -117,7 +117,7 @@ def test_mission_estop_mid_stroke_refuse_reset_new_mission(tmp_path: Path) -> No
 def test_ctl_exit_codes_and_sigint(tmp_path: Path) -> None:
     sock = tmp_path / "idrive.sock"
     unreachable = ctl(tmp_path / "none.sock", "status")
-    assert unreachable.returncode == 3 and "is `idrive run` running?" in unreachable.stderr
+    assert unreachable.returncode == 5 and "is `idrive run` running?" in unreachable.stderr
     d = DaemonProcess(fast_config(tmp_path), sock)
     try:
         d.wait_socket()

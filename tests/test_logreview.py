@@ -42,7 +42,7 @@ def test_a_changed_fsm_is_reported(demo_log: tuple[Path, dict[str, Any]], monkey
     assert res["differences"] > 0
     first = res["blocks"][0]
     assert first["recorded"][0]["to_state"] == "set_contract" and first["replayed"][0]["to_state"] == "step_end"
-    assert main(["log", "replay", str(demo_log[0])]) == 3
+    assert main(["log", "replay", str(demo_log[0])]) == 4  # Exit.CHECK
 
 
 def test_info_gives_simulates_figures(demo_log: tuple[Path, dict[str, Any]]) -> None:
@@ -66,7 +66,7 @@ def test_check_and_recover_a_truncated_copy(demo_log: tuple[Path, dict[str, Any]
     cut.write_bytes(data[: len(data) // 2])
     c = check(cut)
     assert c["truncated"] and not c["indexed"] and not c["ok"]
-    assert main(["log", "check", str(cut)]) == 3
+    assert main(["log", "check", str(cut)]) == 4  # Exit.CHECK
     res = recover(cut, tmp_path / "ok.mcap")
     assert res["lossy"] and 0 < res["messages"] < info(path)["messages"]
     assert check(tmp_path / "ok.mcap")["ok"]
@@ -108,5 +108,5 @@ def test_bad_file_is_a_clear_error(tmp_path: Path, capsys: pytest.CaptureFixture
     assert "cannot read" in capsys.readouterr().err
     junk = tmp_path / "junk.mcap"
     junk.write_bytes(b"not an mcap file at all")
-    assert main(["log", "check", str(junk), "--json"]) == 3
+    assert main(["log", "check", str(junk), "--json"]) == 4
     assert json.loads(capsys.readouterr().out)["ok"] is False

@@ -10,6 +10,7 @@ from typing import Any
 from idrive.config import AppConfig
 from idrive.control.mission import Mission
 from idrive.control.supervisor import Supervisor
+from idrive.errors import Exit
 
 
 def status_line(sup: Supervisor) -> str:
@@ -68,4 +69,4 @@ def run_demo(cfg: AppConfig, mission: Mission, speed: float) -> int:
         sys.stdout.write("\n")
     result["mission"] = mission.name
     print_summary(result)
-    return 0 if result["final_state"] == "IDLE" and not result["faults"] else 3
+    return Exit.OK if result["final_state"] == "IDLE" and not result["faults"] else Exit.MISSION

@@ -13,7 +13,7 @@ import sys
 from collections.abc import Sequence
 
 from idrive.config import AppConfig, load_config
-from idrive.errors import InputError
+from idrive.errors import Exit, InputError
 from sim_backends.serve import NOT_SERVABLE, SERIAL_SIMULATORS, SERVABLE, serve
 
 
@@ -45,12 +45,14 @@ def simulator_for(cfg: AppConfig, name: str) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    from idrive.cliargs import with_exit_table
+
     p = argparse.ArgumentParser(prog="python -m idrive.bench.serve",
                                 description="the protocol simulators in a process of their own")
     p.add_argument("--config", default=None, help="TOML config: its [robot] and [sim] (default configs/sim.toml)")
     p.add_argument("--devices", default="slide", help="comma-separated: slide, imu, position (default slide)")
     p.add_argument("--status", default=None, help="write the motor state here, one JSON line per world tick")
-    args = p.parse_args(argv)
+    args = with_exit_table(p).parse_args(argv)
     try:
         cfg = load_config(args.config)
         devices = parse_devices(args.devices)
@@ -59,10 +61,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return asyncio.run(serve(cfg.robot, cfg.sim, {n: simulator_for(cfg, n) for n in devices}, args.status))
     except InputError as exc:
         print(exc.report(), file=sys.stderr)
-        return 2
+        return Exit.USAGE
     except OSError as exc:
         print(f"error: {exc}", file=sys.stderr)
-        return 1
+        return Exit.FAILED
 
 
 if __name__ == "__main__":

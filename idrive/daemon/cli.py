@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
+from idrive.cliargs import number
+
 
 def cmd_run(args: argparse.Namespace) -> int:
     from idrive.config import load_config
@@ -27,13 +29,14 @@ def add_commands(sub: Any) -> None:
     r.add_argument("--socket", default=None, help="socket path (default: daemon.socket, else "
                                                    "$RUNTIME_DIRECTORY/idrive.sock)")
     # Hidden: the simulated robot on virtual time, X simulated seconds per wall second (tests, demos).
-    r.add_argument("--sim-speed", type=float, default=None, help=argparse.SUPPRESS)
+    r.add_argument("--sim-speed", type=number(gt=0, le=1e6), default=None, help=argparse.SUPPRESS)
     r.set_defaults(fn=cmd_run)
 
     c = sub.add_parser("ctl", help="call the daemon: idrive ctl METHOD [key=value ...] | idrive ctl watch")
     c.add_argument("--socket", default=None, help="default: $IDRIVE_SOCKET, /run/idrive/idrive.sock, "
                                                    "or idrive run's default")
-    c.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for the reply")
+    c.add_argument("--timeout", type=number(gt=0, le=3600), default=10.0,
+                   help="seconds to wait for the reply, > 0 (exit 5 when none comes)")
     c.add_argument("--no-hold", action="store_true", help="after a motion call, return at once "
                                                           "(the daemon pauses it when the lease runs out)")
     c.add_argument("--compact", action="store_true", help="one-line JSON")

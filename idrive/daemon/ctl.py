@@ -3,8 +3,8 @@
 ``idrive ctl [--socket PATH] METHOD [key=value ...]``: each value is parsed as JSON where it can be
 (``cycles=3`` is a number, ``steps='[{"maneuver":"straight","cycles":1}]'`` a list), otherwise
 taken as a string (``reason=person in the row``). The result is printed as JSON; an error goes to
-stderr as ``error CODE: message`` and the exit code is 1 (2 for bad arguments, 3 when the daemon
-cannot be reached).
+stderr as ``error CODE: message`` and the exit code is 1 (2 for bad arguments, 5 when the daemon
+cannot be reached or does not answer; 3 when a held motion ends in FAULT or ESTOP: idrive.errors.Exit).
 
 Motion methods hold the lease: ctl stays connected, sends ``heartbeat`` and prints the status
 until the motion is over (IDLE, PAUSED, FAULT, ESTOP); Ctrl-C then pauses the mission (the lease
@@ -26,9 +26,12 @@ import sys
 from pathlib import Path
 from typing import Any
 
-EXIT_RPC_ERROR = 1
-EXIT_USAGE = 2
-EXIT_UNREACHABLE = 3
+from idrive.errors import Exit
+
+EXIT_RPC_ERROR = Exit.FAILED
+EXIT_USAGE = Exit.USAGE
+EXIT_UNREACHABLE = Exit.UNREACHABLE
+EXIT_MISSION = Exit.MISSION
 MOTION = {"mission.start", "mission.resume", "maneuver.straight", "maneuver.turn", "slide.move",
           "spike.set", "tool.set"}
 
@@ -176,7 +179,7 @@ async def hold(client: Client, lease_s: float, out: Any = sys.stderr) -> int:
             last = st["state"]
         moving = st["state"] == "RUNNING" or (st.get("rpc") or {}).get("motion_owner") is not None
         if not moving:
-            return 0 if st["state"] in ("IDLE", "PAUSED") else EXIT_RPC_ERROR
+            return Exit.OK if st["state"] in ("IDLE", "PAUSED") else EXIT_MISSION
         await asyncio.sleep(lease_s / 4)
 
 

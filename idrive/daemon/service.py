@@ -115,22 +115,31 @@ class Daemon:
             self._stop.set()
 
     def _open_recorder(self, clock: Clock) -> None:
+        """Start recording to ``daemon.log_dir``, or refuse to start: a config that asks for a black box
+        does not get a robot that drives unrecorded (the config check only knew the path's shape)."""
         log_dir = self.cfg.daemon.log_dir
         if not log_dir:
             return
         if importlib.util.find_spec("idrive.recording.recorder") is None:
-            log.warning("recording_unavailable", reason="idrive.recording.recorder is not installed", log_dir=log_dir)
-            return
+            log.error("recording_unavailable", reason="idrive.recording.recorder is not installed", log_dir=log_dir)
+            raise InputError("daemon.log_dir", [f"{log_dir}: recording is not installed in this tree"])
         from idrive.recording.recorder import Recorder
 
         try:
+            Path(log_dir).mkdir(parents=True, exist_ok=True)
+            if not os.access(log_dir, os.W_OK | os.X_OK):
+                raise PermissionError(f"{log_dir} is not writable by uid {os.getuid()}")
             self.recorder = Recorder.for_daemon(log_dir, clock, self.cfg)
             self.recorder.attach(self.bus, machine=self.sup.fsm if self.sup is not None else None)
             self.recorder.start()
-        except Exception as exc:  # recording is worth having, not worth refusing to drive over
+        except Exception as exc:
             log.error("recording_failed", log_dir=log_dir, error=repr(exc))
+            if self.recorder is not None:
+                with contextlib.suppress(Exception):
+                    self.recorder.close()
             self.recorder = None
-            return
+            reason = f"{exc.strerror}" if isinstance(exc, OSError) and exc.strerror else str(exc)
+            raise InputError("daemon.log_dir", [f"{log_dir}: cannot record there: {reason}"]) from None
         log.info("recording", log_dir=log_dir)
 
     async def main(self) -> int:

@@ -7,7 +7,9 @@ import json
 import sys
 from typing import Any
 
-EXIT_DIFF = 3  # replay found differences / check found a damaged file
+from idrive.errors import Exit
+
+EXIT_DIFF = Exit.CHECK  # replay found differences / check found a damaged file
 
 
 def _print(obj: Any, as_json: bool) -> None:
@@ -130,8 +132,9 @@ def add_commands(sub: Any) -> None:
         return p
 
     file_cmd("info", cmd_info, "duration, topics, counts, rates, drops, faults and the run's figures")
-    file_cmd("check", cmd_check, "readable, indexed, CRCs good? (exit 3 if not)")
-    file_cmd("replay", cmd_replay, "re-run the FSM and codecs on the recorded inputs; report differences")
+    file_cmd("check", cmd_check, "readable, indexed, CRCs good? (exit 4 if not)")
+    file_cmd("replay", cmd_replay, "re-run the FSM and codecs on the recorded inputs; report differences "
+                                   "(exit 4 if any)")
     p = file_cmd("plot", cmd_plot, "PNG figures like the paper's figs. 6-9 (needs matplotlib)")
     p.add_argument("--out", required=True, metavar="DIR")
     p = file_cmd("export", cmd_export, "one topic as CSV")
