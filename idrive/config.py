@@ -180,6 +180,7 @@ Role = Literal["viewer", "operator", "maintainer"]
 ROLE_RANK: dict[str, int] = {"none": 0, "viewer": 1, "operator": 2, "maintainer": 3}
 # uid/gid keys: TOML keys are strings ("1000"), so they are the one place a number is parsed from text.
 Id = Annotated[int, Field(strict=False, ge=0, lt=2**32)]
+_NUMERIC_KEYS: dict[str, Any] = {"propertyNames": {"pattern": "^[0-9]{1,10}$"}}
 
 
 class RpcConfig(_Strict):
@@ -198,8 +199,10 @@ class RpcConfig(_Strict):
     slow_subscriber_s: float = Field(2.0, ge=0.1, le=60,
                                      description="a subscriber not reading for this long is dropped")
     max_rate_hz: float = Field(200.0, gt=0, le=10_000, description="highest telemetry rate a client may ask for")
-    uid_roles: dict[Id, Role] = Field(default_factory=dict, description="peer uid -> role (wins over gid_roles)")
-    gid_roles: dict[Id, Role] = Field(default_factory=dict, description="peer gid or supplementary gid -> role")
+    uid_roles: dict[Id, Role] = Field(default_factory=dict, description="peer uid -> role (wins over gid_roles)",
+                                      json_schema_extra=_NUMERIC_KEYS)
+    gid_roles: dict[Id, Role] = Field(default_factory=dict, description="peer gid or supplementary gid -> role",
+                                      json_schema_extra=_NUMERIC_KEYS)
     default_role: Role | Literal["none"] = Field("viewer", description="role of a peer matched by no mapping")
     owner_role: Role = Field("maintainer", description="role of root and of the daemon's own uid, if unmapped")
 

@@ -93,18 +93,27 @@ def _type(p: dict[str, Any]) -> str:
         return "table"
     t = p.get("type")
     if t == "object" and isinstance(p.get("additionalProperties"), dict):
-        return f"table of {_type(p['additionalProperties'])}"
+        keys = "number" if "propertyNames" in p else "string"
+        return f"table: {keys} = {_type(p['additionalProperties'])}"
     return {"number": "float", "integer": "int", "string": "string", "boolean": "bool",
             "object": "table", "array": "array"}.get(str(t), str(t))
 
 
-def _range(p: dict[str, Any]) -> str:
+def _num(v: float, octal: bool = False) -> str:
+    if octal and isinstance(v, int):
+        return f"0o{v:o}"
+    if isinstance(v, float) and v.is_integer() and abs(v) < 1e15:
+        return str(int(v))
+    return repr(v)
+
+
+def _range(p: dict[str, Any], octal: bool = False) -> str:
     if "anyOf" in p:
-        return "; ".join(r for r in (_range(x) for x in p["anyOf"]) if r)
-    low = (f"> {p['exclusiveMinimum']:g}" if "exclusiveMinimum" in p
-           else f"≥ {p['minimum']:g}" if "minimum" in p else "")
-    high = (f"< {p['exclusiveMaximum']:g}" if "exclusiveMaximum" in p
-            else f"≤ {p['maximum']:g}" if "maximum" in p else "")
+        return "; ".join(r for r in (_range(x, octal) for x in p["anyOf"]) if r)
+    low = (f"> {_num(p['exclusiveMinimum'], octal)}" if "exclusiveMinimum" in p
+           else f"≥ {_num(p['minimum'], octal)}" if "minimum" in p else "")
+    high = (f"< {_num(p['exclusiveMaximum'], octal)}" if "exclusiveMaximum" in p
+            else f"≤ {_num(p['maximum'], octal)}" if "maximum" in p else "")
     text = ", ".join(x for x in (low, high) if x)
     if "minLength" in p:
         text = ", ".join(x for x in (text, f"at least {p['minLength']} character(s)") if x)
@@ -137,7 +146,8 @@ def _table(schema: dict[str, Any], model: dict[str, Any], path: str, out: list[s
             nested.append((f"{path}.{key}", _resolve(schema, prop)))
             desc = (desc + " " if desc else "") + f"(see `[{path}.{key}]`)"
         p = dict(prop, _required=key in required)
-        out.append(f"| `{key}` | {_cell(_type(prop))} | {_cell(_default(key, p))} | {_cell(_range(prop))} "
+        out.append(f"| `{key}` | {_cell(_type(prop))} | {_cell(_default(key, p))} "
+                   f"| {_cell(_range(prop, key.endswith('_mode')))} "
                    f"| {_cell(desc)} |")
 
 

@@ -84,6 +84,8 @@ def probe_can(interface: str, channel: str, bitrate: int | None) -> tuple[bool, 
     if interface == "virtual":
         return True, "python-can virtual bus, in-process: nothing to open"
     if interface == "socketcan":
+        if not os.path.exists(f"/sys/class/net/{channel}"):
+            return False, "no such CAN interface (`ip link show`; systemd/80-can0.network brings can0 up)"
         if not hasattr(socket, "AF_CAN"):
             return False, "this system has no SocketCAN"
         try:
@@ -92,6 +94,8 @@ def probe_can(interface: str, channel: str, bitrate: int | None) -> tuple[bool, 
         except OSError as exc:
             if exc.errno == errno.ENODEV:
                 return False, "no such CAN interface (`ip link show`; systemd/80-can0.network brings can0 up)"
+            if exc.errno == errno.EAFNOSUPPORT:
+                return False, "this kernel has no SocketCAN (`modprobe can_raw`)"
             return False, _why(exc)
         state = ""
         with contextlib.suppress(OSError):
@@ -138,9 +142,11 @@ def probe_directory(path: str) -> tuple[bool, str]:
         return False, "exists and is not a directory"
     for parent in p.parents:
         if parent.is_dir():
-            if os.access(parent, os.W_OK | os.X_OK):
-                return True, f"missing; will be created (in {parent}, writable)"
-            return False, f"missing, and {parent} is not writable: it cannot be created"
+            try:  # really try (permission bits say nothing for root, or on /proc): create and remove
+                os.rmdir(tempfile.mkdtemp(prefix=".idrive-check-", dir=parent))
+            except OSError as exc:
+                return False, f"missing, and it cannot be created in {parent}: {_why(exc)}"
+            return True, f"missing; will be created (in {parent}, writable)"
         if os.path.lexists(parent):
             return False, f"cannot be created: {parent} is not a directory"
     return False, "cannot be created"

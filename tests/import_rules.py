@@ -38,6 +38,12 @@ RULES: tuple[tuple[str, tuple[str, ...], str], ...] = (
                       "idrive.cli"), "the shared ground imports no wing"),
     ("idrive.errors", ("idrive.control", "idrive.daemon", "idrive.recording", "idrive.review", "idrive.bench",
                        "idrive.cli"), "the shared ground imports no wing"),
+    ("idrive.cliargs", ("idrive.control", "idrive.daemon", "idrive.recording", "idrive.review", "idrive.bench",
+                        "idrive.cli"), "the shared ground imports no wing"),
+    ("idrive.config_doc", ("idrive.control", "idrive.daemon", "idrive.recording", "idrive.review", "idrive.bench",
+                           "idrive.cli"), "the shared ground imports no wing"),
+    ("idrive.preflight", ("idrive.control", "idrive.daemon", "idrive.recording", "idrive.review", "idrive.bench",
+                          "idrive.cli"), "the shared ground imports no wing"),
 )
 # Only these may import the simulator (tests may too; they are not in the tree checked).
 SIM_IMPORTERS = ("idrive.bench", "idrive.cli", "sim_backends")
