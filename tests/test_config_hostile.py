@@ -194,3 +194,19 @@ def test_all_simulated_configs_need_not_name_devices(tmp_path: Path, capsys: pyt
     path.write_text('[devices.imu]\nbackend = "vn100"\nsimulator = "vn100"\n', encoding="utf-8")
     assert main(["config", "check", str(path)]) == 0  # a protocol simulator is not hardware
     assert capsys.readouterr().out.split() == ["ok", "ok"]
+
+
+@pytest.mark.parametrize(("text", "expected"), [
+    ('[field]\norigin = [nan, 0.0]\n[[steps]]\nmaneuver = "row"\nlength_m = 5.0\n',
+     "field.origin.0: Input should be a finite number"),
+    ('[[steps]]\nmaneuver = "turn"\ndirection = "left"\nheading_deg = nan\n', "heading_deg: Input should be a finite"),
+    ('[[steps]]\nmaneuver = "straight"\ncycles = 1\nstroke_m = inf\n', "stroke_m: Input should be a finite number"),
+])
+def test_hostile_mission_values_are_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                            text: str, expected: str) -> None:
+    """A NaN field origin would have become the simulator's start pose (``math domain error``)."""
+    path = tmp_path / "m.toml"
+    path.write_text(text, encoding="utf-8")
+    assert main(["simulate", str(path), "--json"]) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and expected in err and "Traceback" not in err

@@ -8,12 +8,17 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from hal.config import GRID_MAX_M
 from hal.messages import ToolMode
 from idrive.errors import InputError, format_validation_error, read_toml
 
+# NaN and infinity are never a length, a count or a heading (they pass every bound unnoticed).
+_MODEL = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+GridM = Annotated[float, Field(ge=-GRID_MAX_M, le=GRID_MAX_M)]
+
 
 class _Step(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = _MODEL
     stroke_m: float | None = Field(None, gt=0, description="default: the full stroke")
     tool: ToolMode | None = Field(None, description="default: lowered for straight, raised for turn")
 
@@ -64,8 +69,8 @@ class FieldStep(_Step):
 class FieldSpec(BaseModel):
     """Rows in the total station's local grid."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
-    origin: tuple[float, float] = (0.0, 0.0)
+    model_config = _MODEL
+    origin: tuple[GridM, GridM] = (0.0, 0.0)
     heading_deg: float = Field(0.0, ge=-360, le=360, description="direction of the rows")
     row_spacing_m: float = Field(0.75, gt=0, le=20)
 
@@ -75,10 +80,10 @@ NAV_MANEUVERS = ("row", "headland", "field")
 
 
 class Mission(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-    name: str = "mission"
+    model_config = _MODEL
+    name: str = Field("mission", max_length=200)
     field: FieldSpec | None = None
-    steps: list[Step] = Field(min_length=1)
+    steps: list[Step] = Field(min_length=1, max_length=10_000)
 
     @model_validator(mode="after")
     def _field_for_rows(self) -> Mission:
