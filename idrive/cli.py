@@ -16,7 +16,7 @@ from typing import Any
 
 from hal.errors import HalError
 from idrive.cliargs import number, seed, with_exit_table, writable_file
-from idrive.config import ROOT, load_config
+from idrive.config import DEVICES, ROOT, load_config
 from idrive.control.mission import load_mission
 from idrive.errors import Exit, InputError
 
@@ -42,6 +42,10 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
 
 def cmd_config_check(args: argparse.Namespace) -> int:
     cfg = load_config(args.file)
+    if cfg.devices.simulate_missing and cfg.devices.hardware():
+        simulated = [n for n in DEVICES if n not in cfg.devices.model_fields_set]
+        if simulated:
+            print(f"note: simulated on purpose (devices.simulate_missing): {', '.join(simulated)}", file=sys.stderr)
     if not args.strict:
         print("ok")
         return Exit.OK

@@ -174,7 +174,8 @@ def test_tablet_without_a_device_is_refused(tmp_path: Path, capsys: pytest.Captu
     path.write_text(text.replace("[devices.slide]", "[devices]\nsimulate_missing = true\n\n[devices.slide]", 1)
                     if name != "slide" else "[devices]\nsimulate_missing = true\n" + text, encoding="utf-8")
     assert main(["config", "check", str(path)]) == 0
-    assert capsys.readouterr().out.strip() == "ok"
+    out, err = capsys.readouterr()
+    assert out.strip() == "ok" and err.strip() == f"note: simulated on purpose (devices.simulate_missing): {name}"
 
 
 def test_a_device_without_its_backend_is_refused_on_the_real_robot(tmp_path: Path,

@@ -7,6 +7,7 @@ import json
 import sys
 from typing import Any
 
+from idrive.cliargs import writable_file
 from idrive.errors import Exit
 
 EXIT_DIFF = Exit.CHECK  # replay found differences / check found a damaged file
@@ -93,6 +94,16 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return 0 if res["fsm"]["differences"] == 0 else EXIT_DIFF
 
 
+def fit_params(text: str) -> tuple[str, ...]:
+    """``--fit y1,y2``: two of the turning model's shifts, checked before any recording is read."""
+    from idrive.review.calibrate import PARAMS
+
+    params = tuple(p.strip() if p.strip().endswith("_m") else f"{p.strip()}_m" for p in text.split(","))
+    if len(params) != 2 or len(set(params)) != 2 or any(p not in PARAMS for p in params):
+        raise argparse.ArgumentTypeError(f"two different ones of {', '.join(p[:2] for p in PARAMS)} (got {text!r})")
+    return params
+
+
 def cmd_calibrate(args: argparse.Namespace) -> int:
     from idrive.review.calibrate import calibrate_files
 
@@ -101,8 +112,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         from idrive.config import load_config
 
         geo = load_config(args.config).robot
-    params = tuple(p if p.endswith("_m") else f"{p}_m" for p in args.fit.split(","))
-    fit = calibrate_files(args.files, params, geo)
+    fit = calibrate_files(args.files, args.fit, geo)
     if args.json:
         print(json.dumps({"params": fit.params, "fitted": fit.fitted, "gain": fit.gain, "rms_deg": fit.rms_deg,
                           "points": fit.points, "strokes": fit.per_stroke}, sort_keys=True))
@@ -149,8 +159,10 @@ def add_commands(sub: Any) -> None:
 
     c = sub.add_parser("calibrate", help="fit the turning model's shifts to recorded turns")
     c.add_argument("files", nargs="+", metavar="FILE")
-    c.add_argument("--fit", default="y1,y2", help="the two shifts to fit (default y1,y2; the others are held)")
+    c.add_argument("--fit", type=fit_params, default=("y1_m", "y2_m"),
+                   help="the two shifts to fit, of y1, y2, z1, z2 (default y1,y2; the others are held)")
     c.add_argument("--config", default=None, help="start from this config's robot (default: the recording's)")
-    c.add_argument("--out", default=None, metavar="FILE.toml", help="also write the [robot] snippet here")
+    c.add_argument("--out", type=writable_file, default=None, metavar="FILE.toml",
+                   help="also write the [robot] snippet here")
     c.add_argument("--json", action="store_true")
     c.set_defaults(fn=cmd_calibrate)
