@@ -202,7 +202,7 @@ def test_all_simulated_configs_need_not_name_devices(tmp_path: Path, capsys: pyt
      "field.origin.0: Input should be a finite number"),
     ('[[steps]]\nmaneuver = "turn"\ndirection = "left"\nheading_deg = nan\n', "heading_deg: Input should be a finite"),
     ('[[steps]]\nmaneuver = "straight"\ncycles = 1\nstroke_m = inf\n', "stroke_m: Input should be a finite number"),
-])
+], ids=["origin_nan", "heading_nan", "stroke_inf"])
 def test_hostile_mission_values_are_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str],
                                             text: str, expected: str) -> None:
     """A NaN field origin would have become the simulator's start pose (``math domain error``)."""
