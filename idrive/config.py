@@ -177,6 +177,7 @@ class DaemonConfig(_Strict):
 
 
 Role = Literal["viewer", "operator", "maintainer"]
+UidRole = Literal["none", "viewer", "operator", "maintainer"]  # "none": a uid held to e-stop only
 ROLE_RANK: dict[str, int] = {"none": 0, "viewer": 1, "operator": 2, "maintainer": 3}
 # uid/gid keys: TOML keys are strings ("1000"), so they are the one place a number is parsed from text.
 Id = Annotated[int, Field(strict=False, ge=0, lt=2**32)]
@@ -208,7 +209,7 @@ class RpcConfig(_Strict):
                                                                     "peer process")
     accept_burst: float = Field(20.0, ge=1, le=100_000, description="new connections at once from one process")
     max_clients_per_uid: int = Field(8, ge=1, le=1024, description="connections one peer uid may hold")
-    uid_roles: dict[Id, Role | Literal["none"]] = Field(
+    uid_roles: dict[Id, UidRole] = Field(
         default_factory=dict, description="peer uid -> role (wins over gid_roles); \"none\": e-stop only",
         json_schema_extra=_NUMERIC_KEYS)
     gid_roles: dict[Id, Role] = Field(default_factory=dict, description="peer gid or supplementary gid -> role",
