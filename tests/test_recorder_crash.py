@@ -12,6 +12,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import IO, Any
 
@@ -21,7 +22,8 @@ from mcap.reader import make_reader
 from hal.clock import Clock
 from idrive.bus import Bus
 from idrive.config import ROOT, load_config
-from idrive.control.mission import load_mission
+from idrive.control.failsafe import Action, Failsafe
+from idrive.control.mission import parse_mission
 from idrive.control.records import TOPIC_FAULT, FaultRecord
 from idrive.control.summary import Summary
 from idrive.control.supervisor import Supervisor
@@ -128,7 +130,7 @@ def test_sigkill_of_the_daemon_mid_mission_recovers_all_but_the_last_1_5_s(tmp_p
 
 
 class FullDisk:
-    """A file that takes ``room`` bytes, then fails like a full disk."""
+    """A file that takes ``room`` bytes, then fails like a full disk (each new file gets ``room`` again)."""
 
     def __init__(self, path: Path, room: int) -> None:
         self.f: IO[bytes] = open(path, "wb")  # noqa: SIM115
@@ -152,9 +154,9 @@ class FullDisk:
         self.f.close()
 
 
-def _run_with(make_recorder: Any) -> tuple[dict[str, Any], list[FaultRecord], Recorder]:
+def _run_with(make_recorder: Any, action: Action) -> tuple[dict[str, Any], list[FaultRecord], Recorder]:
     cfg = load_config(None)
-    mission = load_mission(MISSION, cfg.robot.stroke_m)
+    mission = parse_mission({"name": "two", "steps": [{"maneuver": "straight", "cycles": 2}]}, cfg.robot.stroke_m)
     faults: list[FaultRecord] = []
     holder: list[Recorder] = []
 
@@ -165,6 +167,7 @@ def _run_with(make_recorder: Any) -> tuple[dict[str, Any], list[FaultRecord], Re
         bus.listen(summary.feed)
         bus.listen(lambda _t, m: faults.append(m), [TOPIC_FAULT])
         sup = Supervisor(cfg, bus, clock)
+        sup.failsafe = Failsafe(replace(sup.failsafe.limits, actions={"recorder_down": action}))
         rec = make_recorder(clock, cfg)
         holder.append(rec)
         rec.attach(bus, machine=sup.fsm)
@@ -185,21 +188,16 @@ def _run_with(make_recorder: Any) -> tuple[dict[str, Any], list[FaultRecord], Re
     return run_virtual(main()), faults, holder[0]
 
 
-def test_disk_full_is_a_fault_and_the_run_goes_on(tmp_path: Path) -> None:
+def test_disk_full_with_fault_action_warn_drives_on_and_records_what_fits(tmp_path: Path) -> None:
+    """``recorder.fault_action = "warn"``: the old behaviour, as a choice. Each file here gets 150 kB."""
     result, faults, rec = _run_with(lambda clock, cfg: Recorder.for_run(
-        tmp_path / "full.mcap", clock=clock, cfg=cfg, flush_s=0.01, chunk_size=16_000,
-        open_stream=lambda p: FullDisk(p, 150_000)))
-    assert rec.failed is not None and "disk full" in rec.failed
-    assert [f.source for f in faults] == ["recorder"]
-    assert result["final_state"] == "IDLE" and result["cycles"] == 5  # the daemon lived on and finished
-    assert recover(tmp_path / "full.mcap", tmp_path / "salvaged.mcap")["messages"] > 100
-
-
-def test_free_space_limit_stops_recording_with_a_fault(tmp_path: Path) -> None:
-    result, faults, rec = _run_with(lambda clock, cfg: Recorder.for_daemon(
-        tmp_path / "logs", clock, cfg, min_free_mb=1e12, flush_s=0.01))
-    assert rec.failed is not None and "MB free" in rec.failed
-    assert faults and faults[0].source == "recorder" and result["final_state"] == "IDLE"
+        tmp_path / "full.mcap", clock=clock, cfg=cfg, flush_s=0.01, chunk_size=16_000, retry_s=0.01,
+        open_stream=lambda p: FullDisk(p, 150_000)), Action.WARN)
+    assert rec.failed is None and rec.faults >= 1 and "disk full" in rec.states[1].reason
+    downs = [f for f in faults if f.cause == "recorder_down"]
+    assert downs and {f.action for f in downs} == {"warn"}
+    assert result["final_state"] == "IDLE" and result["cycles"] == 2  # the daemon lived on and finished
+    assert len(rec.files) >= 2 and all(check(p)["ok"] for p in rec.files)  # each full file sealed in place
 
 
 @pytest.mark.skipif(os.geteuid() != 0, reason="mounting a tmpfs needs root")
@@ -211,9 +209,9 @@ def test_tiny_tmpfs(tmp_path: Path) -> None:
         pytest.skip("cannot mount a tmpfs here")
     try:
         result, faults, rec = _run_with(lambda clock, cfg: Recorder.for_run(
-            mnt / "tiny.mcap", clock=clock, cfg=cfg, flush_s=0.01, chunk_size=16_000))
-        assert rec.failed is not None and "disk full" in rec.failed
-        assert faults and faults[0].source == "recorder"
-        assert result["final_state"] == "IDLE" and result["cycles"] == 5
+            mnt / "tiny.mcap", clock=clock, cfg=cfg, flush_s=0.01, chunk_size=16_000, retry_s=0.01), Action.WARN)
+        assert rec.down is not None and "disk full" in rec.down
+        assert any(f.cause == "recorder_down" for f in faults)
+        assert result["final_state"] == "IDLE" and result["cycles"] == 2
     finally:
         subprocess.run(["umount", str(mnt)], check=False)

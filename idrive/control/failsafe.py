@@ -17,7 +17,7 @@ the tests drive it with explicit time. No I/O, no clock, no bus here.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import IntEnum, StrEnum
 from typing import Any
 
@@ -82,7 +82,11 @@ RULES: dict[str, Rule] = {r.cause: r for r in (
     Rule("lease_expired", A.PAUSE, "the motion owner made no call for rpc.lease_s (executed by the RPC server)"),
     Rule("tick_overrun", A.WARN, "a supervisor tick later than overrun_ticks x its period"),
     Rule("tick_stalled", A.SAFE_STOP, "a supervisor tick later than stall_s"),
+    Rule("recorder_down", A.PAUSE, "the recorder cannot write: disk full, free space under recorder.min_free_mb, "
+                                   "a write error (action: recorder.fault_action)", clear_s=1.0),
 )}
+# Causes whose action the config may choose (the rest are fixed by the table above).
+CONFIGURABLE: dict[str, tuple[Action, ...]] = {"recorder_down": (A.WARN, A.PAUSE, A.SAFE_STOP)}
 
 # Roboteq ?FF bits (drivers/roboteq/protocol.py FAULT_FLAGS) -> cause. Bit 16 is the controller's
 # own e-stop state, which the daemon sets itself: not a fault.
@@ -126,16 +130,33 @@ class Limits:
     soc_hysteresis: float = 0.03
     overrun_ticks: float = 3.0
     stall_s: float = 2.0
+    actions: dict[str, Action] = field(default_factory=dict)  # CONFIGURABLE causes: the config's action
+
+    def __post_init__(self) -> None:
+        for cause, action in self.actions.items():
+            allowed = CONFIGURABLE.get(cause)
+            if allowed is None or action not in allowed:
+                choices = ", ".join(a.label for a in allowed) if allowed else "none (not configurable)"
+                raise ValueError(f"failsafe action for {cause}: {Action(action).label} is not one of {choices}")
 
     @classmethod
     def from_config(cls, cfg: Any) -> Limits:
         s, lim = cfg.sim, cfg.limits
         act = 1.0 / s.actuator_rate_hz
+        # [recorder].fault_action (idrive.recording.config), read by name: the core imports no wing
+        recorder_action = str(getattr(getattr(cfg, "recorder", None), "fault_action", "pause"))
         return cls(tick_s=1.0 / cfg.daemon.tick_hz,
                    periods={"imu": 1.0 / s.imu_rate_hz, "position": 1.0 / s.prism_rate_hz,
                             "slide": 1.0 / s.slide_rate_hz, "spike_left": act, "spike_right": act, "tool": act},
                    motor_limit_a=lim.motor_current_limit_a, stall_a=0.9 * lim.motor_current_limit_a,
-                   actuator_limit_a=lim.actuator_current_limit_a)
+                   actuator_limit_a=lim.actuator_current_limit_a,
+                   actions={"recorder_down": Action[recorder_action.upper()]})
+
+    def rule(self, cause: str) -> Rule:
+        """The table's rule for ``cause``, with the action the config chose where it may."""
+        rule = RULES[cause]
+        action = self.actions.get(cause)
+        return rule if action is None or action == rule.action else replace(rule, action=action)
 
     def stale_after(self, stream: str) -> float:
         return max(self.stale_min_s, self.stale_n.get(stream, self.stale_n_default) * self.periods[stream])
@@ -143,7 +164,7 @@ class Limits:
     def bound_s(self, cause: str, device: str = "") -> float:
         """Longest time from the physical event to the decision: detection window, debounce, one
         sample period and one tick (the table is evaluated on the supervisor's tick)."""
-        rule = RULES[cause]
+        rule = self.rule(cause)
         period = self.periods.get(device, max(self.periods.values()))
         window = 0.0
         if cause.startswith("stale_"):
@@ -190,6 +211,7 @@ class Inputs:
     volts: float | None = None
     tick_late_s: float = 0.0
     reports: list[Report] = field(default_factory=list)
+    recorder_down: str | None = None  # why the recorder cannot write (None: it writes, or there is none)
 
 
 @dataclass(frozen=True, slots=True)
@@ -273,6 +295,8 @@ class Failsafe:
                 out[("actuator_error", dev)] = (f"{dev}: error code {a.error_code}",
                                                 {"error_code": float(a.error_code)}, now)
         self._battery(inp, out, now)
+        if inp.recorder_down is not None:
+            out[("recorder_down", "recorder")] = (f"recorder: {inp.recorder_down}", {}, now)
         if inp.tick_late_s > lim.stall_s:
             out[("tick_stalled", "supervisor")] = (f"supervisor tick {inp.tick_late_s:.2f} s late",
                                                    {"late_s": inp.tick_late_s}, now - inp.tick_late_s + lim.stall_s)
@@ -314,7 +338,7 @@ class Failsafe:
             if act is not None:
                 act.present, act.gone_t = True, None
                 continue
-            rule = RULES[key[0]]
+            rule = self.limits.rule(key[0])
             if now - since + 1e-9 >= rule.debounce_s:
                 out.append(self._trigger(now, key, reason, values, since))
         for key in [k for k in self._since if k not in present]:
@@ -331,7 +355,7 @@ class Failsafe:
             if key in present or (act.decision.t == now and act.present):
                 continue
             act.present = False
-            rule = RULES[key[0]]
+            rule = self.limits.rule(key[0])
             if rule.clear is not Clear.WHEN_GONE:
                 continue
             if act.gone_t is None:
@@ -346,7 +370,7 @@ class Failsafe:
 
     def _trigger(self, now: float, key: Key, reason: str, values: dict[str, float], onset: float) -> Decision:
         cause, device = key
-        d = Decision(now, cause, device, RULES[cause].action, reason, values, onset,
+        d = Decision(now, cause, device, self.limits.rule(cause).action, reason, values, onset,
                      self.limits.bound_s(cause, device))
         self.active[key] = _Active(d)
         return d

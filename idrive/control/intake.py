@@ -19,7 +19,7 @@ from hal.messages import ActuatorState, DeviceFault, ImuSample, LinkState, Messa
 from idrive.control._state import Event
 from idrive.control.devices import ROLE_OF, mode_at
 from idrive.control.failsafe import Report
-from idrive.control.records import TOPIC_POSE, TOPIC_POWER, PoseRecord
+from idrive.control.records import TOPIC_POSE, TOPIC_POWER, TOPIC_RECORDER, PoseRecord, RecorderState
 
 if TYPE_CHECKING:
     from idrive.bus import Bus
@@ -53,6 +53,7 @@ class Intake:
         _links_down: dict[str, str]
         _reports: list[Report]
         _last_act: dict[str, ActuatorState]
+        recorder_state: RecorderState | None
 
         def now(self) -> float: ...
         def dispatch(self, event: Event, source: str = "", **payload: Any) -> Result: ...
@@ -74,6 +75,7 @@ class Intake:
         self.bus.listen(self._on_device_fault, [f"/{n}/fault" for n in type(c).model_fields])
         self.bus.on_error = self._on_listener_error
         self.bus.listen(self._on_rpc_client, ["/rpc/client"])
+        self.bus.listen(self._on_recorder, [TOPIC_RECORDER])
 
     def _on_listener_error(self, exc: BaseException, topic: str) -> None:
         log.error("listener_failed", topic=topic, error=repr(exc))
@@ -172,6 +174,14 @@ class Intake:
     def _on_device_fault(self, topic: str, msg: DeviceFault) -> None:
         self._reports.append(Report(msg.device, msg.kind, msg.detail, dict(msg.values)))
         self._evaluate_failsafe()
+
+    def _on_recorder(self, topic: str, msg: Any) -> None:
+        """The black box stopped writing, or writes again: a failsafe condition (``recorder_down``)."""
+        if not isinstance(msg, RecorderState):
+            return
+        self.recorder_state = msg
+        if msg.state != "recording":
+            self._evaluate_failsafe()  # at once: the field run must be recorded
 
     def _on_rpc_client(self, topic: str, msg: Any) -> None:
         if getattr(msg, "event", "") == "lease_expired":

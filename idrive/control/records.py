@@ -15,6 +15,7 @@ TOPIC_LOG = "/log"
 TOPIC_LEG = "/nav/leg"
 TOPIC_POWER_STATUS = "/power/status"
 TOPIC_FAULT_INJECTED = "/sim/fault"
+TOPIC_RECORDER = "/recorder/state"
 
 
 @dataclass(frozen=True, slots=True)
@@ -93,6 +94,23 @@ class StatusRecord:
     autonomy_h: float = float("nan")
     autonomy_cycles: float = float("nan")
     failsafe: str = "none"  # the most severe failsafe action in force
+    recorder: str = "none"  # none (no recorder) | recording | down (RecorderState)
+    recorder_reason: str = ""  # why it is down
+
+
+@dataclass(frozen=True, slots=True)
+class RecorderState:
+    """The black box's state, published when it changes (``idrive.recording``): ``recording`` when
+    a file is open and written (first file, and again after an outage), ``down`` while it cannot
+    write (disk full, the free-space floor, a write error) and retries, ``stopped`` for good."""
+
+    t: float
+    state: str  # recording | down | stopped
+    reason: str = ""
+    file: str = ""  # the file being written (recording), or the one that failed (down)
+    faults: int = 0  # write failures since the start
+    held: int = 0  # messages kept in memory while down, written to the next file
+    dropped: int = 0  # messages lost since the start (queue full, or more than the hold while down)
 
 
 @dataclass(frozen=True, slots=True)

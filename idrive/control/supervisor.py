@@ -57,6 +57,7 @@ from idrive.control.records import (
     TOPIC_TRANSITION,
     FaultRecord,
     LogRecord,
+    RecorderState,
     Rejected,
     StatusRecord,
     StrokeRecord,
@@ -112,6 +113,7 @@ class Supervisor(Intake):
         self._last_act: dict[str, ActuatorState] = {}
         self._from_failsafe = False
         self._fs_source = ""
+        self.recorder_state: RecorderState | None = None  # the last /recorder/state (None: no recorder)
 
     # ---- conveniences --------------------------------------------------------------------------
     @property
@@ -200,9 +202,11 @@ class Supervisor(Intake):
         slide = SlideInput(s.motor_amps, s.command, s.encoder_count, s.fault_flags) if s is not None else None
         acts = {n: ActuatorInput(a.current_a, a.overcurrent, a.error_code) for n, a in self._last_act.items()}
         have_power = self.power.soc0 is not None
+        rs = self.recorder_state
         inp = Inputs(dict(self._last_seen), dict(self._links_down), slide, acts,
                      self.power.soc if have_power else None, self.power.volts if have_power else None,
-                     tick_late_s, self._reports)
+                     tick_late_s, self._reports,
+                     recorder_down=(rs.reason or rs.state) if rs is not None and rs.state != "recording" else None)
         self._reports = []
         return inp
 
@@ -256,6 +260,8 @@ class Supervisor(Intake):
             blockers = self.failsafe.reset_blockers()
         elif event is Event.RESUME and self.fsm.state is State.PAUSED:
             blockers = self.failsafe.holding_pause()
+        elif event is Event.START and self.fsm.state is State.IDLE:
+            blockers = self.failsafe.holding_pause()  # a mission would start straight into the pause
         else:
             return ""
         if not blockers:
@@ -378,6 +384,9 @@ class Supervisor(Intake):
             self.power.power_w, self.power.energy_wh, tuple(self.fsm.reasons),
             self.power.soc if self.power.soc0 is not None else float("nan"),
             self._autonomy[0], self._autonomy[1], self.failsafe.level.label,
+            self.recorder_state.state if self.recorder_state is not None else "none",
+            self.recorder_state.reason if self.recorder_state is not None and
+            self.recorder_state.state != "recording" else "",
         )
 
     @property

@@ -10,9 +10,15 @@ so a SIGKILL loses at most about a second; ``idrive log recover`` salvages the r
 
 Files rotate by size and by age, and on request (``rotate()``, the daemon's ``log.rotate``): the
 writer thread finishes the file it has open (summary, indexes) and opens the next, in queue order,
-so no message falls between the two files. A write that fails (ENOSPC, EIO...) or a free-space check under
-the limit stops recording, publishes a ``FaultRecord`` on ``/fault`` (source ``recorder``) and
-calls ``on_fault``: it never raises into the daemon.
+so no message falls between the two files.
+
+A write that fails (ENOSPC, EIO...) or free space under the floor does not end the recording: the
+recorder goes *down* (``/recorder/state``, a ``RecorderState``; the supervisor's failsafe turns it into
+the ``recorder_down`` condition, a pause by default, and ``status`` shows it), holds what it cannot
+write in memory, retries every ``retry_s``, and when the disk has room again seals the failed file in
+place and goes on in a new one, the held messages first (``idrive.recording.writer``). Only the
+writer thread dying stops it for good (``failed``, ``on_fault``). It never raises into the daemon.
+Files are created 0640 (``Sink``); ``retention`` deletes the oldest closed recordings first.
 
 Channels: one per topic, JSON encoding, a JSON Schema per message type (``idrive.<Type>``), and
 Foxglove's well-known schemas where they fit (``/pose`` foxglove.PoseInFrame, ``/tf``
@@ -38,14 +44,27 @@ from mcap.writer import IndexType
 
 from hal.clock import Clock
 from hal.messages import PrismFix
-from idrive.control.records import TOPIC_FAULT, TOPIC_LOG, TOPIC_POSE, FaultRecord, LogRecord, PoseRecord
+from idrive.control.records import (
+    TOPIC_FAULT,
+    TOPIC_LOG,
+    TOPIC_POSE,
+    TOPIC_RECORDER,
+    FaultRecord,
+    LogRecord,
+    PoseRecord,
+    RecorderState,
+)
 from idrive.recording import foxglove
 from idrive.recording.codec import TypeCodec, codec_for
+from idrive.recording.config import RecorderConfig, recorder_config
+from idrive.recording.retention import Retention
+from idrive.recording.sink import Sink
 from idrive.recording.writer import (
     _STOP,
     RecorderError,
     _FileWriter,
     _RotateRequest,
+    free_bytes,
 )
 
 log = structlog.get_logger("idrive.recorder")
@@ -83,7 +102,9 @@ class Recorder:
                  on_fault: Callable[[FaultRecord], None] | None = None,
                  open_stream: Callable[[Path], IO[bytes]] | None = None,
                  extra_metadata: dict[str, str] | None = None, tf_hz: float = 10.0,
-                 message_index: bool = False, backpressure: bool | None = None) -> None:
+                 message_index: bool = False, backpressure: bool | None = None,
+                 retry_s: float = 5.0, hold_bytes: int = 32_000_000, retention: Retention | None = None,
+                 free_bytes_of: Callable[[Path], int] | None = None) -> None:
         self._path_for = path_for
         self.clock = clock
         self.config_json = config_json
@@ -97,7 +118,11 @@ class Recorder:
         self.chunk_size = chunk_size
         self.geo_origin = geo_origin
         self.on_fault = on_fault
-        self._open_stream = open_stream or (lambda p: open(p, "wb"))  # noqa: SIM115
+        self._open_stream: Callable[[Path], IO[bytes]] = open_stream or Sink  # type: ignore[assignment]
+        self._free_bytes = free_bytes_of or free_bytes
+        self.retry_s = retry_s
+        self.hold_bytes = hold_bytes
+        self.retention = retention
         self.extra_metadata = extra_metadata or {}
         # Message indexes are 16 uncompressed bytes per message (a third of a file at full rates), off
         # by default: readers (make_reader, idrive log) find messages through the chunk indexes, which
@@ -114,6 +139,9 @@ class Recorder:
         self.dropped = 0
         self.accepting = False
         self.failed: str | None = None
+        self.down: str | None = None  # why it cannot write now (it retries); None: it writes
+        self.state = "idle"  # idle | recording | down | stopped
+        self.states: list[RecorderState] = []  # every change, in order (also on /recorder/state)
         self.files: list[Path] = []
         self._bus: Any = None
         self._entry: Any = None
@@ -123,6 +151,7 @@ class Recorder:
         self._tf_period_ns = int(1e9 / tf_hz) - 1_000_000  # a transform for the 3D panel; /pose has them all
         self._last_tf_ns = -(2**62)
         self._current: Path | None = None
+        self._writer: _FileWriter | None = None
 
     # ---- constructors ------------------------------------------------------------------------
     @classmethod
@@ -139,10 +168,14 @@ class Recorder:
 
     @classmethod
     def for_daemon(cls, log_dir: str | Path, clock: Clock, cfg: Any = None, *, mission: Any = None,
-                   rotate_mb: float = 256.0, rotate_s: float = 3600.0, min_free_mb: float = 200.0,
-                   fsync: bool = True, **kw: Any) -> Recorder:
+                   recorder: RecorderConfig | None = None, rotate_mb: float | None = None,
+                   rotate_s: float | None = None, min_free_mb: float | None = None, fsync: bool | None = None,
+                   **kw: Any) -> Recorder:
         """The daemon's recording: ``log_dir/idrive-YYYYmmdd-HHMMSS-NNN.mcap``, rotated by size and
-        age, stopped (with a fault) when the disk has less than ``min_free_mb`` free."""
+        age, down (a fault; it retries) while the disk has less than ``min_free_mb`` free, old files
+        deleted by the retention policy. Settings from ``recorder`` (default: the config's
+        ``[recorder]``, ``idrive.recording.config``); the keyword arguments win over both."""
+        rc = recorder or recorder_config(cfg)
         d = Path(log_dir)
         d.mkdir(parents=True, exist_ok=True)
 
@@ -150,10 +183,15 @@ class Recorder:
             stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime(unix_ns / 1e9))
             return d / f"idrive-{stamp}-{index:03d}.mcap"
 
+        kw.setdefault("retry_s", rc.retry_s)
+        kw.setdefault("hold_bytes", int(rc.hold_mb * 1e6))
+        kw.setdefault("retention", Retention(d, int(rc.keep_gb * 1e9), rc.keep_days * 86400.0))
         return cls(path_for, clock, config_json=_dump_json(cfg),
                    mission_json=_dump_json(mission) if mission is not None else None,
-                   rotate_bytes=int(rotate_mb * 1e6), rotate_s=rotate_s, min_free_bytes=int(min_free_mb * 1e6),
-                   fsync=fsync, **kw)
+                   rotate_bytes=int((rc.rotate_mb if rotate_mb is None else rotate_mb) * 1e6),
+                   rotate_s=rc.rotate_s if rotate_s is None else rotate_s,
+                   min_free_bytes=int((rc.min_free_mb if min_free_mb is None else min_free_mb) * 1e6),
+                   fsync=rc.fsync if fsync is None else fsync, **kw)
 
     # ---- the control-loop side ----------------------------------------------------------------
     def attach(self, bus: Any, machine: Any = None, logs: bool = True) -> None:
@@ -259,10 +297,20 @@ class Recorder:
         self._put(TOPIC_TF, "foxglove.FrameTransform", tf.model_dump_json().encode(), now_ns, pub_ns, seq)
 
     def alive(self) -> bool:
-        """Health: the writer thread runs and records. False before ``start()``, after ``close()``,
-        and once recording stopped on a fault (``failed`` says why; the fault was published)."""
+        """Health: the writer thread runs (records, or retries while ``down``). False before
+        ``start()``, after ``close()``, and once the thread died (``failed`` says why)."""
         t = self._thread
         return t is not None and t.is_alive() and self.failed is None
+
+    @property
+    def faults(self) -> int:
+        """Write failures since the start (each one an outage, or a longer one)."""
+        return getattr(self._writer, "faults", 0)
+
+    @property
+    def recording(self) -> bool:
+        """Alive and writing: not down."""
+        return self.alive() and self.down is None
 
     @property
     def current_file(self) -> Path | None:
@@ -306,7 +354,7 @@ class Recorder:
 
     # ---- the writer thread -------------------------------------------------------------------------
     def _run(self) -> None:
-        w = _FileWriter(self)
+        w = self._writer = _FileWriter(self)
         try:
             w.run()
         except BaseException as exc:  # the recorder may die; the daemon must not
@@ -315,12 +363,14 @@ class Recorder:
             w.abandon()
 
     def _fail(self, reason: str) -> None:
-        """Stop recording and tell the daemon, from whichever thread noticed."""
+        """Stop recording for good (the writer thread died) and tell the daemon, from whichever
+        thread noticed: ``/recorder/state`` stopped, a ``FaultRecord`` on ``/fault``, ``on_fault``."""
         if self.failed is not None:
             return
         self.failed = reason
         self.accepting = False
         rec = FaultRecord(self.clock.now(), "recorder", reason, "stopped")
+        self._state("stopped", reason, self._current, 0)
 
         def report() -> None:
             log.error("recording_stopped", reason=reason)
@@ -329,12 +379,30 @@ class Recorder:
             if self.on_fault is not None:
                 self.on_fault(rec)
 
+        self._on_loop(report)
+
+    def _state(self, state: str, reason: str, path: Path | None, held: int) -> None:
+        """A change of state, from the writer thread: kept, and published on ``/recorder/state``
+        (on the loop's thread: the bus is not thread-safe) for the supervisor and the record."""
+        self.state = state
+        self.down = (reason or state) if state == "down" else None
+        msg = RecorderState(self.clock.now(), state, reason, str(path) if path is not None else "",
+                            self.faults, held, self.dropped)
+        self.states.append(msg)
+
+        def publish() -> None:
+            if self._bus is not None:
+                self._bus.publish(TOPIC_RECORDER, msg)
+
+        self._on_loop(publish)
+
+    def _on_loop(self, fn: Callable[[], None]) -> None:
         loop = self._loop
         if loop is not None and threading.current_thread() is not threading.main_thread() and loop.is_running():
             with contextlib.suppress(RuntimeError):
-                loop.call_soon_threadsafe(report)
+                loop.call_soon_threadsafe(fn)
                 return
-        report()
+        fn()
 
 
 def _dump_json(obj: Any) -> str:

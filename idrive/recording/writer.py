@@ -1,8 +1,17 @@
-"""The recorder's writer thread: the open MCAP file, its channels and schemas, flush and rotation.
+"""The recorder's writer thread: the open MCAP file, its channels and schemas, flush, rotation and outages.
 
 Everything here runs on the ``mcap-writer`` thread (``Recorder._run``), never on the event loop:
 closing a zstd chunk or finishing a file takes milliseconds. The only ways in are the queue's
 items: messages, attachments, ``_RotateRequest`` and the stop marker.
+
+An outage (a write that fails: ENOSPC, EDQUOT, EIO; or free space under the floor) does not end the
+recording. The thread goes *down*: the file that failed keeps every record that reached it (the
+``Sink`` never leaves half a record), the messages not yet on disk and those that keep coming are
+held in memory (up to ``hold_bytes``; beyond, dropped and counted), the owner is told (``_down``:
+``/recorder/state``, which the failsafe turns into a pause by default), and every ``retry_s`` the
+thread tries again: free space back over the floor plus a tenth, the failed file sealed in place
+(``seal``), a new file opened, the held messages written into it first. Then it is *up* again
+(``_up``). Retention (``Retention``) runs whenever a file is closed and while down.
 """
 
 from __future__ import annotations
@@ -14,17 +23,23 @@ import queue
 import shutil
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any, Protocol
 
+import structlog
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 
 from hal.clock import Clock
 from idrive.recording import foxglove
 from idrive.recording.codec import TypeCodec, codec_for
+from idrive.recording.retention import Retention
+from idrive.recording.seal import SealError, seal
+
+log = structlog.get_logger("idrive.recorder")
 
 TOPIC_STATS = "/recorder/stats"
 PROFILE = "idrive"
@@ -49,6 +64,9 @@ class Owner(Protocol):
     rotate_bytes: int | None
     rotate_s: float | None
     min_free_bytes: int
+    retry_s: float
+    hold_bytes: int
+    retention: Retention | None
     dropped: int
     failed: str | None
     files: list[Path]
@@ -56,8 +74,14 @@ class Owner(Protocol):
     _current: Path | None
     _path_for: Callable[[int, int], Path]
     _open_stream: Callable[[Path], IO[bytes]]
+    _free_bytes: Callable[[Path], int]
 
     def _fail(self, reason: str) -> None: ...
+    def _state(self, state: str, reason: str, path: Path | None, held: int) -> None: ...
+
+
+class FreeSpaceLow(OSError):
+    """Free space under the floor: nothing failed yet, so the open file is finished cleanly first."""
 
 
 class RecorderError(RuntimeError):
@@ -75,19 +99,23 @@ class _RotateRequest:
 
 @dataclass(frozen=True, slots=True)
 class RecorderStats:
-    """Written by the recorder itself at every flush: what it wrote and what it had to drop."""
+    """Written by the recorder itself at every flush: what it wrote, dropped, and what the disk did to it."""
 
     t: float  # clock time of the last message written
     wall_unix: float  # wall time of this flush (to relate a crash's loss to the kill time)
     file_index: int
     written: int  # messages written to this file
-    dropped: int  # messages dropped since the start (queue full)
+    dropped: int  # messages dropped since the start (queue full, or over the hold while down)
     queue_depth: int
     bytes: int
+    faults: int = 0  # write failures (disk full, I/O error, free-space floor) since the start
+    down_s: float = 0.0  # wall seconds spent unable to write, since the start
+    last_fault: str = ""  # the last failure's reason
+    deleted: int = 0  # recordings deleted by the retention policy since the start
 
 
 class _FileWriter:
-    """The writer thread's state: the open file, its channels and schemas, flush and rotation."""
+    """The writer thread's state: the open file, its channels and schemas, flush, rotation, outages."""
 
     def __init__(self, rec: Owner) -> None:
         self.rec = rec
@@ -98,17 +126,32 @@ class _FileWriter:
         self.schemas: dict[str, int] = {}
         self.channels: dict[str, int] = {}
         self.written = 0
+        self.durable = 0  # messages of this file known to be on disk (a chunk of them written)
         self.first_ns: int | None = None
         self.last_ns = 0
+        # outages
+        self.down: str | None = None  # why the thread cannot write (None: it writes)
+        self.unconfirmed: list[tuple[Any, ...]] = []  # written to the Writer, not yet to the disk
+        self.held: deque[tuple[Any, ...]] = deque()
+        self.held_bytes = 0
+        self.unsealed: list[Path] = []  # files a failure left open-ended, to seal when there is room
+        self.faults = 0
+        self.last_fault = ""
+        self.down_since = 0.0
+        self.down_total_s = 0.0
+        self.next_retry = 0.0
+        self.deleted = 0
 
+    # ---- the loop ------------------------------------------------------------------------------
     def run(self) -> None:
         rec = self.rec
         q = rec._q
         next_flush = time.monotonic() + rec.flush_s
+        self.prune()
         while True:
-            timeout = max(0.0, next_flush - time.monotonic())
+            due = min(next_flush, self.next_retry) if self.down is not None else next_flush
             try:
-                item = q.get(timeout=timeout)
+                item = q.get(timeout=max(0.0, due - time.monotonic()))
             except queue.Empty:
                 item = None
             if item is _STOP:
@@ -118,6 +161,12 @@ class _FileWriter:
                 continue
             if rec.failed is not None:
                 continue  # drain and forget until close
+            if self.down is not None:
+                if item is not None:
+                    self.hold([item])
+                if time.monotonic() >= self.next_retry:
+                    self.try_resume()
+                continue
             try:
                 if item is not None:
                     if self.writer is None:
@@ -128,27 +177,35 @@ class _FileWriter:
                     if self.writer is not None:
                         self.tick()
             except OSError as exc:
-                rec._fail(_disk_reason(exc, self.path))
+                self.fault(exc)
+        if self.down is not None and rec.failed is None:
+            self.try_resume()  # a last chance for what is held
+            if self.down is not None and self.held:
+                rec.dropped += len(self.held)
+                log.error("recording_lost_at_close", messages=len(self.held), reason=self.down)
         if rec.failed is None and self.writer is not None:
             try:
                 self.finish()
             except OSError as exc:
-                rec._fail(_disk_reason(exc, self.path))
+                self.fault(exc)
+        self.seal_pending()
 
+    # ---- one file --------------------------------------------------------------------------------
     def open(self, unix_ns: int) -> None:
         rec = self.rec
+        path = rec._path_for(self.index + 1, unix_ns)
+        self.check_free(path.parent)
         self.index += 1
-        self.path = rec._path_for(self.index, unix_ns)
-        self.check_free()
+        self.path = path
         self.stream = rec._open_stream(self.path)
         rec.files.append(self.path)
         rec._current = self.path
         w = Writer(self.stream, chunk_size=rec.chunk_size, compression=CompressionType.ZSTD,
                    index_types=rec.index_types)
-        w.start(profile=PROFILE, library=f"idrive {rec.version}")
         self.writer = w
         self.schemas, self.channels = {}, {}
-        self.written, self.first_ns = 0, None
+        self.written, self.durable, self.first_ns, self.unconfirmed = 0, 0, None, []
+        w.start(profile=PROFILE, library=f"idrive {rec.version}")
         w.add_metadata("idrive", {
             "version": rec.version, "file_index": str(self.index), "wall_start_unix": f"{time.time():.6f}",
             "clock_wall_epoch": f"{rec.clock.wall_epoch:.6f}", "flush_s": str(rec.flush_s), **rec.extra_metadata,
@@ -157,6 +214,8 @@ class _FileWriter:
         if rec.mission_json is not None:
             w.add_attachment(unix_ns, unix_ns, "mission.json", "application/json", rec.mission_json.encode())
         self.stream.flush()
+        if self.index == 0:
+            rec._state("recording", "", self.path, 0)
 
     def channel(self, topic: str, schema: TypeCodec | str) -> int:
         cid = self.channels.get(topic)
@@ -174,18 +233,26 @@ class _FileWriter:
         return cid
 
     def write(self, item: tuple[Any, ...]) -> None:
-        assert self.writer is not None
+        assert self.writer is not None and self.stream is not None
         topic = item[0]
+        self.unconfirmed.append(item)
+        before = self.stream.tell()
         if topic == "__attach__":
             _, name, data, ns = item
             self.writer.add_attachment(ns, ns, name, "application/json", data)
-            return
-        _, schema, data, log_ns, pub_ns, seq = item
-        self.writer.add_message(self.channel(topic, schema), log_ns, data, pub_ns, seq)
-        self.written += 1
-        self.last_ns = log_ns
-        if self.first_ns is None:
-            self.first_ns = log_ns
+        else:
+            _, schema, data, log_ns, pub_ns, seq = item
+            self.writer.add_message(self.channel(topic, schema), log_ns, data, pub_ns, seq)
+            self.written += 1
+            self.last_ns = log_ns
+            if self.first_ns is None:
+                self.first_ns = log_ns
+        if self.stream.tell() != before:  # a chunk (with this item in it) reached the file
+            self.confirm()
+
+    def confirm(self) -> None:
+        self.durable += sum(1 for it in self.unconfirmed if it[0] != "__attach__")
+        self.unconfirmed = []
 
     def rotate(self, req: _RotateRequest) -> None:
         """On request: finish this file (its stats first) and open the next one now."""
@@ -193,6 +260,9 @@ class _FileWriter:
         try:
             if rec.failed is not None:
                 req.error = f"not recording: {rec.failed}"
+                return
+            if self.down is not None:
+                req.error = f"not recording: {self.down} (retrying every {rec.retry_s:g} s)"
                 return
             if self.writer is None and self.path is None:
                 req.error = "nothing recorded yet: no file to close"
@@ -204,8 +274,8 @@ class _FileWriter:
             self.open(self.last_ns or time.time_ns())
             req.closed = closed
         except OSError as exc:
-            rec._fail(_disk_reason(exc, self.path))
-            req.error = rec.failed or str(exc)
+            self.fault(exc)
+            req.error = f"not recording: {self.down or exc}"
         finally:
             req.done.set()
 
@@ -214,7 +284,8 @@ class _FileWriter:
         rec = self.rec
         assert self.writer is not None and self.stream is not None
         stats = RecorderStats(self.last_ns / 1e9 - rec.clock.wall_epoch, time.time(), self.index, self.written,
-                              rec.dropped, rec._q.qsize(), self.stream.tell())
+                              rec.dropped, rec._q.qsize(), self.stream.tell(), self.faults,
+                              round(self.down_total_s, 6), self.last_fault, self.deleted)
         codec = codec_for(RecorderStats)
         self.writer.add_message(self.channel(TOPIC_STATS, codec), self.last_ns, codec.dump(stats), self.last_ns, 0)
 
@@ -226,37 +297,40 @@ class _FileWriter:
         size = self.stream.tell()
         self.writer.flush()
         if rec.fsync:
-            with contextlib.suppress(OSError, AttributeError, ValueError):
-                os.fsync(self.stream.fileno())
-        self.check_free()
+            with contextlib.suppress(AttributeError, ValueError):
+                os.fsync(self.stream.fileno())  # EIO here is a write error like any other
+        self.confirm()
+        self.check_free(self.path.parent if self.path is not None else None)
         age = (self.last_ns - (self.first_ns or self.last_ns)) / 1e9
         if (rec.rotate_bytes is not None and size >= rec.rotate_bytes) or (
                 rec.rotate_s is not None and age >= rec.rotate_s):
             self.finish()
 
-    def check_free(self) -> None:
+    def check_free(self, where: Path | None, extra: int = 0) -> None:
         rec = self.rec
-        if not rec.min_free_bytes or self.path is None:
+        if not rec.min_free_bytes or where is None:
             return
         try:
-            free = shutil.disk_usage(self.path.parent).free
+            free = rec._free_bytes(where)
         except OSError:
             return
-        if free < rec.min_free_bytes:
-            raise OSError(errno.ENOSPC, f"only {free / 1e6:.1f} MB free, under the {rec.min_free_bytes / 1e6:.0f} "
-                                        f"MB limit")
+        if free < rec.min_free_bytes + extra:
+            raise FreeSpaceLow(errno.ENOSPC, f"only {free / 1e6:.1f} MB free, under the "
+                                             f"{(rec.min_free_bytes + extra) / 1e6:.0f} MB limit")
 
     def finish(self) -> None:
         if self.writer is not None:
             self.writer.finish()
         if self.stream is not None:
             if self.rec.fsync:
-                with contextlib.suppress(OSError, AttributeError, ValueError):
+                with contextlib.suppress(AttributeError, ValueError):
                     self.stream.flush()
                     os.fsync(self.stream.fileno())
             self.stream.close()
+        self.confirm()
         self.writer = self.stream = None
         self.rec._current = None
+        self.prune()
 
     def abandon(self) -> None:
         """After a failure: close the descriptor, leave the file as it is (``idrive log recover``)."""
@@ -266,7 +340,125 @@ class _FileWriter:
         self.writer = self.stream = None
         self.rec._current = None
 
+    # ---- outages ---------------------------------------------------------------------------------
+    def fault(self, exc: OSError) -> None:
+        """A write failed: keep what is not on disk, leave the file for sealing, go down."""
+        rec = self.rec
+        reason = _disk_reason(exc, self.path)
+        if isinstance(exc, FreeSpaceLow) and self.writer is not None:
+            with contextlib.suppress(OSError):
+                self.finish()  # under the floor, not out of space: the file ends whole (summary, indexes)
+        pending, self.unconfirmed = self.unconfirmed, []
+        failed = self.path if self.writer is not None else None
+        self.abandon()
+        if failed is not None and failed.exists():
+            if self.durable == 0 and failed in rec.files:  # nothing of value in it: it goes, and its name
+                with contextlib.suppress(OSError):
+                    failed.unlink()
+                rec.files.remove(failed)
+                self.index -= 1
+            elif failed not in self.unsealed:
+                self.unsealed.append(failed)
+        self.path = None
+        self.held.extendleft(reversed(pending))  # they come first: they are the oldest
+        self.held_bytes += sum(_size(it) for it in pending)
+        self.faults += 1
+        self.last_fault = reason
+        now = time.monotonic()
+        self.next_retry = now + rec.retry_s
+        if self.down is None:
+            self.down_since = now
+            self.down = reason
+            log.error("recording_down", reason=reason, file=str(failed), held=len(self.held))
+            rec._state("down", reason, failed, len(self.held))
+        else:
+            self.down = reason
+
+    def hold(self, items: list[tuple[Any, ...]]) -> None:
+        for item in items:
+            size = _size(item)
+            if self.held_bytes + size > self.rec.hold_bytes:
+                self.rec.dropped += 1
+                continue
+            self.held.append(item)
+            self.held_bytes += size
+
+    def try_resume(self) -> None:
+        """Room again? Seal the failed file, open a new one, write what was held into it first."""
+        rec = self.rec
+        self.next_retry = time.monotonic() + rec.retry_s
+        self.prune()
+        try:
+            self.check_free(Path(rec._path_for(self.index + 1, time.time_ns())).parent,
+                            extra=rec.min_free_bytes // 10)  # a tenth over the floor: no flapping at its edge
+        except OSError as exc:
+            self.down = _disk_reason(exc, None)
+            return
+        self.seal_pending()
+        items = list(self.held)
+        ns = next((it[3] for it in items if len(it) > 3), time.time_ns())
+        try:
+            self.open(ns)
+        except OSError as exc:
+            self.fault(exc)
+            return
+        self.held, self.held_bytes = deque(), 0
+        down_s = time.monotonic() - self.down_since
+        done = 0
+        try:
+            for item in items:
+                self.write(item)
+                done += 1
+            assert self.writer is not None and self.stream is not None
+            self.writer.flush()
+            if rec.fsync:
+                with contextlib.suppress(AttributeError, ValueError):
+                    os.fsync(self.stream.fileno())
+            self.confirm()
+        except OSError as exc:
+            self.fault(exc)  # what did not reach the disk is held again (items[done] with it)...
+            self.hold(items[done + 1:])  # ... and the rest after it, in order
+            return
+        self.down = None
+        self.down_total_s += down_s
+        assert self.path is not None
+        log.info("recording_resumed", file=str(self.path), held=len(items), down_s=round(down_s, 3))
+        rec._state("recording", f"resumed after {down_s:.1f} s down ({self.last_fault})", self.path, len(items))
+
+    def seal_pending(self) -> None:
+        for path in list(self.unsealed):
+            try:
+                res = seal(path, fsync=self.rec.fsync)
+            except OSError as exc:
+                log.warning("seal_failed", file=str(path), error=exc.strerror or str(exc))
+                continue
+            except SealError as exc:
+                log.error("seal_refused", file=str(path), error=str(exc))
+            else:
+                log.info("sealed", file=str(path), messages=res.messages, cut_bytes=res.cut_bytes)
+            self.unsealed.remove(path)
+
+    def prune(self) -> None:
+        ret = self.rec.retention
+        if ret is None or not ret.active:
+            return
+        protect = [p for p in (self.path, *self.unsealed) if p is not None]
+
+        def note(path: Path, what: str) -> None:
+            log.info("retention", file=str(path), action=what)
+
+        self.deleted += len(ret.apply(protect, on_delete=note))
+
+
+def _size(item: tuple[Any, ...]) -> int:
+    return len(item[2]) + 64 if len(item) > 2 and isinstance(item[2], bytes | bytearray) else 64
+
+
+def free_bytes(path: Path) -> int:
+    return shutil.disk_usage(path).free
+
 
 def _disk_reason(exc: OSError, path: Path | None) -> str:
     what = "disk full" if exc.errno in (errno.ENOSPC, errno.EDQUOT) else "write failed"
-    return f"recording stopped: {what}: {path}: {exc.strerror or exc}"
+    where = f"{path}: " if path is not None else ""
+    return f"recording stopped: {what}: {where}{exc.strerror or exc}"
