@@ -16,6 +16,7 @@ from idrive.config import ROOT, load_config
 from idrive.control import _state
 from idrive.control._state import Event, Go, Phase
 from idrive.control.mission import load_mission
+from idrive.errors import Exit
 from idrive.review.logs import check, export_csv, info, recover
 from idrive.review.replay import replay
 
@@ -42,7 +43,7 @@ def test_a_changed_fsm_is_reported(demo_log: tuple[Path, dict[str, Any]], monkey
     assert res["differences"] > 0
     first = res["blocks"][0]
     assert first["recorded"][0]["to_state"] == "set_contract" and first["replayed"][0]["to_state"] == "step_end"
-    assert main(["log", "replay", str(demo_log[0])]) == 3
+    assert main(["log", "replay", str(demo_log[0])]) == Exit.CHECK
 
 
 def test_info_gives_simulates_figures(demo_log: tuple[Path, dict[str, Any]]) -> None:
@@ -65,11 +66,13 @@ def test_check_and_recover_a_truncated_copy(demo_log: tuple[Path, dict[str, Any]
     data = path.read_bytes()
     cut.write_bytes(data[: len(data) // 2])
     c = check(cut)
-    assert c["truncated"] and not c["indexed"] and not c["ok"]
-    assert main(["log", "check", str(cut)]) == 3
+    assert c["truncated"] and not c["indexed"] and not c["ok"] and c["partial"]
+    assert main(["log", "check", str(cut)]) == Exit.PARTIAL
     res = recover(cut, tmp_path / "ok.mcap")
     assert res["lossy"] and 0 < res["messages"] < info(path)["messages"]
-    assert check(tmp_path / "ok.mcap")["ok"]
+    fixed = check(tmp_path / "ok.mcap")
+    assert fixed["complete"] and fixed["indexed"] and fixed["partial"]  # sound, and it knows what it lacks
+    assert fixed["recovered_from"]["source"] == str(cut)
 
 
 def test_export_csv(demo_log: tuple[Path, dict[str, Any]], tmp_path: Path) -> None:
@@ -108,5 +111,5 @@ def test_bad_file_is_a_clear_error(tmp_path: Path, capsys: pytest.CaptureFixture
     assert "cannot read" in capsys.readouterr().err
     junk = tmp_path / "junk.mcap"
     junk.write_bytes(b"not an mcap file at all")
-    assert main(["log", "check", str(junk), "--json"]) == 3
-    assert json.loads(capsys.readouterr().out)["ok"] is False
+    assert main(["log", "check", str(junk), "--json"]) == Exit.USAGE
+    assert "not an MCAP recording" in capsys.readouterr().err

@@ -55,6 +55,7 @@ SUMMARY_OPCODES = frozenset({Opcode.CHUNK_INDEX, Opcode.ATTACHMENT_INDEX, Opcode
 _RESYNC = re.compile(b"[\x06\x09\x0c\x0f]")  # where a resync may land: chunk, attachment, metadata, data end
 _U64 = struct.Struct("<Q")
 _CHUNK_HEAD = struct.Struct("<QQQII")  # start, end, uncompressed size, crc, compression length
+_MSG_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
 
 _READERS: dict[int, Any] = {
     Opcode.HEADER: Header.read, Opcode.FOOTER: Footer.read, Opcode.SCHEMA: Schema.read,
@@ -130,16 +131,23 @@ def chunk_records(chunk: Chunk, validate_crcs: bool = True) -> list[McapRecord]:
         raise ValueError("chunk CRC mismatch")
     out: list[McapRecord] = []
     i, n = 0, len(data)
+    head, unpack_msg = _U64.unpack_from, _MSG_HEAD.unpack_from
     while i < n:
         if n - i < 9:
             raise ValueError("chunk ends inside a record header")
         op = data[i]
-        (length,) = _U64.unpack_from(data, i + 1)
+        (length,) = head(data, i + 1)
         j = i + 9 + length
         if j > n:
             raise ValueError("a record overruns its chunk")
-        if op in (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE):
-            out.append(_parse(op, bytes(data[i + 9 : j]), length))
+        if op == Opcode.MESSAGE:  # the hot path (hundreds of thousands per file): struct, not a stream
+            if length < _MSG_HEAD.size:
+                raise ValueError("message record shorter than its header")
+            cid, seq, log_time, pub_time = unpack_msg(data, i + 9)
+            out.append(Message(channel_id=cid, log_time=log_time, data=data[i + 9 + _MSG_HEAD.size : j],
+                               publish_time=pub_time, sequence=seq))
+        elif op in (Opcode.SCHEMA, Opcode.CHANNEL):
+            out.append(_parse(op, data[i + 9 : j], length))
         i = j
     return out
 

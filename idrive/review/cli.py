@@ -7,7 +7,7 @@ import json
 import sys
 from typing import Any
 
-EXIT_DIFF = 3  # replay found differences / check found a damaged file
+from idrive.errors import Exit
 
 
 def _print(obj: Any, as_json: bool) -> None:
@@ -36,18 +36,31 @@ def cmd_check(args: argparse.Namespace) -> int:
 
     res = check(args.file)
     _print(res, args.json)
-    if not res["ok"] and not args.json:
-        print(f"{args.file} is {'truncated' if res['truncated'] else 'damaged'}: "
-              f"`idrive log recover {args.file} OUT.mcap` writes a readable, indexed copy", file=sys.stderr)
-    return 0 if res["ok"] else EXIT_DIFF
+    if res["partial"]:
+        if not args.json:
+            what = "a copy recovered from a damaged file" if res.get("recovered_from") else (
+                "damaged" if res["skipped"] else "truncated")
+            hint = "" if res.get("recovered_from") else (
+                f": `idrive log recover {args.file} OUT.mcap` writes every readable record into an indexed copy")
+            print(f"{args.file} is {what}{hint}", file=sys.stderr)
+        return Exit.PARTIAL
+    return Exit.OK if res["ok"] else Exit.CHECK
 
 
 def cmd_recover(args: argparse.Namespace) -> int:
     from idrive.review.logs import recover
 
-    res = recover(args.input, args.output)
+    res = recover(args.input, args.output, force=args.force)
     _print(res, args.json)
-    return 0 if not res["lossy"] else 0 if res["messages"] else 1
+    if not res["messages"]:
+        print(f"{args.input}: no readable message: {res['stopped_at'] or 'the file holds none'}", file=sys.stderr)
+        return Exit.PARTIAL if res["lossy"] else Exit.OK
+    if res["lossy"] and not args.json:
+        lost = res["lost_messages"]
+        print(f"recovered {res['messages']} messages; skipped {len(res['skipped'])} damaged span(s)"
+              + (f", {lost} messages lost" if lost is not None else ", how many messages were lost is unknown"),
+              file=sys.stderr)
+    return Exit.PARTIAL if res["lossy"] else Exit.OK
 
 
 def cmd_export(args: argparse.Namespace) -> int:
@@ -74,12 +87,15 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from idrive.review.replay import replay
 
     res = replay(args.file)
+    f = res["fsm"]
     if args.json:
         print(json.dumps(res, sort_keys=True, default=str))
     else:
-        f = res["fsm"]
         print(f"fsm: {f['inputs']} inputs, {f['recorded_decisions']} recorded decisions, "
               f"{f['replayed_decisions']} replayed, {f['differences']} differ")
+        if f["partial"]:
+            n = f["not_replayed"]
+            print(f"partial: {n if n is not None else 'an unknown number of'} inputs not replayed: {f['reason']}")
         for b in f["blocks"][:20]:
             print(f"  {b['op']} at recorded #{b['recorded_index']} / replayed #{b['replayed_index']} ({b['count']}):")
             for r in b["recorded"][:2]:
@@ -88,7 +104,9 @@ def cmd_replay(args: argparse.Namespace) -> int:
                 print(f"    replayed: {r}")
         for dev, c in res["codecs"].items():
             print(f"codec {dev}: {c}")
-    return 0 if res["fsm"]["differences"] == 0 else EXIT_DIFF
+    if f["partial"]:
+        return Exit.PARTIAL
+    return Exit.OK if f["differences"] == 0 else Exit.CHECK
 
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
@@ -130,17 +148,20 @@ def add_commands(sub: Any) -> None:
         return p
 
     file_cmd("info", cmd_info, "duration, topics, counts, rates, drops, faults and the run's figures")
-    file_cmd("check", cmd_check, "readable, indexed, CRCs good? (exit 3 if not)")
-    file_cmd("replay", cmd_replay, "re-run the FSM and codecs on the recorded inputs; report differences")
+    file_cmd("check", cmd_check, "readable, indexed, CRCs good? (exit 4 if not, 6 if damaged or truncated)")
+    file_cmd("replay", cmd_replay, "re-run the FSM and codecs on the recorded inputs; report differences "
+                                   "(exit 4 if any, 6 if the file is partial)")
     p = file_cmd("plot", cmd_plot, "PNG figures like the paper's figs. 6-9 (needs matplotlib)")
     p.add_argument("--out", required=True, metavar="DIR")
     p = file_cmd("export", cmd_export, "one topic as CSV")
     p.add_argument("--topic", required=True)
     p.add_argument("--csv", action="store_true", help="CSV (the only format, for now)")
     p.add_argument("--out", default=None, metavar="FILE", help="default: stdout")
-    r = ls.add_parser("recover", help="copy everything intact of a truncated file into a readable, indexed one")
+    r = ls.add_parser("recover", help="copy every readable record of a damaged or truncated file into a new, "
+                                      "indexed one (exit 6 if anything could not be copied)")
     r.add_argument("input")
-    r.add_argument("output")
+    r.add_argument("output", help="a new file: never the input (refused); an existing one only with --force")
+    r.add_argument("--force", action="store_true", help="replace OUTPUT if it exists")
     r.add_argument("--json", action="store_true")
     r.set_defaults(fn=cmd_recover)
 

@@ -1,16 +1,21 @@
 """Reading recordings back: ``idrive log info | export | check | recover | replay``.
 
-Everything reads through the mcap package's ``StreamReader``, record by record, because a file
-killed mid-write has no footer and no summary, and ``make_reader`` cannot open it (libraries.md
-§1). The stream reader yields every intact record up to the damage; ``recover`` writes those into a
-new, indexed file, which is what the upstream ``mcap recover`` does.
+Everything reads through ``idrive.recording.mcapwalk``, record by record, because a file killed
+mid-write has no footer and no summary (``make_reader`` cannot open it, libraries.md §1), and a
+file with a bad sector in the middle must not stop at it: the walk verifies each chunk and
+resynchronises after damage, so every intact record is read, before and after, and what was skipped
+is said (``Recording.skipped``). Channels and schemas come from the records, and from the file's
+summary when it has one (a damaged chunk may have held a channel's only definition). A file that is
+not MCAP at all is an ``InputError`` naming it: every ``log`` verb exits 2 on it.
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
+import mmap
 import os
 import sys
 from collections import Counter
@@ -20,19 +25,20 @@ from pathlib import Path
 from typing import IO, Any
 
 from mcap.reader import make_reader
-from mcap.records import Attachment, Channel, DataEnd, Footer, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
-from mcap.writer import CompressionType, Writer
+from mcap.records import Attachment, Channel, Chunk, DataEnd, Footer, Message, Metadata, Schema, Statistics
 
 from idrive.control.records import TOPIC_FAULT, TOPIC_POSE, FaultRecord, PoseRecord
 from idrive.errors import InputError
 from idrive.recording import foxglove
 from idrive.recording.codec import TypeCodec, codec_from_path
+from idrive.recording.mcapwalk import NotMcap, Skipped, Walk, check_magic
+
+RECOVER_METADATA = "idrive.recover"  # what ``recover`` could not copy, written into the copy
 
 
 @dataclass
 class Recording:
-    """What a pass over a file found: its records, and where (and why) reading stopped."""
+    """What a pass over a file found: its records, what could not be read, and where reading ended."""
 
     path: Path
     schemas: dict[int, Schema] = field(default_factory=dict)
@@ -43,10 +49,41 @@ class Recording:
     complete: bool = False  # footer reached
     error: str | None = None
     end_offset: int = 0
+    skipped: list[Skipped] = field(default_factory=list)  # damaged spans, in file order
+    orphans: int = 0  # messages read whose channel is defined nowhere readable
+    statistics: Statistics | None = None  # the file's own counts, when its summary is intact
 
     def attachment_json(self, name: str) -> Any:
         data = self.attachments.get(name)
         return json.loads(data) if data else None
+
+    @property
+    def partial(self) -> bool:
+        """Not all of the recording was read: damage, a missing end, or a recovered copy of such a file."""
+        return bool(self.skipped) or not self.complete or bool(self.recovered_gaps)
+
+    @property
+    def recovered_gaps(self) -> list[tuple[int, int]]:
+        """For a copy written by ``recover``: the (after, before) log times (ns) of what its source lost."""
+        meta = self.metadata.get(RECOVER_METADATA, {})
+        out = []
+        for part in filter(None, meta.get("gaps_ns", "").split(";")):
+            with contextlib.suppress(ValueError):
+                a, b = part.split("-")
+                out.append((int(a), int(b)))
+        return out
+
+    @property
+    def gaps(self) -> list[tuple[int, int]]:
+        """Every hole in the record, as the log times (ns) either side: this file's damage and its source's."""
+        own = [(s.after_ns, s.before_ns) for s in self.skipped]
+        return sorted(self.recovered_gaps + own)
+
+    def lost_messages(self) -> int | None:
+        """Messages the file's own summary counts and the read did not find (None: no summary to tell)."""
+        if self.statistics is None:
+            return None
+        return max(0, self.statistics.message_count - self.messages)
 
 
 class Progress:
@@ -73,50 +110,99 @@ class Progress:
 
 
 def _open(path: str | Path) -> IO[bytes]:
+    """The file, opened for reading, known to start like an MCAP file; else an ``InputError`` saying why."""
     try:
-        return open(path, "rb")
+        f = open(path, "rb")  # noqa: SIM115
     except OSError as exc:
         raise InputError(str(path), [f"cannot read: {exc.strerror or exc}"]) from None
+    try:
+        check_magic(f.read(8), "the file")
+    except NotMcap as exc:
+        f.close()
+        raise InputError(str(path), [str(exc)]) from None
+    f.seek(0)
+    return f
+
+
+def _summary_of(f: IO[bytes]) -> Any:
+    """The file's summary section, if its footer and summary are intact (else None)."""
+    try:
+        return make_reader(f).get_summary()
+    except Exception:  # a truncated or damaged end: no summary, which is what we are here for
+        return None
 
 
 def scan(path: str | Path, on_message: Callable[[Recording, Channel, Message], None] | None = None,
          validate_crcs: bool = True, on_record: Callable[[Any], None] | None = None) -> Recording:
-    """One pass over every intact record; never raises for a damaged file (``error`` says why)."""
+    """One pass over every intact record; never raises for a damaged file (``skipped`` says what was
+    not read, ``error`` sums it up). ``on_record`` gets the data section's records, a chunk's one by one."""
     rec = Recording(Path(path))
     with _open(path) as f:
+        summary = _summary_of(f)
+        if summary is not None:
+            rec.schemas.update(summary.schemas)
+            rec.channels.update(summary.channels)
+            rec.statistics = summary.statistics
         size = os.fstat(f.fileno()).st_size
         progress = Progress(size, f"reading {Path(path).name}")
-        reader = StreamReader(f, validate_crcs=validate_crcs, record_size_limit=max(size, 1024))
-        in_data = True
-        try:
-            for i, r in enumerate(reader.records):
-                if on_record is not None and in_data:
-                    on_record(r)
-                if isinstance(r, Message):
-                    if in_data:
-                        rec.messages += 1
-                        if on_message is not None:
-                            on_message(rec, rec.channels[r.channel_id], r)
-                elif isinstance(r, Schema):
-                    rec.schemas[r.id] = r
-                elif isinstance(r, Channel):
-                    rec.channels[r.id] = r
-                elif isinstance(r, Attachment):
-                    rec.attachments[r.name] = r.data
-                elif isinstance(r, Metadata):
-                    rec.metadata[r.name] = dict(r.metadata)
-                elif isinstance(r, DataEnd):
+        with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as buf:
+            walk = Walk(buf, validate_crcs=validate_crcs, name=str(path))
+            in_data = True
+            for i, item in enumerate(walk):
+                r = item.record
+                if isinstance(r, DataEnd):
                     in_data = False
                 elif isinstance(r, Footer):
                     rec.complete = True
-                if i % 2000 == 0:
-                    progress.update(f.tell())
-                    rec.end_offset = f.tell()
-        except Exception as exc:  # truncation shows as EndOfFile, struct.error, CRC errors...: catch all
-            rec.error = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
-        rec.end_offset = f.tell()
+                if not in_data:
+                    continue
+                for inner in item.inner if isinstance(r, Chunk) else [r]:
+                    _take(rec, inner, on_message, on_record)
+                if i % 200 == 0:
+                    progress.update(item.offset)
+            rec.skipped = walk.skipped
+            rec.end_offset = walk.end_offset
         progress.close()
+    if rec.skipped:
+        first = rec.skipped[0]
+        more = f" (and {len(rec.skipped) - 1} more damaged spans)" if len(rec.skipped) > 1 else ""
+        rec.error = f"skipped {first.describe()}{more}"
+    elif not rec.complete:
+        rec.error = f"the file ends at byte {rec.end_offset} without its footer (truncated)"
     return rec
+
+
+def _take(rec: Recording, r: Any, on_message: Callable[[Recording, Channel, Message], None] | None,
+          on_record: Callable[[Any], None] | None) -> None:
+    if isinstance(r, Message):
+        ch = rec.channels.get(r.channel_id)
+        if ch is None:
+            rec.orphans += 1
+            return
+        rec.messages += 1
+        if on_record is not None:
+            on_record(r)
+        if on_message is not None:
+            on_message(rec, ch, r)
+        return
+    if isinstance(r, Schema):
+        rec.schemas[r.id] = r
+    elif isinstance(r, Channel):
+        rec.channels[r.id] = r
+    elif isinstance(r, Attachment):
+        rec.attachments[r.name] = r.data
+    elif isinstance(r, Metadata):
+        rec.metadata[r.name] = dict(r.metadata)
+    if on_record is not None:
+        on_record(r)
+
+
+def skipped_report(rec: Recording) -> list[dict[str, Any]]:
+    """The damaged spans, for people: where, how big, why, and the run's time either side (s)."""
+    epoch = _epoch(rec)
+    return [{"offset": s.offset, "bytes": s.length, "reason": s.reason,
+             "after_s": round(s.after_ns / 1e9 - epoch, 6) if s.after_ns else None,
+             "before_s": round(s.before_ns / 1e9 - epoch, 6) if s.before_ns else None} for s in rec.skipped]
 
 
 # ---- decoding ----------------------------------------------------------------------------------
@@ -147,8 +233,10 @@ def pose_from_foxglove(d: dict[str, Any], t: float) -> PoseRecord:
     return PoseRecord(t, p["x"], p["y"], p["z"], yaw, 0.0, 0.0, True)
 
 
-def iter_messages(path: str | Path, topics: set[str] | None = None) -> Iterator[tuple[str, float, Any]]:
-    """(topic, clock seconds, decoded message) in file order (= bus order); stops at damage."""
+def read_messages(path: str | Path, topics: set[str] | None = None
+                  ) -> tuple[Recording, list[tuple[str, float, Any]]]:
+    """One pass: the recording's records, and (topic, clock seconds, decoded message) in file order
+    (= bus order), every readable one (a damaged span is skipped: ``Recording.skipped``)."""
     out: list[tuple[str, float, Any]] = []
     dec = Decoder()
     epoch = [0.0]
@@ -159,64 +247,46 @@ def iter_messages(path: str | Path, topics: set[str] | None = None) -> Iterator[
         if topics is None or ch.topic in topics:
             out.append((ch.topic, m.log_time / 1e9 - epoch[0], dec(ch, m.data)))
 
-    scan(path, on)
-    yield from out
+    rec = scan(path, on)
+    return rec, out
+
+
+def iter_messages(path: str | Path, topics: set[str] | None = None) -> Iterator[tuple[str, float, Any]]:
+    """(topic, clock seconds, decoded message) in file order (= bus order), every readable one."""
+    yield from read_messages(path, topics)[1]
 
 
 # ---- check and recover -------------------------------------------------------------------------
 def check(path: str | Path) -> dict[str, Any]:
-    """Readable (records parse), indexed (a summary make_reader can use), CRCs good."""
+    """Readable (every record parses, every chunk verifies), complete (footer), indexed (a summary
+    ``make_reader`` can use). ``partial``: some of the recording could not be read (or, for a copy
+    ``recover`` wrote, its source could not)."""
     rec = scan(path, validate_crcs=True)
     indexed, index_error = False, None
     try:
         with _open(path) as f:
             summary = make_reader(f).get_summary()
             indexed = summary is not None and bool(summary.chunk_indexes)
+    except InputError:
+        raise
     except Exception as exc:
         index_error = f"{type(exc).__name__}: {exc}"
-    crc_bad = rec.error is not None and "CRC" in rec.error
-    return {"file": str(path), "messages": rec.messages, "complete": rec.complete, "indexed": indexed,
-            "crc_ok": not crc_bad, "truncated": not rec.complete, "error": rec.error or index_error,
-            "ok": rec.complete and indexed and rec.error is None}
+    crc_bad = any("CRC" in x.reason or "corrupt" in x.reason.lower() for x in rec.skipped)
+    out: dict[str, Any] = {
+        "file": str(path), "messages": rec.messages, "complete": rec.complete, "indexed": indexed,
+        "crc_ok": not crc_bad, "truncated": not rec.complete, "error": rec.error or index_error,
+        "ok": rec.complete and indexed and rec.error is None and not rec.recovered_gaps,
+        "partial": rec.partial, "skipped": skipped_report(rec), "lost_messages": rec.lost_messages()}
+    if rec.recovered_gaps:
+        out["recovered_from"] = dict(rec.metadata.get(RECOVER_METADATA, {}))
+    return out
 
 
-def recover(src: str | Path, dst: str | Path) -> dict[str, Any]:
-    """Copy every intact record of ``src`` into a new, finished, indexed ``dst``."""
-    writer: Writer | None = None
-    schema_ids: dict[int, int] = {}
-    channel_ids: dict[int, int] = {}
-    pending_channels: dict[int, Channel] = {}
-    copied = Counter[str]()
-    out = open(dst, "wb")  # noqa: SIM115
-    try:
-        writer = Writer(out, compression=CompressionType.ZSTD)
-        writer.start(profile="idrive", library="idrive log recover")
+def recover(src: str | Path, dst: str | Path, force: bool = False) -> dict[str, Any]:
+    """Every intact record of ``src`` into a new, finished, indexed ``dst`` (``idrive.review.recover``)."""
+    from idrive.review.recover import recover as _recover
 
-        def on_record(r: Any) -> None:
-            assert writer is not None
-            if isinstance(r, Schema) and r.id not in schema_ids:
-                schema_ids[r.id] = writer.register_schema(r.name, r.encoding, r.data)
-            elif isinstance(r, Channel) and r.id not in channel_ids:
-                pending_channels[r.id] = r
-                sid = schema_ids.get(r.schema_id, 0)
-                channel_ids[r.id] = writer.register_channel(r.topic, r.message_encoding, sid, dict(r.metadata))
-            elif isinstance(r, Message) and r.channel_id in channel_ids:
-                writer.add_message(channel_ids[r.channel_id], r.log_time, r.data, r.publish_time, r.sequence)
-                copied["messages"] += 1
-            elif isinstance(r, Attachment):
-                writer.add_attachment(r.create_time, r.log_time, r.name, r.media_type, r.data)
-                copied["attachments"] += 1
-            elif isinstance(r, Metadata):
-                writer.add_metadata(r.name, dict(r.metadata))
-                copied["metadata"] += 1
-
-        rec = scan(src, on_record=on_record, validate_crcs=True)
-        writer.finish()
-    finally:
-        out.close()
-    return {"source": str(src), "output": str(dst), "messages": copied["messages"],
-            "attachments": copied["attachments"], "metadata": copied["metadata"],
-            "source_complete": rec.complete, "stopped_at": rec.error, "lossy": not rec.complete}
+    return _recover(src, dst, force)
 
 
 # ---- info ----------------------------------------------------------------------------------------
@@ -265,9 +335,12 @@ def info(path: str | Path) -> dict[str, Any]:
         except Exception:
             mission = None
     figures = summary.result(mission)
-    return {"file": str(path), "complete": rec.complete, "error": rec.error, "duration_s": round(duration, 3),
-            "messages": rec.messages, "topics": topics, "dropped": int(stats.get("dropped", 0)),
-            "faults": faults, "version": rec.metadata.get("idrive", {}).get("version", ""), "summary": figures}
+    out = {"file": str(path), "complete": rec.complete, "error": rec.error, "duration_s": round(duration, 3),
+           "messages": rec.messages, "topics": topics, "dropped": int(stats.get("dropped", 0)),
+           "faults": faults, "version": rec.metadata.get("idrive", {}).get("version", ""), "summary": figures}
+    if rec.partial:
+        out.update(partial=True, skipped=skipped_report(rec), lost_messages=rec.lost_messages())
+    return out
 
 
 def vars_of(obj: Any) -> dict[str, Any]:

@@ -8,6 +8,11 @@
   changed table or action shows up as the first decision that moved and everything after it.
 - The codecs: the recorded raw frames (``RawFrame`` topics, present when real drivers ran) are fed
   through each device's decoder, and the decoded count is set beside the recorded messages.
+- A partial recording (damaged, truncated, or a ``recover`` copy of such a file) is replayed up to its
+  first hole only: past it the machine would miss inputs and every difference would be the hole's.
+  The report says so (``partial``, ``reason``) and counts what was not replayed: the readable inputs
+  after the hole, plus those the file's summary counts and the read could not find
+  (``not_replayed``; None when nothing tells how many, as for a file cut short).
 """
 
 from __future__ import annotations
@@ -22,7 +27,7 @@ from hal.messages import ActuatorState, ImuSample, RawFrame, SlideTelemetry
 from idrive.config import AppConfig
 from idrive.control.records import TOPIC_TRANSITION
 from idrive.errors import InputError
-from idrive.review.logs import iter_messages, scan
+from idrive.review.logs import RECOVER_METADATA, Recording, read_messages
 
 DECODER_FOR_BACKEND = {"roboteq": "roboteq", "vn100": "vn100", "la25": "la25"}
 FIELDS = ("table", "from_state", "to_state", "event", "action", "reason", "step", "cycle")
@@ -33,15 +38,30 @@ def _key(tr: Any) -> tuple[Any, ...]:
     return (round(float(d["t"]), 6), *(d[k] for k in FIELDS))
 
 
-def _config(path: str | Path) -> AppConfig:
-    rec = scan(path)
+Messages = list[tuple[str, float, Any]]
+
+
+def _config(path: str | Path, rec: Recording) -> AppConfig:
     data = rec.attachment_json("config.json")
     if not data:
         raise InputError(str(path), ["no config.json attachment: not an idrive recording"])
     return AppConfig.model_validate(data)
 
 
-def replay_fsm(path: str | Path, machine_factory: Any = None) -> dict[str, Any]:
+def _unreadable_inputs(rec: Recording, read: int) -> int | None:
+    """``/fsm/input`` messages the recording had and the read could not get: from the file's own summary,
+    or for a recovered copy from what ``recover`` wrote down; None when nothing tells."""
+    if rec.recovered_gaps:
+        lost = json.loads(rec.metadata.get(RECOVER_METADATA, {}).get("lost_by_topic", "null") or "null")
+        return int(lost.get("/fsm/input", 0)) if isinstance(lost, dict) else None
+    if rec.statistics is None:
+        return None
+    ids = [cid for cid, ch in rec.channels.items() if ch.topic == "/fsm/input"]
+    return max(0, sum(rec.statistics.channel_message_counts.get(cid, 0) for cid in ids) - read)
+
+
+def replay_fsm(path: str | Path, machine_factory: Any = None,
+               read: tuple[Recording, Messages] | None = None) -> dict[str, Any]:
     """Feed the recorded inputs to a fresh Machine; compare its transitions with the recorded ones."""
     from idrive.control._state import Event
     from idrive.control.devices import ROLE_OF, mode_at
@@ -50,16 +70,23 @@ def replay_fsm(path: str | Path, machine_factory: Any = None) -> dict[str, Any]:
     from idrive.control.pose import PoseEstimator
     from idrive.control.sequence import Limits
 
-    cfg = _config(path)
+    rec, messages = read or read_messages(path)
+    cfg = _config(path, rec)
     machine = (machine_factory or Machine)(cfg.robot, Limits(cfg.limits.stroke_end_margin_m,
                                                              cfg.limits.max_heading_cycles))
+    gaps = rec.gaps
+    stop_ns = gaps[0][0] if gaps else None  # the last message read before the first hole
+    epoch = float(rec.metadata.get("idrive", {}).get("clock_wall_epoch", 0.0))
     pose = PoseEstimator(cfg.robot.prism)
     slide_topic = "/slide/telemetry"
     imu_topic, act_topics = "/imu/imu", {f"/{n}/state": role for n, role in ROLE_OF.items()}
     recorded: list[tuple[Any, ...]] = []
     replayed: list[tuple[Any, ...]] = []
-    inputs = 0
-    for topic, _t, msg in iter_messages(path):
+    inputs = after_hole = 0
+    for topic, t, msg in messages:
+        if stop_ns is not None and (t + epoch) * 1e9 > stop_ns + 500:  # log times are whole ns
+            after_hole += topic == "/fsm/input"
+            continue
         if topic == TOPIC_TRANSITION:
             recorded.append(_key(msg))
         elif topic == slide_topic and isinstance(msg, SlideTelemetry):
@@ -90,18 +117,29 @@ def replay_fsm(path: str | Path, machine_factory: Any = None) -> dict[str, Any]:
                       "recorded": [dict(zip(("t", *FIELDS), r, strict=True)) for r in recorded[a0:a1][:5]],
                       "replayed": [dict(zip(("t", *FIELDS), r, strict=True)) for r in replayed[b0:b1][:5]],
                       "count": max(a1 - a0, b1 - b0)})
-    return {"inputs": inputs, "recorded_decisions": len(recorded), "replayed_decisions": len(replayed),
-            "differences": sum(d["count"] for d in diffs), "blocks": diffs}
+    out: dict[str, Any] = {"inputs": inputs, "recorded_decisions": len(recorded),
+                           "replayed_decisions": len(replayed), "differences": sum(d["count"] for d in diffs),
+                           "blocks": diffs, "partial": rec.partial, "not_replayed": 0}
+    if rec.partial:
+        unreadable = _unreadable_inputs(rec, inputs + after_hole)
+        out["not_replayed"] = None if unreadable is None else after_hole + unreadable
+        if stop_ns is not None:
+            why = rec.error or "a copy recovered from a damaged file"
+            out["reason"] = f"a hole in the recording after t={stop_ns / 1e9 - epoch:.3f} s ({why}): replayed up to it"
+        else:
+            out["reason"] = f"{rec.error}: replayed what was recorded before the end; what came after is unknown"
+    return out
 
 
-def replay_codecs(path: str | Path) -> dict[str, Any]:
+def replay_codecs(path: str | Path, read: tuple[Recording, Messages] | None = None) -> dict[str, Any]:
     """Recorded rx frames through each device's decoder: decoded and rejected counts per device."""
     from idrive.review.decode import decoder_for
 
-    cfg = _config(path)
+    rec, messages = read or read_messages(path)
+    cfg = _config(path, rec)
     rx: dict[str, bytearray] = defaultdict(bytearray)
     typed: Counter[str] = Counter()
-    for topic, _t, msg in iter_messages(path):
+    for topic, _t, msg in messages:
         if isinstance(msg, RawFrame):
             if msg.direction == "rx":
                 rx[msg.device] += msg.data
@@ -129,4 +167,6 @@ def replay_codecs(path: str | Path) -> dict[str, Any]:
 
 
 def replay(path: str | Path) -> dict[str, Any]:
-    return {"file": str(path), "fsm": replay_fsm(path), "codecs": replay_codecs(path)}
+    read = read_messages(path)  # one pass over the file for both
+    fsm = replay_fsm(path, read=read)
+    return {"file": str(path), "fsm": fsm, "codecs": replay_codecs(path, read=read), "partial": fsm["partial"]}
