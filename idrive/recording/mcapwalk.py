@@ -6,7 +6,8 @@ write left without its end (``idrive.recording.seal``), and ``idrive log recover
 readable message after a corrupt chunk. Both walk the file here, on the bytes (an ``mmap``):
 
 - A record is its length prefix (opcode u8, length u64 LE) and content; each is parsed with the
-  mcap package's own record classes.
+  mcap package's own record classes, and its fields must take exactly its length (a length that
+  lies would make the walk jump over good records).
 - A chunk counts only when it decompresses to its stated size and its CRC matches (when it has one);
   its schemas, channels and messages are then all trusted. One bit wrong in a chunk costs that chunk
   (a second of recording at the recorder's flush period), never what follows it.
@@ -155,7 +156,12 @@ def chunk_records(chunk: Chunk, validate_crcs: bool = True) -> list[McapRecord]:
 def _parse(op: int, content: bytes, length: int) -> McapRecord:
     stream = ReadDataStream(io.BytesIO(content))
     rec: McapRecord = Message.read(stream, length) if op == Opcode.MESSAGE else _READERS[op](stream)
-    return rec  # reading past the content raises EndOfFile: a length that lies is damage
+    # Reading past the content raises EndOfFile; content left over means the length lies too (the
+    # spec lets later versions append fields, and none has: a record of ours is exactly its fields).
+    # Trusting a long length would jump over good records without a word.
+    if stream.count != length:
+        raise ValueError(f"{length} bytes long, its fields take {stream.count}")
+    return rec
 
 
 class Walk:

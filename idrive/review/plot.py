@@ -33,7 +33,6 @@ def _matplotlib() -> Any:
 def plot(path: str | Path, out_dir: str | Path) -> list[Path]:
     plt = _matplotlib()
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     pose: list[tuple[float, float, float]] = []
     prism: list[tuple[float, float]] = []
     yaw: list[tuple[float, float]] = []
@@ -57,6 +56,7 @@ def plot(path: str | Path, out_dir: str | Path) -> list[Path]:
             power.append((m.t, m.power_w))
     if not (pose or yaw or slide):
         raise InputError(str(path), ["nothing to plot: no pose, IMU or slide messages"])
+    out.mkdir(parents=True, exist_ok=True)  # only once there is something to put in it
     files: list[Path] = []
 
     def save(fig: Any, name: str) -> None:
