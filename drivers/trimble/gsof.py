@@ -18,9 +18,14 @@ Rules the decoder enforces, and why:
 
 * resync on STX and verify checksum *and* ETX before a byte of the frame is used
   (one lost byte must not desynchronise forever, nor a corrupt frame steer);
-* pages of different transmission numbers are never mixed; an incomplete
-  transmission is discarded (and reported) as soon as a different one shows up,
-  because the receiver has moved on and the missing page will not come;
+* pages of different transmission numbers are never mixed. A new page 0 discards
+  (and reports) an incomplete transmission: the receiver has moved on and the
+  missing page will not come. A stray page of another transmission (its page 0
+  was lost, or it is a late duplicate) is rejected alone and does not discard the
+  epoch in progress, nor does a repeated page of the transmission in progress;
+  a skipped page does, since the epoch can no longer complete;
+* counts are unsigned where Trimble defines them so (type 12's number of epochs
+  is a count, "Short count": 40000 is 40000, not -25536);
 * unknown records are skipped by their length (:class:`UnknownRecord`), a record
   that overruns the reassembled buffer is :class:`Rejected` and ends the walk;
 * nothing raises on input; only encoders raise :class:`TrimbleError`.
@@ -44,6 +49,7 @@ __all__ = [
     "LOCAL_ZONE_NORTH_FIRST_DEFAULT",
     "STX",
     "Attitude",
+    "CurrentTime",
     "Dop",
     "Ecef",
     "Event",
@@ -78,7 +84,8 @@ _T5 = struct.Struct(">8s8s3d")
 _T8 = struct.Struct(">B3f")
 _T8L = struct.Struct(">B4f")
 _4F = struct.Struct(">4f")
-_T12 = struct.Struct(">9fh")
+_T12 = struct.Struct(">9fH")  # number of epochs: a count, unsigned
+_T16 = struct.Struct(">IHhB")  # GPS ms of week, GPS week, GPS-UTC offset s (signed), flags
 _T27 = struct.Struct(">IBBBB4dH")
 _7F = struct.Struct(">7f")
 
@@ -176,6 +183,27 @@ class Sigma:
 
 
 @dataclass(frozen=True, slots=True)
+class CurrentTime:
+    """Type 16: the receiver's current time (when the packet was sent), and the GPS-to-UTC offset.
+
+    Flags (Trimble "Current Time flags"): bit 0 time information valid, bit 1 UTC offset valid.
+    """
+
+    gps_ms: int
+    gps_week: int
+    utc_offset_s: int
+    flags: int
+
+    @property
+    def time_valid(self) -> bool:
+        return bool(self.flags & 0x01)
+
+    @property
+    def utc_offset_valid(self) -> bool:
+        return bool(self.flags & 0x02)
+
+
+@dataclass(frozen=True, slots=True)
 class Attitude:
     """Type 27: dual-antenna attitude (rad), range (m), PDOP; ``variances`` when the record is extended.
 
@@ -221,7 +249,7 @@ class TrimcommPacket:
     data: bytes
 
 
-GsofRecord = PositionTime | LatLonHeight | Ecef | LocalZone | Velocity | Dop | Sigma | Attitude
+GsofRecord = PositionTime | LatLonHeight | Ecef | LocalZone | Velocity | Dop | Sigma | CurrentTime | Attitude
 Event = GsofRecord | UnknownRecord | TransmissionEnd | TrimcommPacket | Rejected
 
 
@@ -255,6 +283,10 @@ def _t12(b: bytes) -> Sigma:
     return Sigma(*_T12.unpack_from(b))
 
 
+def _t16(b: bytes) -> CurrentTime:
+    return CurrentTime(*_T16.unpack_from(b))
+
+
 def _t27(b: bytes) -> Attitude:
     ms, flags, svs, mode, _res, pitch, yaw, roll, rng, pdop = _T27.unpack_from(b)
     var = _7F.unpack_from(b, _T27.size) if len(b) >= _T27.size + _7F.size else None
@@ -285,6 +317,7 @@ class GsofDecoder:
             8: (_T8.size, _t8),
             9: (_4F.size, _t9),
             12: (_T12.size, _t12),
+            16: (_T16.size, _t16),
             27: (_T27.size, _t27),
         }
 
@@ -354,8 +387,12 @@ class GsofDecoder:
             events.append(Rejected(f"page {page} of transmission {tx} without its page 0", frame))
             return
         elif tx != self._tx:
-            self._reset(events, f"page of transmission {tx} arrived")
-            events.append(Rejected(f"page {page} of transmission {tx} without its page 0", frame))
+            # a stray: its own page 0 was lost (or it is late); the epoch in progress may still complete
+            events.append(Rejected(f"page {page} of transmission {tx} without its page 0 "
+                                   f"(transmission {self._tx} goes on)", frame))
+            return
+        elif page < self._next_page and max_page == self._max_page:
+            events.append(Rejected(f"page {page}/{max_page} of transmission {tx} repeated", frame))
             return
         elif page != self._next_page or max_page != self._max_page:
             self._reset(events, f"page {page}/{max_page} out of sequence")
@@ -441,6 +478,8 @@ def encode_record(
                                      record.cov_east_north, record.sigma_up_m, record.semi_major_m,
                                      record.semi_minor_m, record.orientation_deg, record.unit_variance,
                                      record.num_epochs)
+            case CurrentTime():
+                return 16, _T16.pack(record.gps_ms, record.gps_week, record.utc_offset_s, record.flags)
             case Attitude():
                 body = _T27.pack(record.gps_ms, record.flags, record.num_svs, record.calc_mode, 0,
                                  record.pitch_rad, record.yaw_rad, record.roll_rad, record.range_m,

@@ -128,7 +128,10 @@ class Pjk:
     output are passed through; their meaning is UNCONFIRMED).  ``height_kind`` is
     the prefix of the height field (``EHT`` ellipsoidal, ``GHT`` seen in newer
     examples).  Northing/easting/height are ``None`` when no coordinate system is
-    loaded on the receiver.
+    loaded on the receiver.  A date field that cannot be read (``mmddyy`` with a month
+    13, letters, a wrong length) does not cost the position: ``date`` is ``None`` and
+    ``unreadable`` names it; a position field that cannot be read still rejects the
+    sentence (a position is never guessed).
     """
 
     utc_time: float | None
@@ -140,6 +143,7 @@ class Pjk:
     dop: float | None
     height_m: float | None
     height_kind: str
+    unreadable: tuple[str, ...] = ()  # fields kept as None because they could not be read
 
 
 @dataclass(frozen=True, slots=True)
@@ -301,6 +305,14 @@ def _date(b: bytes) -> _dt.date | None:
     return _dt.date(2000 + yy if yy < 80 else 1900 + yy, int(b[0:2]), int(b[2:4]))
 
 
+def _date_or_none(b: bytes) -> tuple[_dt.date | None, tuple[str, ...]]:
+    """The PJK date, or None and ``("date",)`` when it cannot be read: the date never costs the position."""
+    try:
+        return _date(b), ()
+    except ValueError:
+        return None, ("date",)
+
+
 def _pjk(f: list[bytes]) -> Pjk:
     """``PTNL,PJK``; ``f[0]`` = ``PTNL``, ``f[1]`` = ``PJK``, so spec field k is ``f[k + 1]``."""
     if len(f) < 11:
@@ -309,9 +321,10 @@ def _pjk(f: list[bytes]) -> Pjk:
     i = 0
     while i < len(h) and h[i] in _ALPHA:
         i += 1
+    date, unreadable = _date_or_none(f[3])
     return Pjk(
         _time(f[2]),
-        _date(f[3]),
+        date,
         _float(f[4]),
         _float(f[6]),
         _int(f[8]),
@@ -319,6 +332,7 @@ def _pjk(f: list[bytes]) -> Pjk:
         _float(f[10]),
         _float(h[i:]),
         h[:i].decode("ascii"),
+        unreadable,
     )
 
 

@@ -136,7 +136,26 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _extend_decode(sub: Any) -> None:
+    """``idrive decode`` (idrive.cli) gets ``decode la25``'s attribution options here, with the
+    decoders' other tools: the options go on its parser, and reach ``run_decode`` while it runs."""
+    from idrive.review.decode import add_options, options_from
+
+    dc = getattr(sub, "choices", {}).get("decode")
+    base = dc.get_default("fn") if dc is not None else None
+    if dc is None or base is None:
+        return
+    add_options(dc)
+
+    def fn(args: argparse.Namespace) -> int:
+        with options_from(args):
+            return int(base(args))
+
+    dc.set_defaults(fn=fn)
+
+
 def add_commands(sub: Any) -> None:
+    _extend_decode(sub)
     lg = sub.add_parser("log", help="review MCAP recordings")
     ls = lg.add_subparsers(dest="log_command", required=True)
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import datetime as dt
 import math
 import struct
+from dataclasses import replace
 
 import pytest
 from hypothesis import given, settings
@@ -12,6 +13,7 @@ from hypothesis import strategies as st
 
 from drivers.trimble import (
     Attitude,
+    CurrentTime,
     Dop,
     Ecef,
     Gga,
@@ -103,6 +105,24 @@ def test_pjk_vectors() -> None:
     assert b.height_m == pytest.approx(25.478)
 
 
+@pytest.mark.parametrize("date", ["133196", "AB1796", "0817", "08179612", "000096", "023096"])
+def test_pjk_with_an_unreadable_date_keeps_its_position(date: str) -> None:
+    (ev,) = NmeaDecoder().feed(encode_sentence(f"PTNL,PJK,010717.00,{date},+732646.511,N,+1731051.091,E,3,05,2.7,"
+                                               f"EHT-28.345,M"))
+    assert isinstance(ev, Pjk), ev
+    assert ev.date is None and ev.unreadable == ("date",)
+    assert (ev.northing_m, ev.easting_m, ev.height_m) == pytest.approx((732646.511, 1731051.091, -28.345))
+    assert (ev.quality, ev.num_sats, ev.utc_time) == (3, 5, pytest.approx(3600 + 7 * 60 + 17.0))
+    good = NmeaDecoder().feed(PJK1)[0]
+    assert isinstance(good, Pjk) and good.unreadable == ()
+
+
+def test_pjk_with_an_unreadable_position_is_still_rejected() -> None:
+    (ev,) = NmeaDecoder().feed(encode_sentence("PTNL,PJK,010717.00,081796,+73x646.511,N,+1731051.091,E,3,05,2.7,"
+                                               "EHT-28.345,M"))
+    assert isinstance(ev, Rejected) and "malformed PTNL" in ev.reason
+
+
 def test_pjk_empty_coordinates_when_no_coordinate_system() -> None:
     (ev,) = NmeaDecoder().feed(encode_sentence("PTNL,PJK,010717.00,081796,,N,,E,0,00,,EHT,M"))
     assert isinstance(ev, Pjk)
@@ -157,7 +177,7 @@ def test_malformed_known_sentences_rejected() -> None:
         "GPGGA,172814.0,3723.4658,N,12202.2695,W,2,6,nan,18.8,M,-25.6,M,,",  # non-finite
         "GPGGA,256014.0,3723.4658,N,12202.2695,W,2,6,1.2,18.8,M,-25.6,M,,",  # hour 25
         "GPGGA,172814.0",  # too few fields
-        "PTNL,PJK,010717.00,133196,+1.0,N,+2.0,E,1,05,2.7,EHT-28.345,M",  # month 13
+        "PTNL,PJK,010717.00,081796,+1.0,N,+2.0,E,1,0x,2.7,EHT-28.345,M",  # bad SV count (a date would be kept)
     ):
         (ev,) = d.feed(encode_sentence(body))
         assert isinstance(ev, Rejected), body
@@ -312,18 +332,53 @@ def test_page_from_other_transmission_not_mixed_in() -> None:
     a, b = _llh_pages(7), _llh_pages(8)
     d = GsofDecoder()
     events = d.feed(a[0] + b[1] + a[1] + a[2])
-    # b[1] kills transmission 7 (the receiver moved on); neither b[1] nor a[1..2] are used.
-    assert all(isinstance(e, Rejected) for e in events)
-    assert [e.reason for e in events if isinstance(e, Rejected)] == [
-        "incomplete transmission 7 discarded: page of transmission 8 arrived",
-        "page 1 of transmission 8 without its page 0",
-        "page 1 of transmission 7 without its page 0",
-        "page 2 of transmission 7 without its page 0",
-    ]
+    # b[1] is a stray (its page 0 was lost): rejected alone, and the epoch in progress still completes.
+    assert events[0] == Rejected("page 1 of transmission 8 without its page 0 (transmission 7 goes on)", b[1])
+    assert events[1:] == GsofDecoder().feed(b"".join(a))
     # A new page 0 discards an incomplete transmission, then the new one decodes.
     events = d.feed(a[0] + a[1] + b[0] + b[1] + b[2])
     assert isinstance(events[0], Rejected) and "incomplete transmission 7" in events[0].reason
     assert events[1:] == GsofDecoder().feed(b"".join(b))
+
+
+def test_stray_and_repeated_pages_do_not_discard_the_epoch_in_progress() -> None:
+    a, b, c = _llh_pages(7), _llh_pages(8), _llh_pages(9)
+    whole = GsofDecoder().feed(b"".join(a))
+    # a stray page of another transmission between every page, and a page of ours repeated
+    events = GsofDecoder().feed(a[0] + b[2] + a[1] + c[1] + a[1] + b[1] + a[2])
+    rejected = [e.reason for e in events if isinstance(e, Rejected)]
+    assert rejected == ["page 2 of transmission 8 without its page 0 (transmission 7 goes on)",
+                        "page 1 of transmission 9 without its page 0 (transmission 7 goes on)",
+                        "page 1/2 of transmission 7 repeated",
+                        "page 1 of transmission 8 without its page 0 (transmission 7 goes on)"]
+    assert [e for e in events if not isinstance(e, Rejected)] == whole
+    # a page of ours skipped: the epoch cannot complete, and is said so
+    events = GsofDecoder().feed(a[0] + a[2])
+    assert [type(e) for e in events] == [Rejected, Rejected] and "out of sequence" in events[0].reason
+
+
+def test_sigma_epoch_count_is_unsigned() -> None:
+    body = struct.pack(">9fH", 0.01, 0.02, 0.03, 0.0, 0.04, 0.05, 0.06, 12.5, 1.0, 40000)
+    (sig, _end) = GsofDecoder().feed(encode_genout([(12, body)], 1)[0])
+    assert isinstance(sig, Sigma) and sig.num_epochs == 40000  # a signed read gave -25536
+    assert encode_record(sig) == (12, body)
+    (top, _) = GsofDecoder().feed(encode_genout([encode_record(replace(sig, num_epochs=65535))], 2)[0])
+    assert isinstance(top, Sigma) and top.num_epochs == 65535
+    with pytest.raises(TrimbleError):
+        encode_record(replace(sig, num_epochs=-1))
+
+
+def test_type_16_current_time_decoded() -> None:
+    # GPS ms 345600000 (Thursday 00:00), week 2290, GPS-UTC 18 s, flags: time valid, offset valid
+    body = struct.pack(">IHhB", 345_600_000, 2290, 18, 0x03)
+    assert len(body) == 9  # Trimble: record length 09h
+    (t, _end) = GsofDecoder().feed(encode_genout([(16, body)], 3)[0])
+    assert t == CurrentTime(gps_ms=345_600_000, gps_week=2290, utc_offset_s=18, flags=3)
+    assert t.time_valid and t.utc_offset_valid
+    assert not CurrentTime(0, 0, 0, 0x02).time_valid and not CurrentTime(0, 0, 0, 0x01).utc_offset_valid
+    assert encode_record(t) == (16, body)
+    short = GsofDecoder().feed(encode_genout([(16, body[:8])], 4)[0])
+    assert isinstance(short[0], Rejected) and "type 16 length 8 < 9" in short[0].reason
 
 
 def test_page_out_of_sequence_rejected() -> None:
@@ -466,7 +521,8 @@ records = st.one_of(
               st.text("ABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789-", max_size=8), f64, f64, f64),
     st.builds(Velocity, u8, f32, f32, f32, st.none() | f32),
     st.builds(Dop, f32, f32, f32, f32),
-    st.builds(Sigma, f32, f32, f32, f32, f32, f32, f32, f32, f32, st.integers(-32768, 32767)),
+    st.builds(Sigma, f32, f32, f32, f32, f32, f32, f32, f32, f32, st.integers(0, 65535)),
+    st.builds(CurrentTime, st.integers(0, 2**32 - 1), st.integers(0, 65535), st.integers(-32768, 32767), u8),
     st.builds(Attitude, st.integers(0, 2**32 - 1), u8, u8, u8, f64, f64, f64, f64,
               st.integers(0, 65535).map(lambda p: p / 10.0),
               st.none() | st.tuples(f32, f32, f32, f32, f32, f32, f32)),
@@ -481,3 +537,29 @@ def test_gsof_roundtrip(recs: list[object], tx: int, page_bytes: int, north_firs
     assert all(len(p) <= page_bytes + 6 for p in pages)
     events = GsofDecoder(local_zone_north_first=north_first).feed(b"".join(pages))
     assert events == [*recs, TransmissionEnd(tx, 0x08, len(pages))]
+
+
+@settings(max_examples=200)
+@given(st.lists(records, min_size=1, max_size=8), st.integers(0, 255), st.data())
+def test_gsof_epoch_survives_stray_pages_of_other_transmissions(recs: list[object], tx: int,
+                                                                data: st.DataObject) -> None:
+    pages = encode_genout([encode_record(r) for r in recs], tx, max_page_bytes=40)  # type: ignore[arg-type]
+    stream = b""
+    for page in pages:
+        stream += page
+        for _ in range(data.draw(st.integers(0, 2))):  # strays: another transmission, never its page 0
+            other = data.draw(st.integers(0, 255).filter(lambda t: t != tx))
+            page_no = data.draw(st.integers(1, 5))
+            body = data.draw(st.binary(max_size=60))
+            stream += encode_frame(bytes((other, page_no, data.draw(st.integers(page_no, 6)))) + body)
+    events = GsofDecoder().feed(stream)
+    assert [e for e in events if not isinstance(e, Rejected)] == [*recs, TransmissionEnd(tx, 0, len(pages))]
+    assert all("without its page 0" in e.reason for e in events if isinstance(e, Rejected))
+
+
+@given(st.text(alphabet="0123456789ABCDEFZ-./ ", min_size=0, max_size=9).filter(lambda t: "," not in t))
+def test_pjk_position_kept_whatever_the_date_field(date: str) -> None:
+    (ev,) = NmeaDecoder().feed(encode_sentence(f"PTNL,PJK,010717.00,{date},+100.5,N,+200.25,E,3,05,2.7,EHT1.5,M"))
+    assert isinstance(ev, Pjk)
+    assert (ev.northing_m, ev.easting_m, ev.height_m) == (100.5, 200.25, 1.5)
+    assert (ev.date is None) == (ev.unreadable == ("date",) or date.strip() == "")
