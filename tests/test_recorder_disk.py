@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import asyncio
 import errno
+import json
 import os
 import stat
 import threading
@@ -188,6 +189,15 @@ def test_disk_full_pauses_the_mission_and_recording_resumes_in_a_new_file(tmp_pa
     assert recorded == bus_counts
     assert [s.state for s in rec.states] == ["recording", "down", "recording"]
     assert stat.S_IMODE(os.stat(rec.files[1]).st_mode) == 0o640
+    # the new file says what the disk did: /recorder/stats with the fault, and /recorder/state down then up
+    with rec.files[1].open("rb") as f:
+        reader = make_reader(f)
+        stats = [json.loads(m.data) for _s, _c, m in reader.iter_messages(topics=["/recorder/stats"])]
+    with rec.files[1].open("rb") as f:
+        states = [json.loads(m.data) for _s, _c, m in make_reader(f).iter_messages(topics=["/recorder/state"])]
+    assert stats and stats[0]["faults"] == 1 and "disk full" in stats[0]["last_fault"] and stats[0]["down_s"] > 0
+    assert stats[0]["retries"] >= 3
+    assert [s["state"] for s in states] == ["down", "recording"] and "resumed after" in states[1]["reason"]
 
 
 def test_free_space_floor_puts_the_recorder_down_until_there_is_room(tmp_path: Path) -> None:

@@ -108,7 +108,7 @@ class RecorderState:
     state: str  # recording | down | stopped
     reason: str = ""
     file: str = ""  # the file being written (recording), or the one that failed (down)
-    faults: int = 0  # write failures since the start
+    faults: int = 0  # outages since the start
     held: int = 0  # messages kept in memory while down, written to the next file
     dropped: int = 0  # messages lost since the start (queue full, or more than the hold while down)
 

@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from mcap.data_stream import ReadDataStream
+from mcap.exceptions import EndOfFile
 from mcap.opcode import Opcode
 from mcap.records import (
     Attachment,
@@ -153,8 +154,19 @@ def chunk_records(chunk: Chunk, validate_crcs: bool = True) -> list[McapRecord]:
     return out
 
 
+class _Strict(ReadDataStream):
+    """The mcap package's stream, where a short read is an error (its own returns what there is: a
+    string length that lies would then read whatever follows as the string)."""
+
+    def read(self, length: int) -> bytes:
+        data = super().read(length)
+        if len(data) != length:
+            raise EndOfFile()
+        return data
+
+
 def _parse(op: int, content: bytes, length: int) -> McapRecord:
-    stream = ReadDataStream(io.BytesIO(content))
+    stream = _Strict(io.BytesIO(content))
     rec: McapRecord = Message.read(stream, length) if op == Opcode.MESSAGE else _READERS[op](stream)
     # Reading past the content raises EndOfFile; content left over means the length lies too (the
     # spec lets later versions append fields, and none has: a record of ours is exactly its fields).
@@ -217,6 +229,11 @@ class Walk:
                            _chunk_span(buf, pos, length) if op == Opcode.CHUNK else None)
                 pos = nxt
                 continue
+            if op == Opcode.FOOTER:
+                if bytes(buf[end : end + len(MAGIC)]) != MAGIC:
+                    self._skip(pos, n, "the footer is not followed by the closing magic (truncated)")
+                    return
+                self.complete = True
             self.end_offset = end
             pos = end
             self._note_messages(item)
@@ -224,7 +241,6 @@ class Walk:
             if op == Opcode.DATA_END and self.data_end_offset is None:
                 self.data_end_offset = item.offset
             if op == Opcode.FOOTER:
-                self.complete = True
                 return
 
     def _item(self, op: int, pos: int, end: int, length: int) -> Item:

@@ -304,7 +304,7 @@ class Recorder:
 
     @property
     def faults(self) -> int:
-        """Write failures since the start (each one an outage, or a longer one)."""
+        """Outages since the start (each: a write failed, or free space fell under the floor)."""
         return getattr(self._writer, "faults", 0)
 
     @property

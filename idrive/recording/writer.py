@@ -108,7 +108,8 @@ class RecorderStats:
     dropped: int  # messages dropped since the start (queue full, or over the hold while down)
     queue_depth: int
     bytes: int
-    faults: int = 0  # write failures (disk full, I/O error, free-space floor) since the start
+    faults: int = 0  # outages (a write failed: disk full, I/O error; or the free-space floor) since the start
+    retries: int = 0  # attempts to write again that failed too, since the start
     down_s: float = 0.0  # wall seconds spent unable to write, since the start
     last_fault: str = ""  # the last failure's reason
     deleted: int = 0  # recordings deleted by the retention policy since the start
@@ -136,6 +137,7 @@ class _FileWriter:
         self.held_bytes = 0
         self.unsealed: list[Path] = []  # files a failure left open-ended, to seal when there is room
         self.faults = 0
+        self.retries = 0
         self.last_fault = ""
         self.down_since = 0.0
         self.down_total_s = 0.0
@@ -284,7 +286,7 @@ class _FileWriter:
         rec = self.rec
         assert self.writer is not None and self.stream is not None
         stats = RecorderStats(self.last_ns / 1e9 - rec.clock.wall_epoch, time.time(), self.index, self.written,
-                              rec.dropped, rec._q.qsize(), self.stream.tell(), self.faults,
+                              rec.dropped, rec._q.qsize(), self.stream.tell(), self.faults, self.retries,
                               round(self.down_total_s, 6), self.last_fault, self.deleted)
         codec = codec_for(RecorderStats)
         self.writer.add_message(self.channel(TOPIC_STATS, codec), self.last_ns, codec.dump(stats), self.last_ns, 0)
@@ -362,16 +364,17 @@ class _FileWriter:
         self.path = None
         self.held.extendleft(reversed(pending))  # they come first: they are the oldest
         self.held_bytes += sum(_size(it) for it in pending)
-        self.faults += 1
         self.last_fault = reason
         now = time.monotonic()
         self.next_retry = now + rec.retry_s
         if self.down is None:
+            self.faults += 1
             self.down_since = now
             self.down = reason
             log.error("recording_down", reason=reason, file=str(failed), held=len(self.held))
             rec._state("down", reason, failed, len(self.held))
         else:
+            self.retries += 1
             self.down = reason
 
     def hold(self, items: list[tuple[Any, ...]]) -> None:

@@ -27,7 +27,7 @@ from mcap.writer import CompressionType, Writer
 
 from idrive.errors import InputError
 from idrive.recording.sink import Sink
-from idrive.review.logs import RECOVER_METADATA, Recording, scan, skipped_report
+from idrive.review.reader import RECOVER_METADATA, Recording, scan, skipped_report
 
 
 def _same_file(src: Path, dst: Path) -> bool:

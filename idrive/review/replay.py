@@ -27,7 +27,8 @@ from hal.messages import ActuatorState, ImuSample, RawFrame, SlideTelemetry
 from idrive.config import AppConfig
 from idrive.control.records import TOPIC_TRANSITION
 from idrive.errors import InputError
-from idrive.review.logs import RECOVER_METADATA, Recording, read_messages
+from idrive.review.logs import read_messages
+from idrive.review.reader import RECOVER_METADATA, Recording
 
 DECODER_FOR_BACKEND = {"roboteq": "roboteq", "vn100": "vn100", "la25": "la25"}
 FIELDS = ("table", "from_state", "to_state", "event", "action", "reason", "step", "cycle")
