@@ -235,15 +235,15 @@ def test_free_space_floor_puts_the_recorder_down_until_there_is_room(tmp_path: P
     files = sorted(logs.glob("idrive-*.mcap"))
     assert len(files) == 2 and all(check(p)["ok"] for p in files)
     counts = [_file_counts(p)["/power"] for p in files]
-    assert sum(counts) == 300 and counts[0] >= 100 and rec.dropped == 0
+    assert sum(counts) == 300 and min(counts) > 0 and rec.dropped == 0  # each message once, in one of the two
 
 
 def test_a_disk_that_stays_full_holds_what_it_can_and_counts_the_rest(tmp_path: Path) -> None:
-    disk = Disk(capacity=30_000)
+    disk = Disk(capacity=10_000)  # the header and a few chunks of 4 kB
 
     async def main() -> Recorder:
         rec = Recorder.for_run(tmp_path / "r.mcap", clock=Clock(wall_epoch=1.75e9), flush_s=0.01, retry_s=0.01,
-                               hold_bytes=20_000, open_stream=disk.open)
+                               chunk_size=4_000, hold_bytes=20_000, open_stream=disk.open)
         bus = Bus()
         rec.attach(bus, logs=False)
         rec.start()

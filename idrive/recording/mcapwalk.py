@@ -179,11 +179,12 @@ def _parse(op: int, content: bytes, length: int) -> McapRecord:
 class Walk:
     """Iterate the intact records of ``buf`` (an MCAP file's bytes); ``skipped`` lists the damage."""
 
-    def __init__(self, buf: Any, validate_crcs: bool = True, name: str = "file") -> None:
+    def __init__(self, buf: Any, validate_crcs: bool = True, name: str = "file", inner: bool = True) -> None:
         check_magic(bytes(buf[: len(MAGIC)]), name)
         self.buf = buf
         self.n = len(buf)
         self.validate_crcs = validate_crcs
+        self.inner = inner  # False: chunks are taken by their header, not inflated (a writer's own file)
         self.skipped: list[Skipped] = []
         self.complete = False  # the footer was reached
         self.data_end_offset: int | None = None  # where the data section's end record is
@@ -247,7 +248,7 @@ class Walk:
         content = bytes(self.buf[pos + 9 : end])
         rec = _parse(op, content, length)
         item = Item(pos, end - pos, rec)
-        if isinstance(rec, Chunk):
+        if isinstance(rec, Chunk) and self.inner:
             item.inner = chunk_records(rec, self.validate_crcs)
         elif isinstance(rec, Attachment) and self.validate_crcs:
             (crc,) = struct.unpack_from("<I", content, len(content) - 4)

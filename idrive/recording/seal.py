@@ -45,6 +45,20 @@ from mcap.records import (
 from idrive.recording.mcapwalk import MAGIC, SUMMARY_OPCODES, Walk
 
 
+@dataclass(frozen=True)
+class SealHints:
+    """What the writer knows of the file it was writing when the write failed: the schemas and channels
+    it registered and the messages it knows reached the disk (per channel id, and their log times).
+    With them, ``seal`` takes each chunk by its header instead of inflating and counting it: seconds
+    less of the writer thread's time (and of the interpreter lock) for a file of hundreds of MB."""
+
+    schemas: tuple[Schema, ...]
+    channels: tuple[Channel, ...]
+    counts: dict[int, int]
+    start_ns: int
+    end_ns: int
+
+
 @dataclass(frozen=True, slots=True)
 class Sealed:
     path: Path
@@ -58,16 +72,17 @@ class SealError(RuntimeError):
     """The file cannot be sealed in place (damage before its end); it was left untouched."""
 
 
-def seal(path: str | Path, fsync: bool = True) -> Sealed:
+def seal(path: str | Path, fsync: bool = True, hints: SealHints | None = None) -> Sealed:
     """Write the summary and footer of ``path``; raises ``OSError`` (disk still full: the file is
-    left as it was) or ``SealError`` (damage before the tail: left untouched)."""
+    left as it was) or ``SealError`` (damage before the tail: left untouched). Without ``hints``
+    every chunk is verified and counted from the file itself."""
     p = Path(path)
     with open(p, "r+b") as f:
         size = os.fstat(f.fileno()).st_size
         if size < len(MAGIC):
             raise SealError(f"{p}: {size} bytes, not even the MCAP magic")
         with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as buf:
-            summary, info = _rebuild(p, buf)
+            summary, info = _rebuild(p, buf, hints)
         if summary is None:
             return info
         cut = info.cut_bytes
@@ -86,8 +101,8 @@ def seal(path: str | Path, fsync: bool = True) -> Sealed:
     return info
 
 
-def _rebuild(p: Path, buf: mmap.mmap) -> tuple[bytes | None, Sealed]:
-    walk = Walk(buf, validate_crcs=True, name=str(p))
+def _rebuild(p: Path, buf: mmap.mmap, hints: SealHints | None) -> tuple[bytes | None, Sealed]:
+    walk = Walk(buf, validate_crcs=hints is None, name=str(p), inner=hints is None)
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
     counts: dict[int, int] = defaultdict(int)
@@ -140,6 +155,11 @@ def _rebuild(p: Path, buf: mmap.mmap) -> tuple[bytes | None, Sealed]:
             raise SealError(f"{p}: damaged before its end ({first.describe()}); "
                             f"`idrive log recover` copies what is readable")
     data_end = cut_at if cut_at is not None else walk.end_offset
+    if hints is not None:
+        schemas = {s.id: s for s in hints.schemas}
+        channels = {c.id: c for c in hints.channels}
+        counts = defaultdict(int, hints.counts)
+        t0, t1 = hints.start_ns, hints.end_ns
     stats = Statistics(message_count=sum(counts.values()), schema_count=len(schemas), channel_count=len(channels),
                        attachment_count=attachments, metadata_count=metadata, chunk_count=len(chunk_indexes),
                        message_start_time=t0, message_end_time=t1, channel_message_counts=dict(counts))

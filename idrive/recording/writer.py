@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import IO, Any, Protocol
 
 import structlog
+from mcap.records import Channel, Schema
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 
@@ -37,7 +38,7 @@ from hal.clock import Clock
 from idrive.recording import foxglove
 from idrive.recording.codec import TypeCodec, codec_for
 from idrive.recording.retention import Retention
-from idrive.recording.seal import SealError, seal
+from idrive.recording.seal import SealError, SealHints, seal
 
 log = structlog.get_logger("idrive.recorder")
 
@@ -127,15 +128,20 @@ class _FileWriter:
         self.schemas: dict[str, int] = {}
         self.channels: dict[str, int] = {}
         self.written = 0
-        self.durable = 0  # messages of this file known to be on disk (a chunk of them written)
+        self.durable = 0  # messages of this file (not counting its own stats) known to be on disk
         self.first_ns: int | None = None
         self.last_ns = 0
         # outages
         self.down: str | None = None  # why the thread cannot write (None: it writes)
-        self.unconfirmed: list[tuple[Any, ...]] = []  # written to the Writer, not yet to the disk
+        # (item, channel id, log time): given to the Writer, not known to be on disk yet; item None: a stats
+        # message, channel id -1: an attachment
+        self.unconfirmed: list[tuple[tuple[Any, ...] | None, int, int]] = []
+        self.records: dict[str, list[Any]] = {"schemas": [], "channels": []}  # what this file registered
+        self.on_disk: dict[int, int] = {}  # channel id -> messages known to be on disk
+        self.on_disk_ns = (0, 0)
         self.held: deque[tuple[Any, ...]] = deque()
         self.held_bytes = 0
-        self.unsealed: list[Path] = []  # files a failure left open-ended, to seal when there is room
+        self.unsealed: dict[Path, SealHints] = {}  # files a failure left open-ended, to seal when there is room
         self.faults = 0
         self.retries = 0
         self.last_fault = ""
@@ -207,6 +213,7 @@ class _FileWriter:
         self.writer = w
         self.schemas, self.channels = {}, {}
         self.written, self.durable, self.first_ns, self.unconfirmed = 0, 0, None, []
+        self.records, self.on_disk, self.on_disk_ns = {"schemas": [], "channels": []}, {}, (0, 0)
         w.start(profile=PROFILE, library=f"idrive {rec.version}")
         w.add_metadata("idrive", {
             "version": rec.version, "file_index": str(self.index), "wall_start_unix": f"{time.time():.6f}",
@@ -231,29 +238,50 @@ class _FileWriter:
         sid = self.schemas.get(name)
         if sid is None:
             sid = self.schemas[name] = self.writer.register_schema(name, SchemaEncoding.JSONSchema, data)
+            self.records["schemas"].append(Schema(id=sid, name=name, encoding=SchemaEncoding.JSONSchema, data=data))
         cid = self.channels[topic] = self.writer.register_channel(topic, MessageEncoding.JSON, sid, meta)
+        self.records["channels"].append(Channel(id=cid, topic=topic, message_encoding=MessageEncoding.JSON,
+                                                schema_id=sid, metadata=dict(meta)))
         return cid
 
     def write(self, item: tuple[Any, ...]) -> None:
         assert self.writer is not None and self.stream is not None
         topic = item[0]
-        self.unconfirmed.append(item)
-        before = self.stream.tell()
-        if topic == "__attach__":
+        if topic == "__attach__":  # written at once, outside the chunk: on disk when the call returns
             _, name, data, ns = item
-            self.writer.add_attachment(ns, ns, name, "application/json", data)
-        else:
-            _, schema, data, log_ns, pub_ns, seq = item
-            self.writer.add_message(self.channel(topic, schema), log_ns, data, pub_ns, seq)
-            self.written += 1
-            self.last_ns = log_ns
-            if self.first_ns is None:
-                self.first_ns = log_ns
-        if self.stream.tell() != before:  # a chunk (with this item in it) reached the file
+            try:
+                self.writer.add_attachment(ns, ns, name, "application/json", data)
+            except OSError:
+                self.unconfirmed.append((item, -1, 0))
+                raise
+            return
+        _, schema, data, log_ns, pub_ns, seq = item
+        cid = self.channel(topic, schema)
+        self.unconfirmed.append((item, cid, log_ns))
+        before = self.stream.tell()
+        try:
+            self.writer.add_message(cid, log_ns, data, pub_ns, seq)
+        except OSError:
+            if self.stream.tell() != before:  # the chunk got out, what failed came after it (its indexes)
+                self.confirm()
+            raise
+        self.written += 1
+        self.last_ns = log_ns
+        if self.first_ns is None:
+            self.first_ns = log_ns
+        if self.stream.tell() != before:  # the chunk (this message and those before it) reached the file
             self.confirm()
 
     def confirm(self) -> None:
-        self.durable += sum(1 for it in self.unconfirmed if it[0] != "__attach__")
+        """Everything given to the Writer is on disk now (a chunk closed, or a flush)."""
+        t0, t1 = self.on_disk_ns
+        for item, cid, ns in self.unconfirmed:
+            if cid < 0:
+                continue
+            self.on_disk[cid] = self.on_disk.get(cid, 0) + 1
+            t0, t1 = (min(t0, ns) if t0 else ns), max(t1, ns)
+            self.durable += item is not None
+        self.on_disk_ns = (t0, t1)
         self.unconfirmed = []
 
     def rotate(self, req: _RotateRequest) -> None:
@@ -289,7 +317,9 @@ class _FileWriter:
                               rec.dropped, rec._q.qsize(), self.stream.tell(), self.faults, self.retries,
                               round(self.down_total_s, 6), self.last_fault, self.deleted)
         codec = codec_for(RecorderStats)
-        self.writer.add_message(self.channel(TOPIC_STATS, codec), self.last_ns, codec.dump(stats), self.last_ns, 0)
+        cid = self.channel(TOPIC_STATS, codec)
+        self.unconfirmed.append((None, cid, self.last_ns))
+        self.writer.add_message(cid, self.last_ns, codec.dump(stats), self.last_ns, 0)
 
     def tick(self) -> None:
         """Once a second: record the stats, close the chunk, check the disk, maybe rotate."""
@@ -322,6 +352,8 @@ class _FileWriter:
 
     def finish(self) -> None:
         if self.writer is not None:
+            self.writer.flush()  # the last chunk first: once it is out, a failing summary costs no message
+            self.confirm()
             self.writer.finish()
         if self.stream is not None:
             if self.rec.fsync:
@@ -350,7 +382,8 @@ class _FileWriter:
         if isinstance(exc, FreeSpaceLow) and self.writer is not None:
             with contextlib.suppress(OSError):
                 self.finish()  # under the floor, not out of space: the file ends whole (summary, indexes)
-        pending, self.unconfirmed = self.unconfirmed, []
+        pending = [item for item, _cid, _ns in self.unconfirmed if item is not None]
+        self.unconfirmed = []
         failed = self.path if self.writer is not None else None
         self.abandon()
         if failed is not None and failed.exists():
@@ -360,7 +393,8 @@ class _FileWriter:
                 rec.files.remove(failed)
                 self.index -= 1
             elif failed not in self.unsealed:
-                self.unsealed.append(failed)
+                self.unsealed[failed] = SealHints(tuple(self.records["schemas"]), tuple(self.records["channels"]),
+                                                  dict(self.on_disk), *self.on_disk_ns)
         self.path = None
         self.held.extendleft(reversed(pending))  # they come first: they are the oldest
         self.held_bytes += sum(_size(it) for it in pending)
@@ -429,9 +463,9 @@ class _FileWriter:
         rec._state("recording", f"resumed after {down_s:.1f} s down ({self.last_fault})", self.path, len(items))
 
     def seal_pending(self) -> None:
-        for path in list(self.unsealed):
+        for path, hints in list(self.unsealed.items()):
             try:
-                res = seal(path, fsync=self.rec.fsync)
+                res = seal(path, fsync=self.rec.fsync, hints=hints)
             except OSError as exc:
                 log.warning("seal_failed", file=str(path), error=exc.strerror or str(exc))
                 continue
@@ -439,7 +473,7 @@ class _FileWriter:
                 log.error("seal_refused", file=str(path), error=str(exc))
             else:
                 log.info("sealed", file=str(path), messages=res.messages, cut_bytes=res.cut_bytes)
-            self.unsealed.remove(path)
+            del self.unsealed[path]
 
     def prune(self) -> None:
         ret = self.rec.retention
