@@ -20,7 +20,7 @@ from idrive.cli import main
 from idrive.config import load_config
 from idrive.control.mission import parse_mission
 from idrive.control.supervisor import Supervisor
-from idrive.errors import Exit
+from idrive.errors import Exit, InputError
 from idrive.recording.mcapwalk import Item, Walk, chunk_records
 from idrive.recording.recorder import Recorder
 from idrive.review.logs import check, recover
@@ -174,7 +174,7 @@ def test_recover_writes_a_temporary_file_and_renames_it(run_log: Path, tmp_path:
         raise OSError(28, "No space left on device")
 
     monkeypatch.setattr(Writer, "finish", boom)
-    with pytest.raises(OSError):
+    with pytest.raises(InputError, match="cannot write the copy: No space left on device"):
         recover(run_log, out)
     assert sorted(tmp_path.iterdir()) == []  # no output, no temporary left behind
     monkeypatch.undo()

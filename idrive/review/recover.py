@@ -61,6 +61,10 @@ def recover(src: str | Path, dst: str | Path, force: bool = False) -> dict[str, 
     try:
         res = _copy(s, tmp)
         os.replace(tmp, d)
+    except OSError as exc:  # the output's disk, not the input: nothing was replaced
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise InputError(str(dst), [f"cannot write the copy: {exc.strerror or exc} (nothing was written)"]) from None
     except BaseException:
         with contextlib.suppress(OSError):
             tmp.unlink()
