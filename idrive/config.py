@@ -239,6 +239,41 @@ class RpcConfig(_Strict):
         return self.default_role
 
 
+FaultAction = Literal["warn", "pause", "safe_stop"]
+
+
+class RecorderConfig(BaseModel):
+    """``[recorder]`` of the daemon's config (``idrive run`` records to ``daemon.log_dir``)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    rotate_mb: float = Field(256.0, ge=1.0, le=100_000.0, description="start a new file at this size (MB)")
+    rotate_s: float = Field(3600.0, ge=10.0, le=7 * 86400.0, description="... or at this age (s)")
+    min_free_mb: float = Field(200.0, ge=0.0, le=1e7, description=(
+        "free-space floor of log_dir's filesystem (MB): under it, recording stops (a fault) until "
+        "the free space is back over the floor plus a tenth"))
+    fsync: bool = Field(True, description="fsync each closed chunk (about once a second)")
+    keep_gb: float = Field(0.0, ge=0.0, le=1e6, description=(
+        "retention: delete the oldest closed recordings while all of log_dir's recordings take more "
+        "than this (GB); 0 = no size limit"))
+    keep_days: float = Field(0.0, ge=0.0, le=36500.0, description=(
+        "retention: delete closed recordings older than this (days); 0 = no age limit"))
+    fault_action: FaultAction = Field("pause", description=(
+        "what the failsafe does while the recorder cannot write (failsafe cause recorder_down): "
+        "warn | pause | safe_stop; default pause, because a field run must be recorded"))
+    retry_s: float = Field(5.0, ge=0.01, le=600.0, description="while down: try to write again this often (s)")
+    hold_mb: float = Field(32.0, ge=0.0, le=4096.0, description=(
+        "while down: keep up to this much of the messages from the fault on in memory (later ones "
+        "are dropped and counted), and write them to the next file when the disk is back (MB)"))
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _finite(cls, v: Any) -> Any:
+        if isinstance(v, float) and not math.isfinite(v):
+            raise ValueError(f"must be a finite number (got {v})")
+        return v
+
+
 class AppConfig(_Strict):
     robot: RobotGeometry = RobotGeometry()
     devices: DevicesConfig = DevicesConfig()
@@ -248,6 +283,7 @@ class AppConfig(_Strict):
     sim: SimConfig = SimConfig()
     daemon: DaemonConfig = DaemonConfig()
     rpc: RpcConfig = RpcConfig()
+    recorder: RecorderConfig = RecorderConfig()
 
     @model_validator(mode="after")
     def _fits_the_robot(self) -> AppConfig:

@@ -1,9 +1,7 @@
 """Reading recordings back: ``idrive log info | export | check | recover | replay``.
 
-Everything reads through the mcap package's ``StreamReader``, record by record, because a file
-killed mid-write has no footer and no summary, and ``make_reader`` cannot open it (libraries.md
-§1). The stream reader yields every intact record up to the damage; ``recover`` writes those into a
-new, indexed file, which is what the upstream ``mcap recover`` does.
+The reading itself (``scan``: every intact record, through damage; a file that is not MCAP is an
+``InputError``) is ``idrive.review.reader``; ``recover`` is ``idrive.review.recover``.
 """
 
 from __future__ import annotations
@@ -11,112 +9,31 @@ from __future__ import annotations
 import csv
 import io
 import json
-import os
-import sys
 from collections import Counter
-from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, Any
 
 from mcap.reader import make_reader
-from mcap.records import Attachment, Channel, DataEnd, Footer, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
-from mcap.writer import CompressionType, Writer
+from mcap.records import Channel, Message
 
 from idrive.control.records import TOPIC_FAULT, TOPIC_POSE, FaultRecord, PoseRecord
 from idrive.errors import InputError
 from idrive.recording import foxglove
 from idrive.recording.codec import TypeCodec, codec_from_path
+from idrive.review.reader import (
+    RECOVER_METADATA,
+    Progress,
+    Recording,
+    epoch_of,
+    open_recording,
+    scan,
+    skipped_report,
+)
+from idrive.review.recover import recover
 
-
-@dataclass
-class Recording:
-    """What a pass over a file found: its records, and where (and why) reading stopped."""
-
-    path: Path
-    schemas: dict[int, Schema] = field(default_factory=dict)
-    channels: dict[int, Channel] = field(default_factory=dict)
-    attachments: dict[str, bytes] = field(default_factory=dict)
-    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
-    messages: int = 0
-    complete: bool = False  # footer reached
-    error: str | None = None
-    end_offset: int = 0
-
-    def attachment_json(self, name: str) -> Any:
-        data = self.attachments.get(name)
-        return json.loads(data) if data else None
-
-
-class Progress:
-    """A percentage on stderr while a long file is read (only on a terminal)."""
-
-    def __init__(self, total: int, label: str, stream: IO[str] | None = None) -> None:
-        self.total = max(total, 1)
-        self.label = label
-        self.stream = stream or sys.stderr
-        self.on = self.stream.isatty() and total > 5_000_000
-        self._last = -1
-
-    def update(self, done: int) -> None:
-        if self.on:
-            pct = int(100 * done / self.total)
-            if pct != self._last:
-                self._last = pct
-                self.stream.write(f"\r{self.label}: {pct:3d} %")
-                self.stream.flush()
-
-    def close(self) -> None:
-        if self.on:
-            self.stream.write("\r" + " " * (len(self.label) + 8) + "\r")
-
-
-def _open(path: str | Path) -> IO[bytes]:
-    try:
-        return open(path, "rb")
-    except OSError as exc:
-        raise InputError(str(path), [f"cannot read: {exc.strerror or exc}"]) from None
-
-
-def scan(path: str | Path, on_message: Callable[[Recording, Channel, Message], None] | None = None,
-         validate_crcs: bool = True, on_record: Callable[[Any], None] | None = None) -> Recording:
-    """One pass over every intact record; never raises for a damaged file (``error`` says why)."""
-    rec = Recording(Path(path))
-    with _open(path) as f:
-        size = os.fstat(f.fileno()).st_size
-        progress = Progress(size, f"reading {Path(path).name}")
-        reader = StreamReader(f, validate_crcs=validate_crcs, record_size_limit=max(size, 1024))
-        in_data = True
-        try:
-            for i, r in enumerate(reader.records):
-                if on_record is not None and in_data:
-                    on_record(r)
-                if isinstance(r, Message):
-                    if in_data:
-                        rec.messages += 1
-                        if on_message is not None:
-                            on_message(rec, rec.channels[r.channel_id], r)
-                elif isinstance(r, Schema):
-                    rec.schemas[r.id] = r
-                elif isinstance(r, Channel):
-                    rec.channels[r.id] = r
-                elif isinstance(r, Attachment):
-                    rec.attachments[r.name] = r.data
-                elif isinstance(r, Metadata):
-                    rec.metadata[r.name] = dict(r.metadata)
-                elif isinstance(r, DataEnd):
-                    in_data = False
-                elif isinstance(r, Footer):
-                    rec.complete = True
-                if i % 2000 == 0:
-                    progress.update(f.tell())
-                    rec.end_offset = f.tell()
-        except Exception as exc:  # truncation shows as EndOfFile, struct.error, CRC errors...: catch all
-            rec.error = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
-        rec.end_offset = f.tell()
-        progress.close()
-    return rec
+__all__ = ["RECOVER_METADATA", "Decoder", "Progress", "Recording", "check", "export_csv", "info", "iter_messages",
+           "read_messages", "recover", "scan", "skipped_report"]
 
 
 # ---- decoding ----------------------------------------------------------------------------------
@@ -147,8 +64,10 @@ def pose_from_foxglove(d: dict[str, Any], t: float) -> PoseRecord:
     return PoseRecord(t, p["x"], p["y"], p["z"], yaw, 0.0, 0.0, True)
 
 
-def iter_messages(path: str | Path, topics: set[str] | None = None) -> Iterator[tuple[str, float, Any]]:
-    """(topic, clock seconds, decoded message) in file order (= bus order); stops at damage."""
+def read_messages(path: str | Path, topics: set[str] | None = None
+                  ) -> tuple[Recording, list[tuple[str, float, Any]]]:
+    """One pass: the recording's records, and (topic, clock seconds, decoded message) in file order
+    (= bus order), every readable one (a damaged span is skipped: ``Recording.skipped``)."""
     out: list[tuple[str, float, Any]] = []
     dec = Decoder()
     epoch = [0.0]
@@ -159,64 +78,39 @@ def iter_messages(path: str | Path, topics: set[str] | None = None) -> Iterator[
         if topics is None or ch.topic in topics:
             out.append((ch.topic, m.log_time / 1e9 - epoch[0], dec(ch, m.data)))
 
-    scan(path, on)
-    yield from out
+    rec = scan(path, on)
+    return rec, out
+
+
+def iter_messages(path: str | Path, topics: set[str] | None = None) -> Iterator[tuple[str, float, Any]]:
+    """(topic, clock seconds, decoded message) in file order (= bus order), every readable one."""
+    yield from read_messages(path, topics)[1]
 
 
 # ---- check and recover -------------------------------------------------------------------------
 def check(path: str | Path) -> dict[str, Any]:
-    """Readable (records parse), indexed (a summary make_reader can use), CRCs good."""
+    """Readable (every record parses, every chunk verifies), complete (footer), indexed (a summary
+    ``make_reader`` can use). ``partial``: some of the recording could not be read (or, for a copy
+    ``recover`` wrote, its source could not)."""
     rec = scan(path, validate_crcs=True)
     indexed, index_error = False, None
     try:
-        with _open(path) as f:
+        with open_recording(path) as f:
             summary = make_reader(f).get_summary()
             indexed = summary is not None and bool(summary.chunk_indexes)
+    except InputError:
+        raise
     except Exception as exc:
         index_error = f"{type(exc).__name__}: {exc}"
-    crc_bad = rec.error is not None and "CRC" in rec.error
-    return {"file": str(path), "messages": rec.messages, "complete": rec.complete, "indexed": indexed,
-            "crc_ok": not crc_bad, "truncated": not rec.complete, "error": rec.error or index_error,
-            "ok": rec.complete and indexed and rec.error is None}
-
-
-def recover(src: str | Path, dst: str | Path) -> dict[str, Any]:
-    """Copy every intact record of ``src`` into a new, finished, indexed ``dst``."""
-    writer: Writer | None = None
-    schema_ids: dict[int, int] = {}
-    channel_ids: dict[int, int] = {}
-    pending_channels: dict[int, Channel] = {}
-    copied = Counter[str]()
-    out = open(dst, "wb")  # noqa: SIM115
-    try:
-        writer = Writer(out, compression=CompressionType.ZSTD)
-        writer.start(profile="idrive", library="idrive log recover")
-
-        def on_record(r: Any) -> None:
-            assert writer is not None
-            if isinstance(r, Schema) and r.id not in schema_ids:
-                schema_ids[r.id] = writer.register_schema(r.name, r.encoding, r.data)
-            elif isinstance(r, Channel) and r.id not in channel_ids:
-                pending_channels[r.id] = r
-                sid = schema_ids.get(r.schema_id, 0)
-                channel_ids[r.id] = writer.register_channel(r.topic, r.message_encoding, sid, dict(r.metadata))
-            elif isinstance(r, Message) and r.channel_id in channel_ids:
-                writer.add_message(channel_ids[r.channel_id], r.log_time, r.data, r.publish_time, r.sequence)
-                copied["messages"] += 1
-            elif isinstance(r, Attachment):
-                writer.add_attachment(r.create_time, r.log_time, r.name, r.media_type, r.data)
-                copied["attachments"] += 1
-            elif isinstance(r, Metadata):
-                writer.add_metadata(r.name, dict(r.metadata))
-                copied["metadata"] += 1
-
-        rec = scan(src, on_record=on_record, validate_crcs=True)
-        writer.finish()
-    finally:
-        out.close()
-    return {"source": str(src), "output": str(dst), "messages": copied["messages"],
-            "attachments": copied["attachments"], "metadata": copied["metadata"],
-            "source_complete": rec.complete, "stopped_at": rec.error, "lossy": not rec.complete}
+    crc_bad = any("CRC" in x.reason or "corrupt" in x.reason.lower() for x in rec.skipped)
+    out: dict[str, Any] = {
+        "file": str(path), "messages": rec.messages, "complete": rec.complete, "indexed": indexed,
+        "crc_ok": not crc_bad, "truncated": not rec.complete, "error": rec.error or index_error,
+        "ok": rec.complete and indexed and rec.error is None and not rec.recovered_gaps,
+        "partial": rec.partial, "skipped": skipped_report(rec), "lost_messages": rec.lost_messages()}
+    if rec.recovered_gaps:
+        out["recovered_from"] = dict(rec.metadata.get(RECOVER_METADATA, {}))
+    return out
 
 
 # ---- info ----------------------------------------------------------------------------------------
@@ -238,7 +132,7 @@ def info(path: str | Path) -> dict[str, Any]:
         last[t] = m.log_time
         msg = dec(ch, m.data)
         if t == TOPIC_POSE and isinstance(msg, dict):
-            msg = pose_from_foxglove(msg, m.publish_time / 1e9 - _epoch(rec))
+            msg = pose_from_foxglove(msg, m.publish_time / 1e9 - epoch_of(rec))
         elif t == "/recorder/stats":
             stats.update(msg if isinstance(msg, dict) else vars_of(msg))
         if isinstance(msg, FaultRecord) and t == TOPIC_FAULT:
@@ -265,17 +159,16 @@ def info(path: str | Path) -> dict[str, Any]:
         except Exception:
             mission = None
     figures = summary.result(mission)
-    return {"file": str(path), "complete": rec.complete, "error": rec.error, "duration_s": round(duration, 3),
-            "messages": rec.messages, "topics": topics, "dropped": int(stats.get("dropped", 0)),
-            "faults": faults, "version": rec.metadata.get("idrive", {}).get("version", ""), "summary": figures}
+    out = {"file": str(path), "complete": rec.complete, "error": rec.error, "duration_s": round(duration, 3),
+           "messages": rec.messages, "topics": topics, "dropped": int(stats.get("dropped", 0)),
+           "faults": faults, "version": rec.metadata.get("idrive", {}).get("version", ""), "summary": figures}
+    if rec.partial:
+        out.update(partial=True, skipped=skipped_report(rec), lost_messages=rec.lost_messages())
+    return out
 
 
 def vars_of(obj: Any) -> dict[str, Any]:
     return {k: getattr(obj, k) for k in getattr(obj, "__slots__", ())} or dict(getattr(obj, "__dict__", {}))
-
-
-def _epoch(rec: Recording) -> float:
-    return float(rec.metadata.get("idrive", {}).get("clock_wall_epoch", 0.0))
 
 
 # ---- export --------------------------------------------------------------------------------------
@@ -301,7 +194,7 @@ def export_csv(path: str | Path, topic: str, out: IO[str]) -> int:
     def on(rec: Recording, ch: Channel, m: Message) -> None:
         if ch.topic == topic:
             seen[0] = True
-            rows.append({"log_time_s": round(m.log_time / 1e9 - _epoch(rec), 6), **_flatten(json.loads(m.data))})
+            rows.append({"log_time_s": round(m.log_time / 1e9 - epoch_of(rec), 6), **_flatten(json.loads(m.data))})
 
     rec = scan(path, on)
     if not seen[0]:
