@@ -71,7 +71,7 @@ def test_log_rotate_mid_mission_two_readable_files_nothing_lost(tmp_path: Path) 
         recorded.pop(own, None)
     bus = Counter({t: n for t, n in d.bus.counts.items() if n})
     assert d.recorder.dropped == 0
-    assert sum(bus.values()) - d.recorder.dropped == sum(recorded.values())
+    assert sum(bus.values()) - d.recorder.dropped == sum(recorded.values()), (bus - recorded, recorded - bus)
     assert recorded == bus
     assert not d.recorder.alive()  # closed with the daemon
 

@@ -164,6 +164,7 @@ class Daemon:
             # structlog events come from both threads: the port routes the front's to the control loop
             self.recorder.attach(self.bus, machine=self.sup.fsm if self.sup is not None else None,
                                  log_publish=self.port.publish)
+            self.recorder.start()  # now: every message from here on is recorded
         except Exception as exc:
             log.error("recording_failed", log_dir=log_dir, error=repr(exc))
             if self.recorder is not None:
@@ -256,8 +257,6 @@ class Daemon:
     async def _run_one_loop(self) -> int:
         """Virtual time: the supervisor's TaskGroup holds the front's tasks too."""
         assert self.sup is not None
-        if self.recorder is not None:
-            self.recorder.start()
         rpc, announce, stopper = self._front_tasks()
         code = 0
         try:
@@ -285,7 +284,7 @@ class Daemon:
             self.port.claim()
             try:
                 if self.recorder is not None:
-                    control.run_until_complete(_start_recorder(self.recorder))
+                    control.run_until_complete(_rebind_recorder(self.recorder))
                 control.run_until_complete(sup.run(None, until_done=False, extra_tasks=[control_stopper]))
                 done.set_result(0)
             except BaseException as exc:
@@ -333,8 +332,8 @@ class Daemon:
         return code
 
 
-async def _start_recorder(rec: Any) -> None:
-    rec.start()  # on the control loop: its fault reports are posted there
+async def _rebind_recorder(rec: Any) -> None:
+    rec.rebind()  # on the control loop: the recorder's fault reports are posted there from now on
 
 
 def run_daemon(cfg: AppConfig, socket_path: str | Path, sim_speed: float | None = None) -> int:

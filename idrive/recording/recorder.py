@@ -228,6 +228,11 @@ class Recorder:
         self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
         self._thread.start()
 
+    def rebind(self) -> None:
+        """The bus moved to this thread's running loop (the daemon's control thread): report faults there."""
+        self._loop = asyncio.get_running_loop()
+        self._loop_thread = threading.get_ident()
+
     def set_mission(self, mission: Any) -> None:
         """A new mission: attached to the current file now and to every later one."""
         self.mission_json = _dump_json(mission)
