@@ -133,7 +133,18 @@ class SimConfig(Strict):
     imu_yaw_noise_deg: float = Field(0.05, ge=0)
     imu_tilt_noise_deg: float = Field(0.05, ge=0)
     imu_gyro_bias_dps: float = Field(0.002, ge=0, description="yaw drift, deg/s (spread of the seeded bias)")
+    imu_gyro_bias_fixed_dps: float | None = Field(None, ge=-1, le=1, description="the bias itself, deg/s, "
+                                                  "instead of a seeded draw")
+    imu_gyro_bias_walk_dps: float = Field(0.0, ge=0, le=0.1, description="bias random walk, deg/s per sqrt(s)")
+    imu_gyro_noise_dps: float = Field(0.0, ge=0, le=10, description="white noise on the yaw rate, deg/s "
+                                      "per sample (VN-100: 0.0035 deg/s/sqrt(Hz), 0.025 at 50 Hz)")
     prism_noise_m: float = Field(0.004, ge=0)
+    prism_latency_s: float = Field(0.0, ge=0, le=1, description="an epoch reports where the prism was this "
+                                   "long before it goes out")
+    prism_dropout_s: float = Field(0.0, ge=0, description="lost lock for this long ...")
+    prism_dropout_every_s: float = Field(0.0, ge=0, description="... once every this long (seeded phase); 0: never")
+    prism_outlier_p: float = Field(0.0, ge=0, le=1, description="chance per epoch of an outlier fix")
+    prism_outlier_m: float = Field(0.5, ge=0, le=100, description="how far off an outlier is (random direction)")
     current_noise_a: float = Field(0.05, ge=0)
     # Electrical model (paper section IV): drive amps by load, actuator amps, base load.
     motor_return_a: float = Field(1.5, ge=0, description="slide returning, no spike gripping")
@@ -150,3 +161,11 @@ class SimConfig(Strict):
     start_y_m: float = 0.0
     start_heading_deg: float = 0.0
     start_slide_m: float | None = Field(None, ge=0, description="default: at the front")
+    truth_rate_hz: float = Field(10.0, gt=0, le=400, description="/sim/truth rate when it is published")
+
+    @model_validator(mode="after")
+    def _dropouts(self) -> SimConfig:
+        if self.prism_dropout_s > 0 and self.prism_dropout_every_s <= self.prism_dropout_s:
+            raise ValueError(f"prism_dropout_every_s ({self.prism_dropout_every_s}) must be longer than "
+                             f"prism_dropout_s ({self.prism_dropout_s})")
+        return self

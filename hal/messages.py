@@ -135,6 +135,28 @@ class RawFrame:
     can_id: int | None = None
 
 
+@dataclass(frozen=True, slots=True)
+class SimTruth:
+    """The simulated world's ground truth, for review beside the estimate (``/sim/truth``).
+
+    Only a simulation publishes it, and nothing in the daemon reads it (``tests/test_layers.py``
+    keeps it so): the daemon must get by on what its sensors tell it, like on the field."""
+
+    t: float
+    device: str  # "sim"
+    x_m: float  # the reference point in the local grid
+    y_m: float
+    heading_deg: float  # unwrapped, counter-clockwise
+    gyro_bias_dps: float  # the yaw-rate bias the IMU applies now
+    prism_x_m: float
+    prism_y_m: float
+    slide_m: float
+    roll_deg: float
+    pitch_deg: float
+
+
+TOPIC_SIM_TRUTH = "/sim/truth"
+
 Message = (
     SlideTelemetry
     | ActuatorState
@@ -158,6 +180,7 @@ TOPIC_SUFFIX: dict[type, str] = {
     SlideCommand: "cmd",
     ActuatorCommand: "cmd",
     RawFrame: "raw",
+    SimTruth: "truth",
 }
 
 

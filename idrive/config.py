@@ -10,7 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from hal.config import RobotGeometry, SimConfig
 from hal.errors import BackendNotFound
@@ -82,6 +82,33 @@ class NavConfig(_Strict):
     turn_efficiency: float = Field(0.85, gt=0, le=1.5, description="measured / modelled turn of a correction")
 
 
+class EstimatorConfig(_Strict):
+    """The pose estimator (``idrive.control.estimator``): the sensors' noise, the gate, the bounds."""
+
+    prism_latency_s: float = Field(0.0, ge=0, le=1, description="a fix arrives this long after it was measured")
+    prism_sigma_min_m: float = Field(0.003, gt=0, description="never trust a fix more than this")
+    gate_chi2: float = Field(13.8, gt=0, description="Mahalanobis distance² beyond which a fix is not used "
+                                                       "(13.8: 99.9 % of good fixes pass)")
+    reset_after_gated: int = Field(10, ge=2, description="this many gated fixes in a row: start again from them")
+    gyro_noise_dps_rthz: float = Field(0.0035, ge=0, description="yaw-rate noise density (VN-100: 0.0035)")
+    gyro_bias_sigma_dps: float = Field(0.02, gt=0, description="prior spread of the gyro's bias")
+    gyro_bias_walk_dps_rts: float = Field(1e-4, ge=0, description="bias random walk, deg/s per sqrt(s)")
+    initial_heading_sigma_deg: float = Field(30.0, gt=0, le=180,
+                                             description="doubt of the first heading (the IMU's own yaw)")
+    grip_travel_m: float = Field(0.3, ge=0, description="slide travel in which the spikes may still slip")
+    lateral_m_per_rtm: float = Field(0.004, ge=0, description="sideways slip per sqrt(m) of slide travel")
+    pivot_m_per_rtrad: float = Field(0.02, ge=0, description="doubt of the turning spike's place per sqrt(rad)")
+    max_position_sigma_m: float = Field(0.15, gt=0, description="dead reckoning beyond this: pause")
+    resume_position_sigma_m: float = Field(0.03, gt=0, description="... and resume once back under this")
+
+    @model_validator(mode="after")
+    def _bounds(self) -> EstimatorConfig:
+        if self.resume_position_sigma_m >= self.max_position_sigma_m:
+            raise ValueError(f"resume_position_sigma_m ({self.resume_position_sigma_m}) must be below "
+                             f"max_position_sigma_m ({self.max_position_sigma_m})")
+        return self
+
+
 class DaemonConfig(_Strict):
     tick_hz: float = Field(10.0, gt=0, le=200)
     socket: str | None = None
@@ -128,6 +155,7 @@ class AppConfig(_Strict):
     limits: LimitsConfig = LimitsConfig()
     power: PowerConfig = PowerConfig()
     nav: NavConfig = NavConfig()
+    estimator: EstimatorConfig = EstimatorConfig()
     sim: SimConfig = SimConfig()
     daemon: DaemonConfig = DaemonConfig()
     rpc: RpcConfig = RpcConfig()

@@ -14,6 +14,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from hal.errors import DeviceError
 from hal.interfaces import Actuator, DeviceContext, Imu, PositionSensor, SlideDrive
 from hal.messages import ActuatorState, ImuSample, LinkState, PrismFix, SlideTelemetry
+from sim_backends.sensors import GyroBias, PrismErrors, PrismTrack
 from sim_backends.world import ROLES, World, rng_for, world_for
 
 
@@ -113,7 +114,8 @@ class SimImu(Imu, _SimDevice):
         self.world = self._attach(self.ctx)
         sim = self.ctx.sim
         self._rng = rng_for(sim.seed, self.name)
-        self._bias = self._rng.gauss(0.0, sim.imu_gyro_bias_dps)
+        self._rng.gauss(0.0, sim.imu_gyro_bias_dps)  # the stream's first draw is the bias (GyroBias)
+        self.gyro = GyroBias(sim, self.name)
         self.world.add_sensor(sim.imu_rate_hz, self._emit)
         self.ctx.publish(LinkState(self.ctx.clock.now(), self.name, True, "simulated"))
 
@@ -121,15 +123,16 @@ class SimImu(Imu, _SimDevice):
         w, sim, g = self.world, self.ctx.sim, self._rng.gauss
         if self.name in w.muted:
             return
-        yaw = math.degrees(w.pose.theta) + self._bias * t + g(0.0, sim.imu_yaw_noise_deg)
+        yaw = math.degrees(w.pose.theta) + self.gyro.drift_deg(t) + g(0.0, sim.imu_yaw_noise_deg)
         yaw = (yaw + 180.0) % 360.0 - 180.0
         pitch = math.degrees(w.pitch) + g(0.0, sim.imu_tilt_noise_deg)
         roll = math.degrees(w.roll) + g(0.0, sim.imu_tilt_noise_deg)
         grav = 9.80665
+        rate_noise = g(0.0, sim.imu_gyro_noise_dps) if sim.imu_gyro_noise_dps else 0.0
         self.ctx.publish(
             ImuSample(
                 t, self.name, yaw, pitch, roll,
-                rate_z=w.yaw_rate + math.radians(self._bias),
+                rate_z=w.yaw_rate + math.radians(self.gyro.bias_dps(t) + rate_noise),
                 accel_x=grav * math.sin(w.pitch), accel_y=-grav * math.sin(w.roll),
                 accel_z=grav * math.cos(w.roll) * math.cos(w.pitch),
             )
@@ -140,16 +143,20 @@ class SimPosition(PositionSensor, _SimDevice):
     async def start(self) -> None:
         self.world = self._attach(self.ctx)
         self._rng = rng_for(self.ctx.sim.seed, self.name)
+        self.errors = PrismErrors(self.ctx.sim, self.name)
+        self.track = PrismTrack(self.world, self.ctx.sim.prism_latency_s)
         self.world.add_sensor(self.ctx.sim.prism_rate_hz, self._emit)
         self.ctx.publish(LinkState(self.ctx.clock.now(), self.name, True, "simulated"))
 
     def _emit(self, t: float) -> None:
         if self.name in self.world.muted:
             return
-        x, y, z = self.world.prism_position()
+        x, y, z = self.track.at(t)
         n = self.ctx.sim.prism_noise_m
         g = self._rng.gauss
-        if self.world.prism_lost:  # no lock: a no-fix output, never an old position
+        ox, oy = self.errors.outlier()
+        if self.world.prism_lost or self.errors.in_dropout(t):  # no lock: a no-fix output, never an old one
+            self.errors.lost_epochs += 1
             self.ctx.publish(PrismFix(t, self.name, 0.0, 0.0, 0.0, 0, 0.0, valid=False))
             return
-        self.ctx.publish(PrismFix(t, self.name, x + g(0.0, n), y + g(0.0, n), z + g(0.0, n), 3, n))
+        self.ctx.publish(PrismFix(t, self.name, x + ox + g(0.0, n), y + oy + g(0.0, n), z + g(0.0, n), 3, n))

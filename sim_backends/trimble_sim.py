@@ -3,8 +3,9 @@
 It is the instrument as the driver sees it through its serial cable: at ``sim.prism_rate_hz`` it
 writes one epoch — ``GPGGA`` + ``GPGST`` + ``PTNL,PJK`` sentences, or one GSOF transmission with
 records 1 (position time/flags), 5 (local zone) and 12 (sigma) — built with the codecs' own
-encoders. The position is the world's prism plus seeded Gaussian noise (as ``SimPosition``),
-mapped with the inverse of the driver's default axes (northing = y, easting = x, height = z).
+encoders. The position is the world's prism with the errors of ``sim_backends.sensors`` (noise,
+dropouts, outliers, latency; as ``SimPosition``), mapped with the inverse of the driver's default
+axes (northing = y, easting = x, height = z).
 
 The endpoint is a symlink in a temp dir pointing at the pty's slave: :meth:`unplug` closes the
 pty and removes the link (the driver sees EIO/EOF, then "No such file"), :meth:`replug` opens a
@@ -37,6 +38,7 @@ from drivers.trimble.gsof import (
 )
 from drivers.trimble.nmea import encode_sentence
 from hal.interfaces import DeviceContext, DeviceSimulator
+from sim_backends.sensors import PrismErrors, PrismTrack
 from sim_backends.world import World, rng_for, world_for
 
 __all__ = ["TrimbleGsofSimulator", "TrimbleSimulator"]
@@ -84,6 +86,8 @@ class TrimbleSimulator(DeviceSimulator):
             raise ValueError(f"TrimbleSimulator.format must be 'nmea' or 'gsof', got {self.fmt!r}")
         self.world = world_for(self.ctx.clock, self.ctx.geometry, self.ctx.sim, self.ctx.resources)
         self._rng = rng_for(self.ctx.sim.seed, self.name)
+        self.errors = PrismErrors(self.ctx.sim, self.name)
+        self._track = PrismTrack(self.world, self.ctx.sim.prism_latency_s)
         self._dir = tempfile.mkdtemp(prefix="trimble-sim-")
         self.path = os.path.join(self._dir, "ttyTRIMBLE")
         self.replug()
@@ -141,20 +145,26 @@ class TrimbleSimulator(DeviceSimulator):
         self.epochs += 1
         if self.mute:
             return
-        x, y, z = self.world.prism_position()
+        x, y, z = self._track.at(t)
         self.last_truth = (t, x, y, z)
         n = self.ctx.sim.prism_noise_m
         g = self._rng.gauss
         x, y, z = x + g(0.0, n), y + g(0.0, n), z + g(0.0, n)
+        ox, oy = self.errors.outlier()
+        x, y = x + ox, y + oy
         corrupt = bool(self.corrupt_every) and self.epochs % self.corrupt_every == 0
         if corrupt:
             self.corrupted += 1
-        wall = self.ctx.clock.wall_epoch + t
+        wall = self.ctx.clock.wall_epoch + t - self.ctx.sim.prism_latency_s  # the epoch's own time
         sigma = max(n, 0.001)
-        if self.fmt == "nmea":
-            data = self.nmea_epoch(wall, northing=y, easting=x, height=z, sigma=sigma, corrupt=corrupt)
-        else:
-            data = self.gsof_epoch(wall, northing=y, easting=x, height=z, sigma=sigma, corrupt=corrupt)
+        lost, self.lost = self.lost, self.lost or self.errors.in_dropout(t)  # a dropout: no lock
+        try:
+            if self.fmt == "nmea":
+                data = self.nmea_epoch(wall, northing=y, easting=x, height=z, sigma=sigma, corrupt=corrupt)
+            else:
+                data = self.gsof_epoch(wall, northing=y, easting=x, height=z, sigma=sigma, corrupt=corrupt)
+        finally:
+            self.lost = lost
         self._write(data)
 
     def nmea_epoch(self, wall: float, *, northing: float, easting: float, height: float, sigma: float,

@@ -16,7 +16,8 @@ bad checksum, ``8`` for other registers, ``7`` for bad values, ``4`` for other c
 come from a world sensor at the 800 Hz base rate, one every RateDivisor ticks per register, built
 with the codec's encoder from the world state — the inverse of the driver's conversion
 (``drivers.vn100.convert``): yaw_ned = -heading, pitch_ned = -pitch, roll_ned = roll, body
-vectors (x, -y, -z), with noise and yaw-rate bias seeded like ``SimImu``.
+vectors (x, -y, -z), with noise and yaw-rate bias (``sim_backends.sensors.GyroBias``) seeded like
+``SimImu``.
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ from drivers.vn100.outputconfig import BINARY_OUTPUT_REGISTERS, IMU_RATE_HZ, Bin
 from drivers.vn100.sentences import AsciiSentence, RegisterReply
 from drivers.vn100.stream import Decoder, Rejected
 from hal.interfaces import DeviceContext, DeviceSimulator
+from sim_backends.sensors import GyroBias
 from sim_backends.world import World, rng_for, world_for
 
 GRAVITY = 9.80665
@@ -70,7 +72,8 @@ class Vn100Simulator(DeviceSimulator):
         self._power_on = 0.0
         rng = rng_for(ctx.sim.seed, name)
         self._gauss = rng.gauss
-        self._bias_dps = rng.gauss(0.0, ctx.sim.imu_gyro_bias_dps)
+        rng.gauss(0.0, ctx.sim.imu_gyro_bias_dps)  # the stream's first draw is the bias (GyroBias)
+        self.gyro = GyroBias(ctx.sim, name)
         self._power_cycle()
 
     # ---- endpoint ------------------------------------------------------------------------------------
@@ -229,7 +232,7 @@ class Vn100Simulator(DeviceSimulator):
         """World -> what the VN-100 would measure, in its own NED / FRD convention."""
         w, sim, g = self.world, self.ctx.sim, self._gauss
         assert w is not None
-        heading = math.degrees(w.pose.theta) + self._bias_dps * t + g(0.0, sim.imu_yaw_noise_deg)
+        heading = math.degrees(w.pose.theta) + self.gyro.drift_deg(t) + g(0.0, sim.imu_yaw_noise_deg)
         yaw = -heading
         yaw = (yaw + 180.0) % 360.0 - 180.0
         pitch = -math.degrees(w.pitch) + g(0.0, sim.imu_tilt_noise_deg)
@@ -238,7 +241,8 @@ class Vn100Simulator(DeviceSimulator):
         # Specific force in FRD: gravity's reaction, "up" expressed in the body axes.
         accel = (GRAVITY * math.sin(th), -GRAVITY * math.sin(ph) * math.cos(th),
                  -GRAVITY * math.cos(ph) * math.cos(th))
-        rate = (0.0, 0.0, -(w.yaw_rate + math.radians(self._bias_dps)))
+        noise = g(0.0, sim.imu_gyro_noise_dps) if sim.imu_gyro_noise_dps else 0.0
+        rate = (0.0, 0.0, -(w.yaw_rate + math.radians(self.gyro.bias_dps(t) + noise)))
         cy, sy = math.cos(math.radians(yaw) / 2), math.sin(math.radians(yaw) / 2)
         cp, sp = math.cos(th / 2), math.sin(th / 2)
         cr, sr = math.cos(ph / 2), math.sin(ph / 2)

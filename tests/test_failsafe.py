@@ -60,7 +60,12 @@ def test_healthy_inputs_decide_nothing() -> None:
 def test_every_rule_is_ordered_and_has_a_clear_rule() -> None:
     assert Action.NONE < Action.WARN < Action.PAUSE < Action.SAFE_STOP < Action.ESTOP
     for r in RULES.values():
-        assert r.clear is (Clear.WHEN_GONE if r.action <= Action.PAUSE else Clear.ON_RESET)
+        if r.action > Action.PAUSE:
+            assert r.clear is Clear.ON_RESET
+        else:
+            assert r.clear is (Clear.RESUMES if r.resumes else Clear.WHEN_GONE)
+    # one pause resumes by itself: the pose estimate's, which clears only once it has converged
+    assert [r.cause for r in RULES.values() if r.resumes] == ["pose_uncertain"]
     rows = table()
     assert {r["cause"] for r in rows} == set(RULES) and all(r["detect"] for r in rows)
     assert set(ROBOTEQ_BITS.values()) <= set(RULES)
@@ -69,7 +74,7 @@ def test_every_rule_is_ordered_and_has_a_clear_rule() -> None:
 
 @pytest.mark.parametrize(("stream", "cause", "action", "after"), [
     ("imu", "stale_imu", Action.PAUSE, 0.2),
-    ("position", "stale_prism", Action.PAUSE, 1.0),
+    ("position", "stale_prism", Action.WARN, 1.0),
     ("slide", "stale_slide", Action.SAFE_STOP, 0.5),
     ("tool", "stale_actuator", Action.SAFE_STOP, 1.0),
 ])
@@ -110,15 +115,52 @@ def test_stale_pause_clears_when_data_returns_but_a_stop_latches() -> None:
 
 def test_pause_holds_while_present_and_reset_refused_while_latched_condition_present() -> None:
     fs = Failsafe()
-    inp = fresh(5.0, links_down={"imu": "unplugged"})
-    inp.last_seen["position"] = 0.0
+    inp = fresh(5.0, links_down={"spike_left": "unplugged"})
+    inp.last_seen["imu"] = 0.0
     ds = fs.evaluate(5.0, inp)
-    assert onsets(ds) == [("link_down", "imu", Action.SAFE_STOP), ("stale_prism", "position", Action.PAUSE)]
-    assert [d.cause for d in fs.holding_pause()] == ["stale_prism"]
+    assert onsets(ds) == [("link_down", "spike_left", Action.SAFE_STOP), ("stale_imu", "imu", Action.PAUSE)]
+    assert [d.cause for d in fs.holding_pause()] == ["stale_imu"]
     assert [d.cause for d in fs.reset()] == ["link_down"]  # still down: refused
     fs.evaluate(6.0, fresh(6.0))
     assert fs.reset() == [] and fs.level is Action.PAUSE  # the pause clears on its own, not by reset
-    assert clears(fs.evaluate(7.5, fresh(7.5))) == ["stale_prism"]
+    assert clears(fs.evaluate(7.5, fresh(7.5))) == ["stale_imu"]
+
+
+def test_a_lost_prism_warns_and_the_pose_uncertainty_pauses_past_its_bound_with_hysteresis() -> None:
+    """Without fixes the estimator dead-reckons: a warning at once, a pause only once its position
+    sigma crosses max_position_sigma_m, gone once back under resume_position_sigma_m (and it says
+    that it resumes by itself)."""
+    fs = Failsafe(Limits(max_position_sigma_m=0.10, resume_position_sigma_m=0.02))
+
+    def make(t: float) -> Inputs:
+        inp = fresh(t, position_sigma_m=0.003 + (0.01 * (t - 10.0) if 10.0 <= t < 30.0 else 0.0))
+        if 10.0 <= t < 30.0:
+            inp.last_seen["position"] = 10.0  # no fix from t = 10 s ...
+        return inp
+
+    ds = run(fs, 0.0, 29.9, 0.1, make)
+    assert onsets(ds) == [("stale_prism", "position", Action.WARN), ("pose_uncertain", "position", Action.PAUSE)]
+    warn, pause = [d for d in ds if not d.cleared]
+    assert 11.0 < warn.t <= 11.1 + 1e-6
+    assert pause.t == pytest.approx(19.8, abs=0.01) and pause.values["position_sigma_m"] > 0.10  # 0.003 + 0.097
+    assert RULES["pose_uncertain"].clear is Clear.RESUMES
+    # fixes back at 30 s: sigma 3 mm at once; the pause holds for clear_s, then clears
+    ds = run(fs, 30.0, 32.0, 0.1, make)
+    assert sorted(clears(ds)) == ["pose_uncertain", "stale_prism"]
+    (c,) = [d for d in ds if d.cleared and d.cause == "pose_uncertain"]
+    assert 31.0 - 1e-6 <= c.t <= 31.1 + 1e-6
+    # between the bounds: an active pause is still present, a new one is not raised
+    fs = Failsafe(Limits(max_position_sigma_m=0.10, resume_position_sigma_m=0.02))
+    assert onsets(fs.evaluate(1.0, fresh(1.0, position_sigma_m=0.2))) == [("pose_uncertain", "position",
+                                                                              Action.PAUSE)]
+    assert fs.evaluate(5.0, fresh(5.0, position_sigma_m=0.05)) == [] and fs.holding_pause()
+    assert clears(run(fs, 6.0, 8.0, 0.1, lambda t: fresh(t, position_sigma_m=0.01))) == ["pose_uncertain"]
+    fs = Failsafe(Limits(max_position_sigma_m=0.10, resume_position_sigma_m=0.02))
+    assert fs.evaluate(1.0, fresh(1.0, position_sigma_m=0.05)) == []
+    # no fix yet (infinite) is uncertain; no estimator to ask (None) is not a condition
+    assert onsets(Failsafe().evaluate(1.0, fresh(1.0, position_sigma_m=float("inf")))) == [
+        ("pose_uncertain", "position", Action.PAUSE)]
+    assert Failsafe().evaluate(1.0, fresh(1.0, position_sigma_m=None)) == []
 
 
 def test_link_down_is_not_also_stale() -> None:

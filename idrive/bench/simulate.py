@@ -1,4 +1,8 @@
-"""Run the supervisor on the simulated robot, on virtual time, and summarise the run."""
+"""Run the supervisor on the simulated robot, on virtual time, and summarise the run.
+
+With ``truth`` (and always with a recording) the simulator's ground truth goes on the bus as
+``/sim/truth`` (``sim_backends.truth``), beside the daemon's estimate: for review and the
+benchmarks only — nothing in the daemon listens to it (``tests/test_layers.py``)."""
 
 from __future__ import annotations
 
@@ -26,9 +30,13 @@ def simulate(
     until_done: bool = True,
     log_path: str | None = None,
     faults: list[Any] | None = None,
+    truth: bool = False,
 ) -> dict[str, Any]:
     """Simulate ``mission``; returns simulate's JSON object. ``setup`` may attach listeners;
-    ``faults`` (``sim_backends.faults.FaultSpec``) are injected on schedule (``idrive.bench.inject``)."""
+    ``faults`` (``sim_backends.faults.FaultSpec``) are injected on schedule (``idrive.bench.inject``);
+    ``truth`` publishes the simulator's ground truth on ``/sim/truth`` (a recording always has it)."""
+    if truth or log_path is not None:
+        extra_tasks = [*(extra_tasks or []), publish_truth]
     if faults:
         from idrive.bench.inject import fault_task
 
@@ -72,3 +80,14 @@ def simulate(
     uses_io = any(getattr(cfg.devices, n).simulator for n in DEVICES)
     result: dict[str, Any] = run_virtual(main(), speed, io_grace_s=0.0001 if uses_io else 0.0)
     return result
+
+
+async def publish_truth(sup: Supervisor) -> None:
+    """Put the world's ground truth on the bus from the moment the devices are up."""
+    from sim_backends.truth import TruthPublisher
+    from sim_backends.world import world_for
+
+    await sup.wait_ready()
+    assert sup.resources is not None
+    world = world_for(sup.clock, sup.cfg.robot, sup.cfg.sim, sup.resources)
+    TruthPublisher(world, sup.cfg.sim, sup.bus.publish, "imu").start()

@@ -9,14 +9,17 @@ the tests drive it with explicit time. No I/O, no clock, no bus here.
 - Actions are ordered by severity, WARN < PAUSE < SAFE_STOP < ESTOP; a decision's action is the
   rule's, and the supervisor executes the most severe first (the FSM records the rest).
 - Clearing is explicit: WARN and PAUSE clear when the condition has been gone for ``clear_s``
-  (a pause then *allows* a resume; nothing resumes by itself); SAFE_STOP and ESTOP latch until a
-  reset, and the reset is refused while the condition is still present.
+  (a pause then *allows* a resume; nothing resumes by itself, except a pause whose rule says
+  ``resumes``: the pose estimate's uncertainty, which the robot itself caused by driving without
+  fixes and which clears only once the estimate has converged again); SAFE_STOP and ESTOP latch
+  until a reset, and the reset is refused while the condition is still present.
 - Each decision carries its cause, device and values, and its detection bound: the longest time
   from the physical event to the decision, which the fault-injection tests and the soak check.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from enum import IntEnum, StrEnum
 from typing import Any
@@ -36,6 +39,7 @@ class Action(IntEnum):
 
 class Clear(StrEnum):
     WHEN_GONE = "when the condition has cleared"
+    RESUMES = "when the condition has cleared, and the paused mission resumes by itself"
     ON_RESET = "on a reset, refused while the condition is present"
 
 
@@ -46,16 +50,23 @@ class Rule:
     detect: str  # how the condition is detected, for the table in the docs
     debounce_s: float = 0.0  # the condition must hold this long before the action
     clear_s: float = 0.0  # ... and be gone this long before a warn or pause clears
+    resumes: bool = False  # a pause of this rule resumes the mission by itself when it clears
 
     @property
     def clear(self) -> Clear:
-        return Clear.WHEN_GONE if self.action <= Action.PAUSE else Clear.ON_RESET
+        if self.action > Action.PAUSE:
+            return Clear.ON_RESET
+        return Clear.RESUMES if self.resumes else Clear.WHEN_GONE
 
 
 A = Action
 RULES: dict[str, Rule] = {r.cause: r for r in (
     Rule("stale_imu", A.PAUSE, "no IMU sample for stale_n x its period", clear_s=1.0),
-    Rule("stale_prism", A.PAUSE, "no valid prism fix for stale_n x its period (lost lock too)", clear_s=1.0),
+    Rule("stale_prism", A.WARN, "no valid prism fix for stale_n x its period (lost lock too): the pose "
+         "estimator dead-reckons", clear_s=1.0),
+    Rule("pose_uncertain", A.PAUSE, "the pose estimate's position sigma over estimator.max_position_sigma_m "
+         "(dead reckoning without fixes); gone once back under estimator.resume_position_sigma_m",
+         clear_s=1.0, resumes=True),
     Rule("stale_slide", A.SAFE_STOP, "no slide telemetry for stale_n x its period"),
     Rule("stale_actuator", A.SAFE_STOP, "no actuator state for stale_n x its period"),
     Rule("link_down", A.SAFE_STOP, "a device reports its link down (LinkState up=False)"),
@@ -126,6 +137,8 @@ class Limits:
     soc_hysteresis: float = 0.03
     overrun_ticks: float = 3.0
     stall_s: float = 2.0
+    max_position_sigma_m: float = 0.15
+    resume_position_sigma_m: float = 0.03
 
     @classmethod
     def from_config(cls, cfg: Any) -> Limits:
@@ -135,7 +148,9 @@ class Limits:
                    periods={"imu": 1.0 / s.imu_rate_hz, "position": 1.0 / s.prism_rate_hz,
                             "slide": 1.0 / s.slide_rate_hz, "spike_left": act, "spike_right": act, "tool": act},
                    motor_limit_a=lim.motor_current_limit_a, stall_a=0.9 * lim.motor_current_limit_a,
-                   actuator_limit_a=lim.actuator_current_limit_a)
+                   actuator_limit_a=lim.actuator_current_limit_a,
+                   max_position_sigma_m=cfg.estimator.max_position_sigma_m,
+                   resume_position_sigma_m=cfg.estimator.resume_position_sigma_m)
 
     def stale_after(self, stream: str) -> float:
         return max(self.stale_min_s, self.stale_n.get(stream, self.stale_n_default) * self.periods[stream])
@@ -190,6 +205,7 @@ class Inputs:
     volts: float | None = None
     tick_late_s: float = 0.0
     reports: list[Report] = field(default_factory=list)
+    position_sigma_m: float | None = None  # the pose estimator's (None: no estimator to ask)
 
 
 @dataclass(frozen=True, slots=True)
@@ -273,6 +289,16 @@ class Failsafe:
                 out[("actuator_error", dev)] = (f"{dev}: error code {a.error_code}",
                                                 {"error_code": float(a.error_code)}, now)
         self._battery(inp, out, now)
+        sigma = inp.position_sigma_m
+        if sigma is not None:
+            # hysteresis: once active, the estimate must come back under the resume bound to count as gone
+            active = ("pose_uncertain", "position") in self.active
+            bound = lim.resume_position_sigma_m if active else lim.max_position_sigma_m
+            if not sigma <= bound:  # inf (no fix yet) and nan count too
+                shown = f"{sigma * 100:.1f} cm" if math.isfinite(sigma) else "unknown (no fix yet)"
+                out[("pose_uncertain", "position")] = (
+                    f"pose uncertain: position sigma {shown} over {lim.max_position_sigma_m * 100:.1f} cm",
+                    {"position_sigma_m": sigma if math.isfinite(sigma) else -1.0}, now)
         if inp.tick_late_s > lim.stall_s:
             out[("tick_stalled", "supervisor")] = (f"supervisor tick {inp.tick_late_s:.2f} s late",
                                                    {"late_s": inp.tick_late_s}, now - inp.tick_late_s + lim.stall_s)
@@ -332,7 +358,7 @@ class Failsafe:
                 continue
             act.present = False
             rule = RULES[key[0]]
-            if rule.clear is not Clear.WHEN_GONE:
+            if rule.clear is Clear.ON_RESET:
                 continue
             if act.gone_t is None:
                 act.gone_t = now
@@ -352,6 +378,10 @@ class Failsafe:
         return d
 
     # ---- what the supervisor asks -----------------------------------------------------------------
+    def resuming(self) -> set[str]:
+        """Causes whose pause resumes the mission by itself when it clears."""
+        return {r.cause for r in RULES.values() if r.resumes}
+
     def holding_pause(self) -> list[Decision]:
         """Pause conditions still present: a resume is refused while there are any."""
         return [a.decision for a in self.active.values() if a.present and a.decision.action is Action.PAUSE]

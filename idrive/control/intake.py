@@ -10,7 +10,6 @@ over-current), and hands the machine's decisions to the supervisor's executor. A
 from __future__ import annotations
 
 import asyncio
-import math
 from typing import TYPE_CHECKING, Any
 
 import structlog
@@ -19,7 +18,7 @@ from hal.messages import ActuatorState, DeviceFault, ImuSample, LinkState, Messa
 from idrive.control._state import Event
 from idrive.control.devices import ROLE_OF, mode_at
 from idrive.control.failsafe import Report
-from idrive.control.records import TOPIC_POSE, TOPIC_POWER, PoseRecord
+from idrive.control.records import TOPIC_ESTIMATE, TOPIC_POSE, TOPIC_POWER, PoseRecord
 
 if TYPE_CHECKING:
     from idrive.bus import Bus
@@ -87,6 +86,7 @@ class Intake:
 
     def _on_slide(self, topic: str, msg: SlideTelemetry) -> None:
         self.last_slide = msg
+        self.pose.on_slide(msg)
         self.fsm.observe_slide(msg.position_m)
         self._mark_seen("slide")
         self._last_seen["slide"] = msg.t
@@ -122,13 +122,20 @@ class Intake:
             self._apply(self.fsm.actuator_reached(role, self.now()))
 
     def _on_imu(self, topic: str, msg: ImuSample) -> None:
-        heading = self.pose.on_imu(msg)
-        self.yaw_rate_dps = math.degrees(msg.rate_z)
+        """Every IMU sample steps the pose estimator: the pose now, on the bus and to the machine."""
+        pose = self.pose.on_imu(msg)
+        self.bus.publish(TOPIC_POSE, pose)
+        heading = pose.heading_deg
+        self.yaw_rate_dps = self.pose.yaw_rate_dps
         self.heading = heading
         self.fsm.observe_heading(heading)
+        self.fsm.observe_pose(pose)
         self._mark_seen("imu")
         self._last_seen[msg.device] = msg.t
         tgt = self.ctrl.target
+        if tgt is not None and tgt.distance is not None and pose.valid:
+            self._check_distance(pose, tgt.distance)
+            tgt = self.ctrl.target
         if tgt is not None and tgt.heading_target_deg is not None and tgt.turn_sign:
             lead = self.yaw_rate_dps * self.cfg.limits.heading_lead_s
             if tgt.turn_sign * (heading + lead - tgt.heading_target_deg) >= 0.0:
@@ -138,20 +145,15 @@ class Intake:
                 self._apply(self.fsm.handle(Event.HEADING_REACHED, self.now()))
 
     def _on_fix(self, topic: str, msg: PrismFix) -> None:
+        """A prism epoch corrects the estimate (or is gated, or counted missing): on the record."""
         self._mark_seen("position")
         if msg.valid:
             self._last_seen[msg.device] = msg.t
-        poses = self.pose.on_fix(msg)
-        for pose in poses:
-            self.bus.publish(TOPIC_POSE, pose)
-            self.fsm.observe_pose(pose)
-        tgt = self.ctrl.target
-        if poses and tgt is not None and tgt.distance is not None and poses[-1].valid:
-            self._check_distance(poses[-1], tgt.distance)
+        self.bus.publish(TOPIC_ESTIMATE, self.pose.on_fix(msg))
 
     def _check_distance(self, pose: PoseRecord, goal: tuple[float, float, float, float, float]) -> None:
-        """Closed loop on the fused pose: stop once the frame has advanced far enough. The pose lags
-        by up to a prism period, so lead by the distance the slide covers in that time."""
+        """Closed loop on the estimated pose: stop once the frame has advanced far enough (the pose
+        is the estimate now; lead by what the slide covers if it is older)."""
         x0, y0, ux, uy, dist = goal
         progress = (pose.x_m - x0) * ux + (pose.y_m - y0) * uy
         speed = abs(self.last_slide.speed_mps) if self.last_slide else 0.0

@@ -29,6 +29,7 @@ class RowLeg:
     stroke_m: float | None = None
     maneuver: str = "row"
     cycles: int | None = None
+    to_edge: bool = False  # a field's row: ends on the field's edge, not length_m from where it began
 
 
 @dataclass(frozen=True, slots=True)
@@ -44,7 +45,7 @@ class HeadlandTurnLeg:
 
 @dataclass(frozen=True, slots=True)
 class AdvanceLeg:
-    """Straight, tool raised, stopped closed loop on the fused pose where the second turn will land
+    """Straight, tool raised, stopped closed loop on the estimated pose where the second turn will land
     the robot on ``target_row``."""
 
     target_row: int
@@ -79,7 +80,7 @@ def expand(step: RowStep | HeadlandStep | FieldStep, row: int, direction: int) -
     legs: list[Leg] = []
     side = step.first_turn
     for i in range(step.rows):
-        legs.append(RowLeg(row, direction, step.length_m, step.tool, step.stroke_m))
+        legs.append(RowLeg(row, direction, step.length_m, step.tool, step.stroke_m, to_edge=True))
         if i < step.rows - 1:
             legs += headland(side, row, direction)
             row, direction = next_row(row, direction, side), -direction

@@ -1,23 +1,22 @@
-"""The fused pose: prism fixes (5–20 Hz) interpolated to IMU time (50–400 Hz), with the IMU's yaw,
-and the lever arm of the high prism corrected with roll and pitch — what the paper did offline in
-Matlab, online.
+"""The supervisor's side of the pose estimator: HAL messages in, pose records out.
 
-The prism sits high on the frame (0.8 m): 5° of roll moves it 7 cm sideways. The reference point
-is the prism minus the mount vector rotated by yaw, pitch and roll. IMU samples wait for the next
-fix so the prism position at each IMU time is interpolated, not extrapolated: the pose topic runs
-at the IMU's rate, one prism period behind.
+``PoseEstimator`` feeds the filter (``idrive.control.estimator.PoseFilter``) the IMU's samples,
+the slide's telemetry and the prism's fixes, and gives back what the daemon publishes: a
+``PoseRecord`` for every IMU sample (the estimate *now*, at the IMU's rate, which the row
+controller, the headland and the turns steer on) and an ``EstimateRecord`` for every prism epoch
+(what the fix did, the covariance, the counts). The prism's lever arm (high on the frame: 5° of
+roll moves it 7 cm sideways) is corrected inside the filter, with roll and pitch from the IMU.
 """
 
 from __future__ import annotations
 
 import math
-from collections import deque
 
-from hal.config import PrismMount
-from hal.messages import ImuSample, PrismFix
-from idrive.control.records import PoseRecord
-
-MAX_BUFFER = 2000  # IMU samples held while waiting for a fix (10 s at 200 Hz)
+from hal.config import RobotGeometry
+from hal.messages import ImuSample, PrismFix, SlideTelemetry
+from idrive.config import EstimatorConfig
+from idrive.control.estimator import FilterParams, FixResult, PoseFilter
+from idrive.control.records import EstimateRecord, PoseRecord
 
 
 class YawUnwrapper:
@@ -34,57 +33,68 @@ class YawUnwrapper:
         return self.value
 
 
-class PoseEstimator:
-    """Feed IMU samples and prism fixes in time order; both return the poses that became ready."""
+def filter_params(cfg: EstimatorConfig) -> FilterParams:
+    return FilterParams(
+        prism_latency_s=cfg.prism_latency_s, prism_sigma_min_m=cfg.prism_sigma_min_m, gate_chi2=cfg.gate_chi2,
+        reset_after_gated=cfg.reset_after_gated, gyro_noise_dps_rthz=cfg.gyro_noise_dps_rthz,
+        gyro_bias_sigma_dps=cfg.gyro_bias_sigma_dps, gyro_bias_walk_dps_rts=cfg.gyro_bias_walk_dps_rts,
+        initial_heading_sigma_deg=cfg.initial_heading_sigma_deg, grip_travel_m=cfg.grip_travel_m,
+        lateral_m_per_rtm=cfg.lateral_m_per_rtm, pivot_m_per_rtrad=cfg.pivot_m_per_rtrad)
 
-    def __init__(self, mount: PrismMount, yaw_offset_deg: float = 0.0, max_gap_s: float = 1.0) -> None:
-        self.mount = mount
-        self.yaw_offset_deg = yaw_offset_deg
-        self.max_gap_s = max_gap_s
-        self.heading = YawUnwrapper()
+
+class PoseEstimator:
+    """Feed ``on_imu``, ``on_slide`` and ``on_fix`` in bus order."""
+
+    def __init__(self, geometry: RobotGeometry, cfg: EstimatorConfig | None = None) -> None:
+        self.cfg = cfg or EstimatorConfig()
+        self.filter = PoseFilter(geometry, filter_params(self.cfg))
+        self.last: PoseRecord | None = None
+        self.last_estimate: EstimateRecord | None = None
         self.roll_deg = 0.0
         self.pitch_deg = 0.0
-        self.last: PoseRecord | None = None
-        self._fix: PrismFix | None = None  # the last valid fix
-        self._pending: deque[tuple[float, float, float, float]] = deque(maxlen=MAX_BUFFER)
 
-    def on_imu(self, msg: ImuSample) -> float:
-        """Returns the unwrapped heading now (for control); the pose for this sample comes later."""
-        heading = self.heading.update(msg.yaw_deg + self.yaw_offset_deg)
+    def on_imu(self, msg: ImuSample) -> PoseRecord:
+        """The pose now (``valid`` only with a position within its bound)."""
+        f = self.filter
+        f.imu(msg.t, msg.rate_z, math.radians(msg.roll_deg), math.radians(msg.pitch_deg), math.radians(msg.yaw_deg))
         self.roll_deg, self.pitch_deg = msg.roll_deg, msg.pitch_deg
-        self._pending.append((msg.t, heading, msg.pitch_deg, msg.roll_deg))
-        return heading
+        _t, x, y, psi = f.pose()
+        valid = f.initialised and f.position_sigma_m <= self.cfg.max_position_sigma_m
+        self.last = PoseRecord(msg.t, x, y, 0.0, math.degrees(psi), msg.roll_deg, msg.pitch_deg, valid)
+        return self.last
 
-    def _pose(self, t: float, x: float, y: float, z: float, heading: float, pitch: float, roll: float,
-              valid: bool = True) -> PoseRecord:
-        ox, oy, oz = self.mount.offset_world(math.radians(heading), math.radians(pitch), math.radians(roll))
-        return PoseRecord(t, x - ox, y - oy, z - oz, heading, roll, pitch, valid)
+    def on_slide(self, msg: SlideTelemetry) -> None:
+        self.filter.slide(msg.t, msg.position_m, msg.speed_mps)
 
-    def on_fix(self, msg: PrismFix) -> list[PoseRecord]:
-        """Poses for every IMU sample up to this fix, interpolated between the last two fixes."""
-        out: list[PoseRecord] = []
-        prev = self._fix
-        if not msg.valid or msg.quality == 0:
-            # no position: the samples get an invalid pose holding the last one, never a stale "fresh" one
-            last = self.last
-            while self._pending and self._pending[0][0] <= msg.t:
-                t, h, p, r = self._pending.popleft()
-                out.append(PoseRecord(t, last.x_m if last else math.nan, last.y_m if last else math.nan,
-                                      last.z_m if last else math.nan, h, r, p, valid=False))
-            self._fix = None
-        else:
-            gap_ok = prev is not None and msg.t - prev.t <= self.max_gap_s and msg.t > prev.t
-            while self._pending and self._pending[0][0] <= msg.t:
-                t, h, p, r = self._pending.popleft()
-                if gap_ok and prev is not None and t >= prev.t:
-                    f = (t - prev.t) / (msg.t - prev.t)
-                    x = prev.x_m + f * (msg.x_m - prev.x_m)
-                    y = prev.y_m + f * (msg.y_m - prev.y_m)
-                    z = prev.z_m + f * (msg.z_m - prev.z_m)
-                    out.append(self._pose(t, x, y, z, h, p, r))
-                else:  # no usable previous fix (start, or after a gap): hold this one
-                    out.append(self._pose(t, msg.x_m, msg.y_m, msg.z_m, h, p, r))
-            self._fix = msg
-        if out:
-            self.last = out[-1]
-        return out
+    def on_fix(self, msg: PrismFix) -> EstimateRecord:
+        f = self.filter
+        res = f.fix(msg.t, msg.x_m, msg.y_m, msg.sigma_m, msg.valid and msg.quality != 0)
+        self.last_estimate = rec = self.record(res)
+        return rec
+
+    def record(self, res: FixResult) -> EstimateRecord:
+        f = self.filter
+        (pxx, pxy, pxh), (_, pyy, pyh), (_, _, phh) = f.pose_covariance()
+        s = f.s
+        return EstimateRecord(res.t, res.t_meas, res.outcome, s[0], s[1], math.degrees(s[2]), math.degrees(s[3]),
+                              s[4], pxx, pxy, pyy, pxh, pyh, phh, f.position_sigma_m, f.heading_sigma_deg,
+                              f.bias_sigma_dps, res.d2, res.innovation_m, f.used, f.gated,
+                              f.invalid + f.missing_now(res.t), f.resets)
+
+    # ---- what the supervisor reads ------------------------------------------------------------------
+    @property
+    def heading_deg(self) -> float | None:
+        """The estimated heading now (unwrapped), None before the first IMU sample."""
+        return math.degrees(self.filter.pose()[3]) if self.filter.heading_ok else None
+
+    @property
+    def yaw_rate_dps(self) -> float:
+        """The turn rate now, the bias taken off (0 while the frame stands)."""
+        return math.degrees(self.filter.head_rate)
+
+    @property
+    def position_sigma_m(self) -> float:
+        return self.filter.position_sigma_m
+
+    def dropped(self, t: float) -> int:
+        return self.filter.invalid + self.filter.missing_now(t)

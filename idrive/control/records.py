@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 TOPIC_TRANSITION = "/fsm/transition"
 TOPIC_REJECTED = "/fsm/rejected"
 TOPIC_POSE = "/pose"
+TOPIC_ESTIMATE = "/nav/estimate"
 TOPIC_POWER = "/power"
 TOPIC_FAULT = "/fault"
 TOPIC_STATUS = "/status"
@@ -19,7 +20,9 @@ TOPIC_FAULT_INJECTED = "/sim/fault"
 
 @dataclass(frozen=True, slots=True)
 class PoseRecord:
-    """The robot's reference point in the local grid, from the prism corrected by the IMU's attitude."""
+    """The robot's reference point in the local grid and its heading, from the pose estimator
+    (``idrive.control.estimator``) at an IMU sample. ``valid`` False: the position is not known
+    (no fix yet, or the estimate's uncertainty is past its bound)."""
 
     t: float
     x_m: float
@@ -29,6 +32,36 @@ class PoseRecord:
     roll_deg: float
     pitch_deg: float
     valid: bool = True
+
+
+@dataclass(frozen=True, slots=True)
+class EstimateRecord:
+    """The pose estimator after one prism epoch: what the fix did (used, gated, invalid...), the
+    filter at the fix's measurement time with its covariance, and the counts so far."""
+
+    t: float  # when the epoch arrived
+    measured_t_s: float  # when it was measured (arrival minus the configured latency)
+    outcome: str  # used | gated | invalid | early | init | reset
+    x_m: float
+    y_m: float
+    heading_deg: float
+    gyro_bias_dps: float
+    k: float  # the fraction of the slide's travel the frame makes along its axis
+    var_x: float  # covariance of (x, y, heading): m², m·rad, rad²
+    cov_xy: float
+    var_y: float
+    cov_x_heading: float
+    cov_y_heading: float
+    var_heading: float
+    position_sigma_m: float  # the error ellipse's major axis
+    heading_sigma_deg: float
+    gyro_bias_sigma_dps: float
+    d2: float  # Mahalanobis distance² of the innovation (nan when not computed)
+    innovation_m: float
+    used: int
+    gated: int
+    dropped: int  # no-fix epochs and epochs that never came
+    resets: int
 
 
 @dataclass(frozen=True, slots=True)
@@ -93,6 +126,13 @@ class StatusRecord:
     autonomy_h: float = float("nan")
     autonomy_cycles: float = float("nan")
     failsafe: str = "none"  # the most severe failsafe action in force
+    # the pose estimator (idrive.control.estimator): how sure it is, and what the prism gave it
+    position_sigma_m: float = float("nan")
+    heading_sigma_deg: float = float("nan")
+    gyro_bias_dps: float = float("nan")
+    fixes_used: int = 0
+    fixes_gated: int = 0
+    fixes_dropped: int = 0
 
 
 @dataclass(frozen=True, slots=True)
@@ -117,6 +157,7 @@ class LegRecord:
     line_oy: float = 0.0
     line_heading_deg: float = 0.0
     length_m: float = 0.0
+    end_along_m: float = float("nan")  # where on its line the row is to end (begin of a row)
 
 
 @dataclass(frozen=True, slots=True)

@@ -8,9 +8,13 @@ was lifted and the stroke's end (the turn is strongest there, where the spike is
 frame's centre of resistance, so small corrections are precise). The controller sizes that last
 part so the frame turns towards a point ``lookahead_m`` ahead on the line.
 
-Heading comes from the prism track, not the IMU's absolute yaw: a straight contraction is a pure
-translation along the frame's axis, so its displacement gives the heading in the total station's
-grid; the IMU then only measures the small turn since (it drifts by degrees over a row otherwise).
+Position and heading are the pose estimator's (``idrive.control.estimator``): the heading in the
+total station's grid, learned from the prism track through the filter, with the gyro's bias
+estimated — never the IMU's own yaw, which drifts by degrees over a row.
+
+A row ends at its length: once what is left is within one cycle's advance, the last contraction
+is stopped closed loop on the estimated pose where the row ends (a shortened stroke), so the row
+ends at ``length_m`` to within the estimate and the slide's stopping distance, not to half a cycle.
 """
 
 from __future__ import annotations
@@ -56,6 +60,8 @@ class NavGains:
     max_correction_deg: float = 8.0
     turn_efficiency: float = 0.85  # measured turn / model turn for short corrections (castor wheels)
     advance_m: float = 1.0  # first guess of one cycle's advance, before one is measured
+    end_tolerance_m: float = 0.01  # a row within this of its end is done
+    end_margin_m: float = 0.05  # the last cycle: when what is left is within one advance and this
 
 
 @dataclass(frozen=True, slots=True)
@@ -87,12 +93,11 @@ class RowController:
     back_m: float
     front_m: float
     gains: NavGains = field(default_factory=NavGains)
+    end_along: float | None = None  # where the row ends on its line (None: length_m from where it starts)
     start_along: float | None = None
     pose: PoseRecord | None = None
-    imu_offset_deg: float | None = None  # track heading - IMU heading, learned on straight strokes
     advance_m: float | None = None
     _stroke_start: PoseRecord | None = None
-    _stroke_imu: float = 0.0
     corrections: int = 0
 
     def on_pose(self, pose: PoseRecord) -> None:
@@ -101,42 +106,46 @@ class RowController:
         self.pose = pose
         if self.start_along is None:
             self.start_along = self.line.along(pose.x_m, pose.y_m)
-
-    def heading_deg(self, imu_heading: float) -> float:
-        """Best estimate of the grid heading now."""
-        if self.imu_offset_deg is None:
-            return imu_heading
-        return imu_heading + self.imu_offset_deg
+            if self.end_along is None:
+                self.end_along = self.start_along + self.length_m
 
     def progress(self) -> float:
         if self.pose is None or self.start_along is None:
             return 0.0
         return self.line.along(self.pose.x_m, self.pose.y_m) - self.start_along
 
-    def begin_contraction(self, imu_heading: float) -> None:
-        self._stroke_start = self.pose
-        self._stroke_imu = imu_heading
+    def remaining(self) -> float:
+        """Along the line to the row's end (negative: past it)."""
+        if self.pose is None or self.end_along is None:
+            return self.length_m
+        return self.end_along - self.line.along(self.pose.x_m, self.pose.y_m)
 
-    def end_straight_part(self, imu_heading: float) -> None:
-        """The straight part of a contraction ended (robot stationary): learn heading and advance."""
+    def begin_contraction(self) -> None:
+        self._stroke_start = self.pose
+
+    def end_straight_part(self) -> None:
+        """The straight part of a contraction ended (robot stationary): learn the advance per cycle."""
         p0, p1 = self._stroke_start, self.pose
         if p0 is None or p1 is None:
             return
-        dx, dy = p1.x_m - p0.x_m, p1.y_m - p0.y_m
-        dist = math.hypot(dx, dy)
-        if dist > 0.3:
-            track = math.degrees(math.atan2(dy, dx))
-            imu_mid = 0.5 * (self._stroke_imu + imu_heading)
-            self.imu_offset_deg = wrap_deg(track - imu_mid)
+        dist = math.hypot(p1.x_m - p0.x_m, p1.y_m - p0.y_m)
         self.advance_m = dist if dist > 0.3 else self.advance_m
 
-    def plan(self, imu_heading: float) -> Correction | None:
+    def final_goal(self) -> float | None:
+        """At the start of a contraction: the distance left if this one can end the row, else None."""
+        if self.pose is None or self.end_along is None:
+            return None
+        left = self.remaining()
+        adv = self.advance_m or self.gains.advance_m
+        return max(0.0, left) if left <= adv + self.gains.end_margin_m else None
+
+    def plan(self) -> Correction | None:
         """At the start of a contraction: which spike to lift at the end of it, and where."""
         g = self.gains
         if not g.enabled or self.pose is None:
             return None
         e = self.line.cross_track(self.pose.x_m, self.pose.y_m)
-        psi = wrap_deg(self.heading_deg(imu_heading) - self.line.heading_deg)
+        psi = wrap_deg(self.pose.heading_deg - self.line.heading_deg)
         adv = self.advance_m or g.advance_m
         e1 = e + adv * math.sin(math.radians(psi))
         want = -psi - math.degrees(math.atan2(e1, g.lookahead_m))
@@ -154,6 +163,5 @@ class RowController:
         return int(2 * self.length_m / self.gains.advance_m) + 5
 
     def done(self) -> bool:
-        """At a cycle's end: would another cycle overshoot the row's end by more than half of one?"""
-        adv = self.advance_m or self.gains.advance_m
-        return self.length_m - self.progress() < 0.5 * adv
+        """At a cycle's end: is the row's end reached (within ``end_tolerance_m``)?"""
+        return self.remaining() <= self.gains.end_tolerance_m

@@ -135,7 +135,6 @@ class Sequencer:
         self.nav_dir = 1
         self.pose: PoseRecord | None = None
         self.row: RowController | None = None
-        self.imu_offset_deg: float | None = None
         self._correction: Correction | None = None
         self._turn_start: tuple[PoseRecord, float] | None = None
         # the headland advance: (x0, y0, ux, uy, distance, reverse), planned when a cycle starts
@@ -151,8 +150,9 @@ class Sequencer:
         return self.limits.end_margin_m
 
     def grid_heading(self) -> float:
-        """The heading in the total station's grid: the IMU corrected by what the rows taught us."""
-        return (self.heading_deg or 0.0) + (self.imu_offset_deg or 0.0)
+        """The heading in the total station's grid: the pose estimator's (gyro bias estimated,
+        corrected by the prism track)."""
+        return self.heading_deg or 0.0
 
     def _record(self, result: Result, table: str, frm: str, to: str, ev: str, action: str = "",
                 reason: str = "") -> None:
@@ -225,12 +225,16 @@ class Sequencer:
         rec = LegRecord(self._t, self.step_index, self.leg_index, leg.maneuver, "begin")
         if isinstance(leg, RowLeg) and f is not None:
             line = row_line(f, leg.row, leg.travel)
+            # a field's rows end on its edges (the line's origin is on the first one); a row step
+            # ends length_m from where it begins
+            end = (leg.length_m if leg.travel > 0 else 0.0) if leg.to_edge else None
             self.row = RowController(line, leg.length_m, self.geo, self.back_m, self.front_m, self.limits.nav,
-                                     imu_offset_deg=self.imu_offset_deg)
+                                     end_along=end)
             if self.pose is not None:
                 self.row.on_pose(self.pose)
             rec = LegRecord(self._t, self.step_index, self.leg_index, "row", "begin", leg.row, line.ox, line.oy,
-                            line.heading_deg, leg.length_m)
+                            line.heading_deg, leg.length_m, self.row.end_along if self.row.end_along is not None
+                            else math.nan)
         elif isinstance(leg, HeadlandTurnLeg) and f is not None:
             if leg.which == 1 and self.pose is not None:
                 self._turn_start = (self.pose, self.grid_heading())
@@ -332,12 +336,20 @@ class Sequencer:
             return
         self.strokes += 1
         cmd = self._stroke_cmd("contraction")
-        step, imu = self.step, self.heading_deg or 0.0
+        step = self.step
         if self.row is not None and not resumed:
-            self.row.begin_contraction(imu)
-            self._correction = self.row.plan(imu)
-            if self._correction is not None:
-                cmd = SlideTo(self._correction.at_m, "contraction")
+            self.row.begin_contraction()
+            goal = self.row.final_goal()
+            self._correction = None
+            if goal is not None and self.pose is not None:
+                # the row's last contraction: stopped where the row ends, closed loop on the pose
+                h = math.radians(self.row.line.heading_deg)
+                cmd = SlideTo(cmd.target_m, "contraction",
+                              distance=(self.pose.x_m, self.pose.y_m, math.cos(h), math.sin(h), goal))
+            else:
+                self._correction = self.row.plan()
+                if self._correction is not None:
+                    cmd = SlideTo(self._correction.at_m, "contraction")
         elif isinstance(step, AdvanceLeg) and self._advance is not None and not self._advance[5]:
             cmd = SlideTo(cmd.target_m, "contraction", distance=self._advance[:5])
         self._send_slide(cmd, result)
@@ -350,13 +362,13 @@ class Sequencer:
 
     def _s_correct(self, result: Result, resumed: bool = False) -> None:
         if self.row is not None:
-            self.row.end_straight_part(self.heading_deg or 0.0)  # stationary while the spike lifted
+            self.row.end_straight_part()  # stationary while the spike lifted
         self._correction = None
         self._send_slide(SlideTo(self.back_m, "correction"), result)
 
     def _s_expand(self, result: Result, resumed: bool = False) -> None:
         if self.row is not None:
-            self.row.end_straight_part(self.heading_deg or 0.0)
+            self.row.end_straight_part()
         if self._heading_done():
             self._queue.append((Event.HEADING_REACHED, {}))
             return
@@ -390,7 +402,8 @@ class Sequencer:
                 self._queue.append((Event.STEP_DONE, {}))
             elif self.cycle > self.row.max_cycles():
                 self._queue.append((Event.FAULT, {"reason": f"row not finished after {self.cycle} cycles "
-                                                            f"({self.row.progress():.2f} of {self.row.length_m} m)"}))
+                                                            f"({self.row.remaining():.2f} m of {self.row.length_m} m "
+                                                            f"left)"}))
             else:
                 self._queue.append((Event.NEXT_CYCLE, {}))
             return
@@ -409,9 +422,13 @@ class Sequencer:
             self.slide = self._step_table("slide", SLIDE, self.slide, SlideEvent.STOP, result, SlideState)
             self._slide_target = None
         assert self.mission is not None and self.leg is not None
-        if self.row is not None and self.row.imu_offset_deg is not None:
-            self.imu_offset_deg = self.row.imu_offset_deg
-        self._records.append(LegRecord(self._t, self.step_index, self.leg_index, self.leg.maneuver, "end"))
+        end = LegRecord(self._t, self.step_index, self.leg_index, self.leg.maneuver, "end")
+        if self.row is not None:
+            line = self.row.line
+            end = LegRecord(self._t, self.step_index, self.leg_index, "row", "end", getattr(self.leg, "row", 0),
+                            line.ox, line.oy, line.heading_deg, self.row.length_m,
+                            self.row.end_along if self.row.end_along is not None else math.nan)
+        self._records.append(end)
         if self.legs:
             self._queue.append((Event.NEXT_STEP, {}))
             return

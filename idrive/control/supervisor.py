@@ -86,7 +86,7 @@ class Supervisor(Intake):
         gains = NavGains(n.row_control, n.lookahead_m, n.deadband_deg, n.max_correction_deg, n.turn_efficiency)
         self.fsm = Machine(cfg.robot, Limits(cfg.limits.stroke_end_margin_m, cfg.limits.max_heading_cycles, gains))
         self.ctrl = SlideController(cfg.limits, cfg.robot.stroke_m)
-        self.pose = PoseEstimator(cfg.robot.prism)
+        self.pose = PoseEstimator(cfg.robot, cfg.estimator)
         self.power = PowerMonitor(cfg.power)
         self.devices: Devices | None = None
         self.last_slide: SlideTelemetry | None = None
@@ -112,6 +112,7 @@ class Supervisor(Intake):
         self._last_act: dict[str, ActuatorState] = {}
         self._from_failsafe = False
         self._fs_source = ""
+        self._paused_by: str | None = None  # the failsafe cause of the pause in force, if it was one
 
     # ---- conveniences --------------------------------------------------------------------------
     @property
@@ -200,9 +201,12 @@ class Supervisor(Intake):
         slide = SlideInput(s.motor_amps, s.command, s.encoder_count, s.fault_flags) if s is not None else None
         acts = {n: ActuatorInput(a.current_a, a.overcurrent, a.error_code) for n, a in self._last_act.items()}
         have_power = self.power.soc0 is not None
+        sigma: float | None = self.pose.position_sigma_m
+        if sigma == math.inf and self.fsm.mission is None:
+            sigma = None  # no fix yet, and nothing to drive: not a condition until a mission runs
         inp = Inputs(dict(self._last_seen), dict(self._links_down), slide, acts,
                      self.power.soc if have_power else None, self.power.volts if have_power else None,
-                     tick_late_s, self._reports)
+                     tick_late_s, self._reports, sigma)
         self._reports = []
         return inp
 
@@ -216,6 +220,8 @@ class Supervisor(Intake):
         if d.cleared:  # on the record, not on stdout (simulate --json prints one object)
             self.bus.publish(TOPIC_LOG, LogRecord(d.t, "info", "failsafe_cleared", {
                 "cause": d.cause, "device": d.device, "action": d.action.label, "reason": d.reason}))
+            if execute and d.cause in self.failsafe.resuming():
+                self._resume_after(d)
             return
         self.bus.publish(TOPIC_FAULT, FaultRecord(d.t, d.device, d.reason, self.fsm.state.value, dict(d.values),
                                                   d.cause, d.action.label, d.onset_t, d.bound_s))
@@ -226,9 +232,19 @@ class Supervisor(Intake):
             return  # warnings are recorded only; a pause pauses a running mission only
         self._from_failsafe = True
         try:
-            self.dispatch(event, source=d.device, reason=d.reason)
+            result = self.dispatch(event, source=d.device, reason=d.reason)
         finally:
             self._from_failsafe = False
+        if event is Event.PAUSE and result.ok:
+            self._paused_by = d.cause
+
+    def _resume_after(self, d: Decision) -> None:
+        """A pause that resumes by itself (the pose estimate converged again): resume the mission
+        it paused, unless something else holds it or someone else paused it since."""
+        if self.fsm.state is not State.PAUSED or self._paused_by != d.cause or self.failsafe.holding_pause():
+            return
+        self._paused_by = None
+        self.dispatch(Event.RESUME, source="failsafe", reason=f"cleared: {d.reason}")
 
     # ---- the executor -------------------------------------------------------------------------------
     def dispatch(self, event: Event, source: str = "", **payload: Any) -> Result:
@@ -249,6 +265,19 @@ class Supervisor(Intake):
         self._apply(result)
         if result.refused:
             self.bus.publish(TOPIC_REJECTED, Rejected(self.now(), event.value, result.refused, source))
+        if result.ok and event is Event.PAUSE and not self._from_failsafe:
+            self._paused_by = None  # an operator's pause is resumed by an operator
+        if result.ok and event is Event.START and self.fsm.state is State.RUNNING:
+            holds = self.failsafe.holding_pause()
+            if holds:  # a mission started while a pause condition holds: paused at once
+                d = holds[0]
+                self._from_failsafe = True
+                try:
+                    paused = self.dispatch(Event.PAUSE, source=d.device, reason=d.reason)
+                finally:
+                    self._from_failsafe = False
+                if paused.ok:
+                    self._paused_by = d.cause
         return result
 
     def _failsafe_holds(self, event: Event) -> str:
@@ -378,6 +407,8 @@ class Supervisor(Intake):
             self.power.power_w, self.power.energy_wh, tuple(self.fsm.reasons),
             self.power.soc if self.power.soc0 is not None else float("nan"),
             self._autonomy[0], self._autonomy[1], self.failsafe.level.label,
+            self.pose.position_sigma_m, self.pose.filter.heading_sigma_deg, self.pose.filter.bias_dps,
+            self.pose.filter.used, self.pose.filter.gated, self.pose.dropped(self.now()),
         )
 
     @property

@@ -1,8 +1,9 @@
 """``idrive log replay FILE``: re-run the recorded inputs against today's code (ArduPilot's idea).
 
 - The FSM: a fresh ``Machine`` (built from the config recorded in the file) gets the same
-  observations the supervisor made (slide and actuator telemetry, the IMU heading through a fresh
-  ``PoseEstimator``) and the same calls (``/fsm/input``), in the file's order, which is the bus's
+  observations the supervisor made (slide and actuator telemetry, the heading and pose from a
+  fresh ``PoseEstimator`` fed the recorded IMU samples, slide telemetry and prism fixes) and the
+  same calls (``/fsm/input``), in the file's order, which is the bus's
   order. Its decisions are compared one by one with the recorded ``/fsm/transition`` records;
   every difference is reported. A recording of a simulated run replays with zero differences; a
   changed table or action shows up as the first decision that moved and everything after it.
@@ -18,7 +19,7 @@ from collections import Counter, defaultdict
 from pathlib import Path
 from typing import Any
 
-from hal.messages import ActuatorState, ImuSample, RawFrame, SlideTelemetry
+from hal.messages import ActuatorState, ImuSample, PrismFix, RawFrame, SlideTelemetry
 from idrive.config import AppConfig
 from idrive.control.records import TOPIC_TRANSITION
 from idrive.errors import InputError
@@ -53,8 +54,8 @@ def replay_fsm(path: str | Path, machine_factory: Any = None) -> dict[str, Any]:
     cfg = _config(path)
     machine = (machine_factory or Machine)(cfg.robot, Limits(cfg.limits.stroke_end_margin_m,
                                                              cfg.limits.max_heading_cycles))
-    pose = PoseEstimator(cfg.robot.prism)
-    slide_topic = "/slide/telemetry"
+    pose = PoseEstimator(cfg.robot, cfg.estimator)
+    slide_topic, fix_topic = "/slide/telemetry", "/position/fix"
     imu_topic, act_topics = "/imu/imu", {f"/{n}/state": role for n, role in ROLE_OF.items()}
     recorded: list[tuple[Any, ...]] = []
     replayed: list[tuple[Any, ...]] = []
@@ -63,12 +64,17 @@ def replay_fsm(path: str | Path, machine_factory: Any = None) -> dict[str, Any]:
         if topic == TOPIC_TRANSITION:
             recorded.append(_key(msg))
         elif topic == slide_topic and isinstance(msg, SlideTelemetry):
+            pose.on_slide(msg)
             machine.observe_slide(msg.position_m)
+        elif topic == fix_topic and isinstance(msg, PrismFix):
+            pose.on_fix(msg)
         elif topic in act_topics and isinstance(msg, ActuatorState):
             role = act_topics[topic]
             machine.observe_actuator(role, mode_at(cfg, role, msg.position_mm))
         elif topic == imu_topic and isinstance(msg, ImuSample):
-            machine.observe_heading(pose.on_imu(msg))
+            p = pose.on_imu(msg)
+            machine.observe_heading(p.heading_deg)
+            machine.observe_pose(p)
         elif topic == "/fsm/input":
             inputs += 1
             payload = json.loads(msg.payload)
