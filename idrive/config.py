@@ -92,12 +92,12 @@ class EstimatorConfig(_Strict):
     reset_after_gated: int = Field(10, ge=2, description="this many gated fixes in a row: start again from them")
     gyro_noise_dps_rthz: float = Field(0.0035, ge=0, description="yaw-rate noise density (VN-100: 0.0035)")
     gyro_bias_sigma_dps: float = Field(0.02, gt=0, description="prior spread of the gyro's bias")
-    gyro_bias_walk_dps_rts: float = Field(1e-4, ge=0, description="bias random walk, deg/s per sqrt(s)")
+    gyro_bias_walk_dps_rts: float = Field(5e-5, ge=0, description="bias random walk, deg/s per sqrt(s)")
     initial_heading_sigma_deg: float = Field(30.0, gt=0, le=180,
                                              description="doubt of the first heading (the IMU's own yaw)")
     grip_travel_m: float = Field(0.3, ge=0, description="slide travel in which the spikes may still slip")
-    lateral_m_per_rtm: float = Field(0.004, ge=0, description="sideways slip per sqrt(m) of slide travel")
-    pivot_m_per_rtrad: float = Field(0.02, ge=0, description="doubt of the turning spike's place per sqrt(rad)")
+    lateral_m_per_rtm: float = Field(0.001, ge=0, description="sideways slip per sqrt(m) of slide travel")
+    pivot_m_per_rtrad: float = Field(0.01, ge=0, description="doubt of the turning spike's place per sqrt(rad)")
     max_position_sigma_m: float = Field(0.15, gt=0, description="dead reckoning beyond this: pause")
     resume_position_sigma_m: float = Field(0.03, gt=0, description="... and resume once back under this")
 

@@ -4,6 +4,7 @@ gating, dead reckoning through a dropout, time alignment, a reset after the fram
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import pytest
@@ -112,7 +113,7 @@ def test_without_fixes_it_dead_reckons_with_a_growing_covariance() -> None:
 
     inside = [s for s in seen if 85.0 < s[0] < 140.0]
     sig = [s for _, s, _ in inside]
-    assert all(b >= a - 1e-9 for a, b in zip(sig, sig[1:], strict=False))  # never shrinks without fixes
+    assert all(b >= a - 1e-9 for a, b in itertools.pairwise(sig))  # never shrinks without fixes
     pulled, standing, next_start = sigma(85.5, 93.0), sigma(95.0, 128.5), sigma(129.0, 140.0)
     assert pulled[-1] > 2 * pulled[0]
     assert max(standing) - min(standing) < 0.001

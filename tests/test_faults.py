@@ -58,7 +58,7 @@ def test_every_kind_is_covered() -> None:
 @pytest.mark.parametrize(("device", "kind", "at_s"), CASES, ids=[f"{d}-{k}" for d, k, _ in CASES])
 def test_fault_kind_reaches_its_action_within_its_bound(device: str, kind: str, at_s: float) -> None:
     cause, action = EXPECTED[(device, kind)]
-    duration = 5.0 if action is Action.PAUSE else None
+    duration = 5.0 if action <= Action.PAUSE else None
     r, cmds = run(device, kind, at_s, duration)
     (inj,) = r["injected_faults"]
     first = FIRST_REACTION.get((device, kind), (cause, action))
@@ -76,6 +76,11 @@ def test_fault_kind_reaches_its_action_within_its_bound(device: str, kind: str, 
                   and pause[0].t < c.t < resume[0].t]
         assert drives == []  # nothing moved without a fresh command
         assert r["final_state"] == "IDLE" and r["cycles"] == 5
+    elif action is Action.WARN:
+        # a lost prism for 5 s: the estimator dead-reckons through it (well within its bound), no pause
+        assert not [c for c in cmds if getattr(c, "to_state", "") == "PAUSED"]
+        assert r["final_state"] == "IDLE" and r["cycles"] == 5
+        assert "pose_uncertain" not in [f.get("cause") for f in r["faults"]]
     else:
         assert r["final_state"] == "FAULT"
         after = [c for c in cmds if isinstance(c, SlideCommand) and c.t >= stop_t - 1e-6]

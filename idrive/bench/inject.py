@@ -32,7 +32,7 @@ EXPECTED: dict[tuple[str, str], tuple[str, Action]] = {
     ("slide", "overtemp"): ("roboteq_overheat", _A.SAFE_STOP),
     ("imu", "disconnect"): ("link_down", _A.SAFE_STOP),
     ("position", "disconnect"): ("link_down", _A.SAFE_STOP),
-    ("position", "lost"): ("stale_prism", _A.PAUSE),
+    ("position", "lost"): ("stale_prism", _A.WARN),  # the estimator dead-reckons; pose_uncertain may pause later
     ("battery", "sag"): ("battery_critical", _A.SAFE_STOP),
     ("can", "busoff"): ("link_down", _A.SAFE_STOP),
     ("can", "silent"): ("stale_actuator", _A.SAFE_STOP),
@@ -41,7 +41,7 @@ EXPECTED: dict[tuple[str, str], tuple[str, Action]] = {
 for _k in ("silent", "garbage", "crc"):
     EXPECTED[("slide", _k)] = ("stale_slide", _A.SAFE_STOP)
     EXPECTED[("imu", _k)] = ("stale_imu", _A.PAUSE)
-    EXPECTED[("position", _k)] = ("stale_prism", _A.PAUSE)
+    EXPECTED[("position", _k)] = ("stale_prism", _A.WARN)
 for _a in ACTUATORS:
     for _k in ("silent", "garbage", "crc"):
         EXPECTED[(_a, _k)] = ("stale_actuator", _A.SAFE_STOP)

@@ -106,6 +106,8 @@ class TruthLog:
     def at(self, t: float) -> tuple[float, float, float] | None:
         """Truth (x, y, heading in degrees) at ``t``, interpolated."""
         i = bisect.bisect_left(self.t, t)
+        if i >= len(self.t) and self.t and t - self.t[-1] < 0.25:
+            i = len(self.t) - 1  # just after the last sample (the run's very end)
         if i <= 0 or i >= len(self.t):
             return None
         a, b = self.truth[i - 1], self.truth[i]

@@ -31,7 +31,7 @@ spikes, and the model says so:
   ``reset_after_gated`` gated fixes in a row the filter admits it is lost and re-initialises the
   position from the fixes, with its heading doubt widened.
 - **Dropouts**: without fixes the filter dead-reckons and its covariance grows; the supervisor
-  reads ``position_sigma_m`` and pauses through the failsafe table past the configured bound.
+  reads ``drift_sigma_m`` and pauses through the failsafe table past the configured bound.
 
 Pure: no clock, no bus. Inputs carry their own time (``imu``, ``slide``, ``fix``), so the tests
 step it through constructed trajectories.
@@ -63,7 +63,7 @@ class FilterParams:
     reset_after_gated: int = 10
     gyro_noise_dps_rthz: float = 0.0035  # VN-100 rate noise density
     gyro_bias_sigma_dps: float = 0.02  # prior spread of the bias
-    gyro_bias_walk_dps_rts: float = 1e-4
+    gyro_bias_walk_dps_rts: float = 5e-5
     zero_rate_floor_dps: float = 0.002  # a standing frame is still to this much (vibration)
     zero_rate_max_dps: float = 0.5  # a larger rate with the slide still: something turned it after all
     initial_heading_sigma_deg: float = 30.0
@@ -74,8 +74,8 @@ class FilterParams:
     k_sigma0: float = 0.5  # k's spread at a stroke's start (slipping or gripping)
     k_walk_slip: float = 4.0  # k's variance per metre of slide travel while it may still slip
     k_walk_grip: float = 0.05  # ... and once the spikes should grip
-    lateral_m_per_rtm: float = 0.004  # sideways noise per sqrt(metre of slide travel)
-    pivot_m_per_rtrad: float = 0.02  # how wrong the pivot may be, per sqrt(radian turned)
+    lateral_m_per_rtm: float = 0.001  # sideways noise per sqrt(metre of slide travel)
+    pivot_m_per_rtrad: float = 0.01  # how wrong the pivot may be, per sqrt(radian turned)
     free_turn_radius_m: float = 1.0  # no slide telemetry: the pivot may be this far
     still_m_per_rts: float = 0.0003  # a standing frame settles this much per sqrt(s)
     still_speed_mps: float = 0.001  # a slide slower than this stands
@@ -151,6 +151,8 @@ class PoseFilter:
         self.used = self.gated = self.invalid = self.missing = self.resets = self.late = 0
         self.consecutive_gated = 0
         self._last_fix_t: float | None = None
+        self._p_at_fix = (0.0, 0.0, 0.0)  # Pxx, Pyy, Pxy right after the last fix used
+        self._r_at_fix = 0.0
         self._intervals: deque[float] = deque(maxlen=21)
         self._gated_fixes: list[tuple[float, float, float]] = []
 
@@ -209,10 +211,12 @@ class PoseFilter:
         r = max(sigma_m if math.isfinite(sigma_m) else 0.0, self.p.prism_sigma_min_m) ** 2
         if not self.position_ok:
             self._init_position(x, y, r)
+            self._mark_fix(r)
             self._refresh_head()
             return FixResult(t, t_meas, "init", math.nan, 0.0)
         ox, oy = self._offset(self.s[IPSI])
         nu = (x - self.s[IX] - ox, y - self.s[IY] - oy)
+        r_fix = r
         r += (self.mount.z_m * math.radians(self.p.tilt_sigma_deg)) ** 2
         if self.P[IPSI][IPSI] > self.lever_var:
             # the heading too uncertain for the lever arm's linearisation: its effect is noise
@@ -231,6 +235,7 @@ class PoseFilter:
                 return FixResult(t, t_meas, "reset", d2, math.hypot(*nu))
             return FixResult(t, t_meas, "gated", d2, math.hypot(*nu))
         update()
+        self._mark_fix(r_fix)
         self.used += 1
         self.consecutive_gated = 0
         self._gated_fixes.clear()
@@ -253,6 +258,19 @@ class PoseFilter:
             return math.inf
         a, b, c = self.P[IX][IX], self.P[IY][IY], self.P[IX][IY]
         return math.sqrt(max(0.0, 0.5 * (a + b) + math.sqrt(0.25 * (a - b) ** 2 + c * c)))
+
+    @property
+    def drift_sigma_m(self) -> float:
+        """How uncertain the position has become by dead reckoning since the last fix used (the
+        growth of the error ellipse's major axis, with that fix's own sigma): what the failsafe
+        bounds. The heading's share through the lever arm before the first strokes is not in it —
+        only driving removes that, so it must not keep the robot from driving."""
+        if not self.position_ok:
+            return math.inf
+        P, Q = self.P, self._p_at_fix
+        a, b, c = P[IX][IX] - Q[0], P[IY][IY] - Q[1], P[IX][IY] - Q[2]
+        grown = max(0.0, 0.5 * (a + b) + math.sqrt(0.25 * (a - b) ** 2 + c * c))
+        return math.sqrt(grown + self._r_at_fix)
 
     @property
     def heading_sigma_deg(self) -> float:
@@ -336,8 +354,14 @@ class PoseFilter:
                     self.P[m][IPSI] *= scale
             self.P[IPSI][IPSI] = floor
         self._init_position(x, y, r)
+        self._mark_fix(r)
         self._gated_fixes.clear()
         self._refresh_head()
+
+    def _mark_fix(self, r: float) -> None:
+        P = self.P
+        self._p_at_fix = (P[IX][IX], P[IY][IY], P[IX][IY])
+        self._r_at_fix = r
 
     def _count_gap(self, t: float) -> None:
         last = self._last_fix_t

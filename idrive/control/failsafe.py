@@ -64,8 +64,8 @@ RULES: dict[str, Rule] = {r.cause: r for r in (
     Rule("stale_imu", A.PAUSE, "no IMU sample for stale_n x its period", clear_s=1.0),
     Rule("stale_prism", A.WARN, "no valid prism fix for stale_n x its period (lost lock too): the pose "
          "estimator dead-reckons", clear_s=1.0),
-    Rule("pose_uncertain", A.PAUSE, "the pose estimate's position sigma over estimator.max_position_sigma_m "
-         "(dead reckoning without fixes); gone once back under estimator.resume_position_sigma_m",
+    Rule("pose_uncertain", A.PAUSE, "the position sigma dead reckoning has added since the last fix over "
+         "estimator.max_position_sigma_m; gone once back under estimator.resume_position_sigma_m",
          clear_s=1.0, resumes=True),
     Rule("stale_slide", A.SAFE_STOP, "no slide telemetry for stale_n x its period"),
     Rule("stale_actuator", A.SAFE_STOP, "no actuator state for stale_n x its period"),
@@ -205,7 +205,7 @@ class Inputs:
     volts: float | None = None
     tick_late_s: float = 0.0
     reports: list[Report] = field(default_factory=list)
-    position_sigma_m: float | None = None  # the pose estimator's (None: no estimator to ask)
+    position_sigma_m: float | None = None  # the estimator's, grown since the last fix (None: none to ask)
 
 
 @dataclass(frozen=True, slots=True)

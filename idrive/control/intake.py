@@ -52,6 +52,7 @@ class Intake:
         _links_down: dict[str, str]
         _reports: list[Report]
         _last_act: dict[str, ActuatorState]
+        _spike_out: dict[str, bool]
 
         def now(self) -> float: ...
         def dispatch(self, event: Event, source: str = "", **payload: Any) -> Result: ...
@@ -108,7 +109,12 @@ class Intake:
         role = ROLE_OF[msg.device]
         self.power.on_actuator(msg)
         self._mark_seen(role)
-        self.fsm.observe_actuator(role, mode_at(self.cfg, role, msg.position_mm))
+        mode = mode_at(self.cfg, role, msg.position_mm)
+        self.fsm.observe_actuator(role, mode)
+        if role in self._spike_out:
+            # both spikes out of the soil: the slide moves alone, the frame stands (the estimator's model)
+            self._spike_out[role] = mode == "retracted"
+            self.pose.on_spikes(not all(self._spike_out.values()))
         self._last_seen[msg.device] = msg.t
         self._last_act[msg.device] = msg
         if msg.current_a > self.cfg.limits.actuator_current_limit_a:

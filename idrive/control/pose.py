@@ -59,12 +59,15 @@ class PoseEstimator:
         f.imu(msg.t, msg.rate_z, math.radians(msg.roll_deg), math.radians(msg.pitch_deg), math.radians(msg.yaw_deg))
         self.roll_deg, self.pitch_deg = msg.roll_deg, msg.pitch_deg
         _t, x, y, psi = f.pose()
-        valid = f.initialised and f.position_sigma_m <= self.cfg.max_position_sigma_m
+        valid = f.initialised and f.drift_sigma_m <= self.cfg.max_position_sigma_m
         self.last = PoseRecord(msg.t, x, y, 0.0, math.degrees(psi), msg.roll_deg, msg.pitch_deg, valid)
         return self.last
 
     def on_slide(self, msg: SlideTelemetry) -> None:
         self.filter.slide(msg.t, msg.position_m, msg.speed_mps)
+
+    def on_spikes(self, in_soil: bool) -> None:
+        self.filter.spikes(in_soil)
 
     def on_fix(self, msg: PrismFix) -> EstimateRecord:
         f = self.filter
@@ -77,7 +80,8 @@ class PoseEstimator:
         (pxx, pxy, pxh), (_, pyy, pyh), (_, _, phh) = f.pose_covariance()
         s = f.s
         return EstimateRecord(res.t, res.t_meas, res.outcome, s[0], s[1], math.degrees(s[2]), math.degrees(s[3]),
-                              s[4], pxx, pxy, pyy, pxh, pyh, phh, f.position_sigma_m, f.heading_sigma_deg,
+                              s[4], pxx, pxy, pyy, pxh, pyh, phh, f.position_sigma_m, f.drift_sigma_m,
+                              f.heading_sigma_deg,
                               f.bias_sigma_dps, res.d2, res.innovation_m, f.used, f.gated,
                               f.invalid + f.missing_now(res.t), f.resets)
 
@@ -94,7 +98,13 @@ class PoseEstimator:
 
     @property
     def position_sigma_m(self) -> float:
+        """The reference point's position sigma (the error ellipse's major axis)."""
         return self.filter.position_sigma_m
+
+    @property
+    def drift_sigma_m(self) -> float:
+        """What dead reckoning has added to it since the last fix: the failsafe's bound."""
+        return self.filter.drift_sigma_m
 
     def dropped(self, t: float) -> int:
         return self.filter.invalid + self.filter.missing_now(t)

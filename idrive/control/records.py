@@ -54,6 +54,7 @@ class EstimateRecord:
     cov_y_heading: float
     var_heading: float
     position_sigma_m: float  # the error ellipse's major axis
+    drift_sigma_m: float  # what dead reckoning added since the last fix used (the failsafe's bound)
     heading_sigma_deg: float
     gyro_bias_sigma_dps: float
     d2: float  # Mahalanobis distance² of the innovation (nan when not computed)
@@ -128,6 +129,7 @@ class StatusRecord:
     failsafe: str = "none"  # the most severe failsafe action in force
     # the pose estimator (idrive.control.estimator): how sure it is, and what the prism gave it
     position_sigma_m: float = float("nan")
+    drift_sigma_m: float = float("nan")  # grown by dead reckoning since the last fix: the failsafe's bound
     heading_sigma_deg: float = float("nan")
     gyro_bias_dps: float = float("nan")
     fixes_used: int = 0

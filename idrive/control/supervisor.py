@@ -110,6 +110,7 @@ class Supervisor(Intake):
         self._links_down: dict[str, str] = {}
         self._reports: list[Report] = []
         self._last_act: dict[str, ActuatorState] = {}
+        self._spike_out = {"left": False, "right": False}  # measured fully retracted (unknown: in the soil)
         self._from_failsafe = False
         self._fs_source = ""
         self._paused_by: str | None = None  # the failsafe cause of the pause in force, if it was one
@@ -201,7 +202,7 @@ class Supervisor(Intake):
         slide = SlideInput(s.motor_amps, s.command, s.encoder_count, s.fault_flags) if s is not None else None
         acts = {n: ActuatorInput(a.current_a, a.overcurrent, a.error_code) for n, a in self._last_act.items()}
         have_power = self.power.soc0 is not None
-        sigma: float | None = self.pose.position_sigma_m
+        sigma: float | None = self.pose.drift_sigma_m
         if sigma == math.inf and self.fsm.mission is None:
             sigma = None  # no fix yet, and nothing to drive: not a condition until a mission runs
         inp = Inputs(dict(self._last_seen), dict(self._links_down), slide, acts,
@@ -244,7 +245,7 @@ class Supervisor(Intake):
         if self.fsm.state is not State.PAUSED or self._paused_by != d.cause or self.failsafe.holding_pause():
             return
         self._paused_by = None
-        self.dispatch(Event.RESUME, source="failsafe", reason=f"cleared: {d.reason}")
+        self.dispatch(Event.RESUME, source="failsafe", reason=d.reason)
 
     # ---- the executor -------------------------------------------------------------------------------
     def dispatch(self, event: Event, source: str = "", **payload: Any) -> Result:
@@ -407,7 +408,8 @@ class Supervisor(Intake):
             self.power.power_w, self.power.energy_wh, tuple(self.fsm.reasons),
             self.power.soc if self.power.soc0 is not None else float("nan"),
             self._autonomy[0], self._autonomy[1], self.failsafe.level.label,
-            self.pose.position_sigma_m, self.pose.filter.heading_sigma_deg, self.pose.filter.bias_dps,
+            self.pose.position_sigma_m, self.pose.drift_sigma_m, self.pose.filter.heading_sigma_deg,
+            self.pose.filter.bias_dps,
             self.pose.filter.used, self.pose.filter.gated, self.pose.dropped(self.now()),
         )
 

@@ -57,6 +57,7 @@ def replay_fsm(path: str | Path, machine_factory: Any = None) -> dict[str, Any]:
     pose = PoseEstimator(cfg.robot, cfg.estimator)
     slide_topic, fix_topic = "/slide/telemetry", "/position/fix"
     imu_topic, act_topics = "/imu/imu", {f"/{n}/state": role for n, role in ROLE_OF.items()}
+    spike_out = {"left": False, "right": False}
     recorded: list[tuple[Any, ...]] = []
     replayed: list[tuple[Any, ...]] = []
     inputs = 0
@@ -70,7 +71,11 @@ def replay_fsm(path: str | Path, machine_factory: Any = None) -> dict[str, Any]:
             pose.on_fix(msg)
         elif topic in act_topics and isinstance(msg, ActuatorState):
             role = act_topics[topic]
-            machine.observe_actuator(role, mode_at(cfg, role, msg.position_mm))
+            mode = mode_at(cfg, role, msg.position_mm)
+            machine.observe_actuator(role, mode)
+            if role in spike_out:
+                spike_out[role] = mode == "retracted"
+                pose.on_spikes(not all(spike_out.values()))
         elif topic == imu_topic and isinstance(msg, ImuSample):
             p = pose.on_imu(msg)
             machine.observe_heading(p.heading_deg)

@@ -1,0 +1,147 @@
+"""The pose estimator in the daemon, on the simulated robot against its truth (``/sim/truth``,
+which only the test reads): dropouts pause past the bound and resume by themselves, outliers are
+gated and counted, the heading survives a turn on the spot with a biased gyro, and the filter
+is honest about its uncertainty (NEES). Short missions: seconds of CPU each."""
+
+from __future__ import annotations
+
+import itertools
+import math
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from hal.messages import SlideCommand
+from idrive.bench.inject import fault_task
+from idrive.bench.nav import CHI2_3_95, TruthLog, config_for, nav_run
+from idrive.bench.simulate import simulate
+from idrive.bus import Bus
+from idrive.config import validate_config
+from idrive.control.mission import parse_mission
+from idrive.control.records import EstimateRecord, FaultRecord, StatusRecord
+from idrive.control.sequence import Transition
+from idrive.control.supervisor import Supervisor
+from sim_backends.faults import FaultSpec
+from tests.conftest import mission
+
+
+def test_a_20_s_dropout_pauses_only_past_the_bound_and_resumes_by_itself() -> None:
+    """The prism loses the robot for 20 s from 20 s into paper-straight (early in a contraction,
+    when the spikes may still be slipping: the model knows least): a warning at once, dead
+    reckoning while the position sigma it adds stays under the bound (15 cm), a pause once it
+    crosses it, and — fixes back, the estimate converged — the mission goes on by itself and
+    finishes. Nothing moved while paused."""
+    cfg = validate_config({})
+    bound = cfg.estimator.max_position_sigma_m
+    seen: list[Any] = []
+
+    def setup(sup: Supervisor, bus: Bus) -> None:
+        bus.listen(lambda t, m: seen.append(m), ["/nav/estimate", "/fault", "/fsm/transition", "/slide/cmd"])
+
+    r = simulate(cfg, mission("paper-straight"), setup=setup,
+                 extra_tasks=[fault_task([FaultSpec(20.0, "position", "lost", 20.0)], operator=False)])
+    assert r["final_state"] == "IDLE" and r["cycles"] == 5
+    faults = [m for m in seen if isinstance(m, FaultRecord)]
+    warn = next(f for f in faults if f.cause == "stale_prism")
+    pause = next(f for f in faults if f.cause == "pose_uncertain")
+    assert 20.0 < warn.t < 21.5 and warn.action == "warn"
+    assert pause.action == "pause" and pause.values["position_sigma_m"] > bound
+    assert pause.t > 25.0  # it dead-reckoned for seconds first
+    estimates = [m for m in seen if isinstance(m, EstimateRecord) and 20.0 < m.t < 40.0]
+    assert {e.outcome for e in estimates} == {"invalid"} and len(estimates) == pytest.approx(100, abs=1)
+    before = [e for e in estimates if e.t < pause.t - 0.25]
+    assert len(before) > 20 and all(e.drift_sigma_m <= bound for e in before)
+    assert before[-1].drift_sigma_m > 5 * before[0].drift_sigma_m  # it grew all the while
+    moves = [m for m in seen if isinstance(m, Transition) and m.table == "supervisor" and m.from_state != m.to_state]
+    paused = next(m for m in moves if m.to_state == "PAUSED")
+    resumed = next(m for m in moves if m.from_state == "PAUSED")
+    assert paused.t == pytest.approx(pause.t, abs=0.01)
+    assert resumed.to_state == "RUNNING" and resumed.event == "resume"
+    assert 40.0 < resumed.t < 43.0  # fixes back at 40 s, converged at once, clear_s 1 s
+    drives = [m for m in seen if isinstance(m, SlideCommand) and m.kind == "drive" and m.value != 0.0
+              and paused.t < m.t < resumed.t]
+    assert drives == []
+
+
+def test_a_2_m_outlier_is_gated_counted_in_status_and_recorded(tmp_path: Path) -> None:
+    log = tmp_path / "run.mcap"
+    kept: dict[str, Any] = {}
+
+    def setup(sup: Supervisor, bus: Bus) -> None:
+        kept["sup"] = sup
+
+    async def jump(sup: Supervisor) -> None:
+        await sup.clock.sleep_until(30.0)  # mid-contraction
+        sup.devices.position.backend.errors.queued.append((2.0, 0.0))  # type: ignore[union-attr]
+
+    m = parse_mission({"steps": [{"maneuver": "straight", "cycles": 1}]}, 1.12)
+    simulate(validate_config({}), m, setup=setup, extra_tasks=[jump], log_path=str(log))
+    sup: Supervisor = kept["sup"]
+    assert sup.pose.filter.gated == 1 and sup.status_record().fixes_gated == 1
+
+    from idrive.review.logs import iter_messages
+
+    estimates, statuses, poses = [], [], []
+    for topic, _t, msg in iter_messages(log, {"/nav/estimate", "/status", "/pose", "/sim/truth"}):
+        if topic == "/nav/estimate":
+            estimates.append(msg)
+        elif topic == "/status":
+            statuses.append(msg)
+        elif topic == "/pose":
+            poses.append(msg)
+    (gated,) = [e for e in estimates if e.outcome == "gated"]
+    assert 30.0 <= gated.t <= 30.25 and gated.innovation_m == pytest.approx(2.0, abs=0.02) and gated.d2 > 1e4
+    assert gated.gated == 1
+    assert [s.fixes_gated for s in statuses if isinstance(s, StatusRecord) and s.t > gated.t + 1.0][:1] == [1]
+    # the pose did not jump: consecutive poses (50 Hz) around it within a few millimetres
+    around = [(p["pose"]["position"]["x"], p["pose"]["position"]["y"]) for p in poses[1400:1600]]
+    steps = [math.dist(a, b) for a, b in itertools.pairwise(around)]
+    assert max(steps) < 0.005
+
+
+def test_heading_after_a_180_degree_turn_right_on_the_spot_with_a_biased_gyro() -> None:
+    """0.01 °/s of bias and the VN-100's rate noise; 180° to the right on the spot, closed loop on
+    the estimate: its heading at the end is right within 1° — the IMU's own yaw, integrating the
+    bias over the ~4 minutes, would be off by more than 2°."""
+    cfg = validate_config({"sim": {"imu_gyro_bias_fixed_dps": 0.01, "imu_gyro_noise_dps": 0.025}})
+    m = parse_mission({"steps": [{"maneuver": "turn", "direction": "right", "heading_deg": 180}]}, 1.12)
+    log = TruthLog()
+    imu_yaw: list[float] = []
+
+    def setup(sup: Supervisor, bus: Bus) -> None:
+        log.attach(bus)
+        bus.listen(lambda t, s: imu_yaw.append(s.yaw_deg), ["/imu/imu"])
+
+    r = simulate(cfg, m, setup=setup, truth=True)
+    assert r["final_state"] == "IDLE"
+    truth = log.truth[-1]
+    assert truth.heading_deg == pytest.approx(-180.0, abs=10.0)  # it did turn right, about 180°
+    assert abs(log.heading_err[-1][1]) < 1.0
+    imu_err = (imu_yaw[-1] - truth.heading_deg + 180.0) % 360.0 - 180.0
+    assert abs(imu_err) > 2.0 and log.truth[-1].t > 200.0
+
+
+def test_the_estimate_is_honest_about_its_uncertainty_nees() -> None:
+    """A 6 m row (~8 simulated minutes, 2500 prism epochs) with the bench's hard sensors (0.01 °/s bias with a walk,
+    rate noise, 5 s dropouts every minute, 1 % outliers, 0.1 s latency): the NEES of (x, y,
+    heading) at every prism epoch stays inside the 95 % band of chi-square(3) for ≥ 90 % of the
+    epochs (2.5 % above and below it for a perfect filter), no more than 5 % above it (over-
+    confidence is the danger), and the mean over epochs a minute apart lies inside its own band."""
+    run = nav_run(3, 37.0, 6.0)
+    nees = run["nees"]
+    assert run["final_state"] == "IDLE" and nees["epochs"] > 2000
+    assert nees["in_band"] >= 0.90 and nees["above_band"] <= 0.05
+    lo, hi = nees["independent_band"]
+    assert lo <= nees["independent_mean"] <= hi
+    assert CHI2_3_95[0] < nees["mean"] < CHI2_3_95[1]
+    (row,) = run["rows"]
+    assert row["truth_max_m"] < 0.05 and abs(row["end_error_m"]) < 0.03
+    # the daemon's own cross-track figures (from its estimate) agree with the truth's within 1 cm
+    assert abs(row["daemon_rms_m"] - row["truth_rms_m"]) < 0.01 and abs(row["daemon_max_m"] - row["truth_max_m"]) < 0.01
+
+
+def test_config_for_gives_the_hard_sensors() -> None:
+    cfg = config_for(2)
+    assert cfg.sim.imu_gyro_bias_fixed_dps == -0.01 and cfg.sim.prism_dropout_s == 5.0
+    assert cfg.estimator.prism_latency_s == cfg.sim.prism_latency_s == 0.1
