@@ -155,6 +155,7 @@ class PoseFilter:
         self._r_at_fix = 0.0
         self._intervals: deque[float] = deque(maxlen=21)
         self._gated_fixes: list[tuple[float, float, float]] = []
+        self._early: tuple[float, float, float] | None = None  # a fix before the first IMU sample
 
     # ---- inputs ----------------------------------------------------------------------------------
     def slide(self, t: float, position_m: float, speed_mps: float) -> None:
@@ -166,6 +167,12 @@ class PoseFilter:
         """One IMU sample (rad, rad/s); its rate covers the time since the previous sample."""
         if not self.heading_ok:
             self._seed_heading(t, yaw)
+            self.roll, self.pitch = roll, pitch
+            if self._early is not None:  # a fix came first: the frame stands at start, it is where it was
+                self._init_position(*self._early)
+                self._mark_fix(self._early[2])
+                self._refresh_head()
+                self._early = None
         if t <= self.head_t:
             return  # out of order or repeated: the time it covers is already accounted for
         if t - self._slide_t > self.p.slide_timeout_s:
@@ -202,6 +209,8 @@ class PoseFilter:
             self.invalid += 1
             return FixResult(t, t_meas, "invalid", math.nan, math.nan)
         if not self.heading_ok:
+            # before the first IMU sample: no heading for the lever arm yet; the first sample uses it
+            self._early = (x, y, max(sigma_m if math.isfinite(sigma_m) else 0.0, self.p.prism_sigma_min_m) ** 2)
             return FixResult(t, t_meas, "early", math.nan, math.nan)
         if self.t_f is not None and t_meas < self.t_f:
             self.late += 1  # older than the samples already folded in: used at the filter's time
