@@ -4,8 +4,9 @@ Every ``import``/``from ... import`` counts, wherever it sits: at the top, insid
 import is still an arrow) or under ``TYPE_CHECKING`` (a type-only arrow still ties the two modules).
 ``from pkg import name`` counts as an import of ``pkg.name`` when that is a module of the tree.
 
-Two checks: ``violations`` (an arrow against the layers of DESIGN.md) and ``cycles`` (strongly
-connected groups of modules in the whole import graph).
+Three checks: ``violations`` (an arrow against the layers of DESIGN.md), ``cycles`` (strongly
+connected groups of modules in the whole import graph) and ``truth_readers`` (a module of the
+daemon that names the simulator's ground truth, which nothing in the daemon may read).
 """
 
 from __future__ import annotations
@@ -159,3 +160,47 @@ def cycles(root: Path, packages: Iterable[str] = PACKAGES) -> list[list[str]]:
         if v not in index:
             visit(v)
     return found
+
+
+# The simulator's ground truth (hal.messages.SimTruth on /sim/truth) is for review and benchmarks:
+# only these may name it; the daemon gets by on its sensors, as on the field.
+TRUTH_NAMES = ("SimTruth", "TOPIC_SIM_TRUTH")
+TRUTH_TOPIC = "/sim/truth"
+TRUTH_ALLOWED = ("hal", "sim_backends", "idrive.bench", "idrive.review", "idrive.cli")
+
+
+def _docstrings(tree: ast.AST) -> set[int]:
+    out = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Module | ast.ClassDef | ast.FunctionDef | ast.AsyncFunctionDef):
+            body = node.body
+            if body and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant):
+                out.add(id(body[0].value))
+    return out
+
+
+def truth_readers(root: Path, packages: Iterable[str] = PACKAGES) -> list[str]:
+    """Every place outside the allowed wings that names the truth: its type, its topic constant, or
+    the topic as a string (docstrings may speak of it; code may not)."""
+    out: list[str] = []
+    for name, path in modules(root, packages).items():
+        if any(_within(name, p) for p in TRUTH_ALLOWED):
+            continue
+        tree = ast.parse(path.read_text(encoding="utf-8"), str(path))
+        docs = _docstrings(tree)
+        for node in ast.walk(tree):
+            hit = ""
+            if isinstance(node, ast.Name) and node.id in TRUTH_NAMES:
+                hit = node.id
+            elif isinstance(node, ast.Attribute) and node.attr in TRUTH_NAMES:
+                hit = node.attr
+            elif isinstance(node, ast.alias) and node.name.split(".")[-1] in TRUTH_NAMES:
+                hit = node.name
+            elif (isinstance(node, ast.Constant) and isinstance(node.value, str) and TRUTH_TOPIC in node.value
+                  and id(node) not in docs):
+                hit = repr(node.value)
+            if hit:
+                line = getattr(node, "lineno", 0)
+                out.append(f"{path}:{line}: {name} names the simulator's truth ({hit}): nothing in the daemon "
+                           "may read it")
+    return out

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.import_rules import arrows, cycles, violations
+from tests.import_rules import arrows, cycles, truth_readers, violations
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -18,6 +18,22 @@ def test_the_tree_keeps_its_layers() -> None:
 
 def test_no_module_imports_itself_round_a_loop() -> None:
     assert cycles(ROOT) == []
+
+
+def test_nothing_in_the_daemon_reads_the_simulators_truth() -> None:
+    assert truth_readers(ROOT) == []
+
+
+@pytest.mark.parametrize(("module", "text"), [
+    ("idrive/control/peek.py", "def f(bus):\n    bus.listen(print, ['/sim/truth'])\n"),
+    ("idrive/daemon/peek.py", "from hal.messages import SimTruth\n"),
+    ("idrive/recording/peek.py", "import hal.messages\nT = hal.messages.TOPIC_SIM_TRUTH\n"),
+])
+def test_a_daemon_module_that_names_the_truth_is_caught(tmp_path: Path, module: str, text: str) -> None:
+    root = _tree(tmp_path, {module: text, "idrive/bench/ok.py": "from hal.messages import SimTruth\n",
+                            "idrive/control/doc.py": '"""It never reads /sim/truth."""\n'})
+    found = truth_readers(root)
+    assert len(found) == 1 and found[0].startswith(f"{root / module}:") and "simulator's truth" in found[0]
 
 
 def test_the_checker_reads_lazy_and_type_only_imports() -> None:

@@ -84,13 +84,34 @@ def test_export_csv(demo_log: tuple[Path, dict[str, Any]], tmp_path: Path) -> No
     assert main(["log", "export", str(demo_log[0]), "--topic", "/nope", "--csv"]) == 2
 
 
-def test_plot_writes_the_four_figures(demo_log: tuple[Path, dict[str, Any]], tmp_path: Path) -> None:
+def test_plot_writes_the_four_figures_and_the_estimates_error(demo_log: tuple[Path, dict[str, Any]],
+                                                               tmp_path: Path) -> None:
     pytest.importorskip("matplotlib")
     from idrive.review.plot import plot
 
     files = plot(demo_log[0], tmp_path / "figs")
-    assert [f.name for f in files] == ["fig6_track.png", "fig7_yaw.png", "fig8_actuators.png", "fig9_power.png"]
+    assert [f.name for f in files] == ["fig6_track.png", "fig7_yaw.png", "fig8_actuators.png", "fig9_power.png",
+                                       "estimate_error.png"]
     assert all(f.read_bytes()[:4] == b"\x89PNG" and f.stat().st_size > 10_000 for f in files)
+
+
+def test_the_recording_holds_the_truth_beside_the_estimate(demo_log: tuple[Path, dict[str, Any]]) -> None:
+    """simulate --log records /sim/truth; the estimate's error against it is inside its own 2 sigma
+    almost always (across the frame's axis: what weeding needs)."""
+    from hal.messages import SimTruth
+    from idrive.control.records import EstimateRecord
+    from idrive.review.logs import iter_messages
+    from idrive.review.plot import estimate_errors
+
+    truth, estimates = [], []
+    for _topic, _t, m in iter_messages(demo_log[0], {"/sim/truth", "/nav/estimate"}):
+        (truth if isinstance(m, SimTruth) else estimates).append(m)
+    assert all(isinstance(e, EstimateRecord) for e in estimates) and len(truth) > 9000  # 10 Hz, 1000 s
+    errors = estimate_errors(truth, estimates)
+    assert len(errors) > 4000
+    inside = [abs(e["across"]) <= 2 * e["s_across"] for e in errors]
+    assert sum(inside) / len(inside) > 0.9
+    assert max(abs(e["across"]) for e in errors[100:]) < 0.01
 
 
 def test_plot_without_matplotlib_says_how_to_install(demo_log: tuple[Path, dict[str, Any]], tmp_path: Path,

@@ -1,4 +1,8 @@
-"""Row following, headland turns and whole fields on the simulated soil (issue: navigation)."""
+"""Row following, headland turns and whole fields on the simulated soil (issue: navigation).
+
+Kept cheap for a loaded machine: 12 m rows on two seeds (each leaves the 10 cm margin within 12 m
+without control), a 3-row field of 5 m rows (both headland sides, both directions). The long rows
+and the 6-row field are ``idrive bench nav``'s, against the simulator's truth."""
 
 from __future__ import annotations
 
@@ -18,19 +22,22 @@ from idrive.control.supervisor import MissionFinished, Supervisor
 from idrive.errors import InputError
 from tests.conftest import mission
 
-SEEDS = (3, 4, 5, 6, 7)
+SEEDS = (3, 5)
+ROW_M = 12.0
 MARGIN_M = 0.10  # 0.75 m rows, 0.55 m robot: 0.1 m a side
 
 
 def row_figures(seed: int, control: bool = True) -> dict[str, Any]:
     cfg = validate_config({"sim": {"seed": seed}, "nav": {"row_control": control}})
-    step = simulate(cfg, mission("row"))["steps"][0]
+    m = parse_mission({"field": {"origin": [0.0, 0.0], "heading_deg": 0.0},
+                       "steps": [{"maneuver": "row", "length_m": ROW_M}]}, 1.12)
+    step = simulate(cfg, m)["steps"][0]
     return {k: step[k] for k in ("cross_track_rms_m", "cross_track_max_m", "cycles", "distance_m")}
 
 
 @pytest.fixture(scope="module")
 def rows() -> dict[tuple[int, bool], dict[str, Any]]:
-    """The 30 m row on every seed, with and without the controller, two at a time."""
+    """The 12 m row on every seed, with and without the controller, two at a time."""
     jobs = [(s, c) for s in SEEDS for c in (True, False)]
     with ProcessPoolExecutor(max_workers=2) as pool:
         results = pool.map(row_figures, [s for s, _ in jobs], [c for _, c in jobs])
@@ -38,11 +45,12 @@ def rows() -> dict[tuple[int, bool], dict[str, Any]]:
 
 
 @pytest.mark.parametrize("seed", SEEDS)
-def test_30_m_row_stays_on_the_line(rows: dict[tuple[int, bool], dict[str, Any]], seed: int) -> None:
+def test_a_row_stays_on_the_line_and_ends_at_its_length(rows: dict[tuple[int, bool], dict[str, Any]],
+                                                         seed: int) -> None:
     r = rows[(seed, True)]
-    assert r["cross_track_rms_m"] <= 0.03
-    assert r["cross_track_max_m"] <= 0.08
-    assert r["distance_m"] == pytest.approx(30.0, abs=0.6)
+    assert r["cross_track_rms_m"] <= 0.02
+    assert r["cross_track_max_m"] <= 0.05
+    assert r["distance_m"] == pytest.approx(ROW_M, abs=0.03)  # the last stroke shortened to the row's end
     assert r["distance_m"] / r["cycles"] == pytest.approx(1.0, abs=0.05)  # the paper's ~1 m per cycle
 
 
@@ -76,16 +84,30 @@ def test_headland_ends_on_the_next_row_heading_the_other_way() -> None:
     assert back["cross_track_max_m"] <= 0.08
 
 
-def test_six_row_field() -> None:
-    r = simulate(load_config(None), mission("field"))
+def test_a_field_of_three_rows_ends_every_row_on_the_fields_edge() -> None:
+    """Rows back and forth with headlands on both sides between: every row on its line, and every
+    row ending on the field's edge (length_m from the first row's start), however far past the
+    edge the headland's turns on the spot left the frame when the row began."""
+    m = parse_mission({"field": {"origin": [0.0, 0.0], "heading_deg": 90.0, "row_spacing_m": 0.75},
+                       "steps": [{"maneuver": "field", "rows": 3, "length_m": 5.0, "first_turn": "left"}]}, 1.12)
+    legs: list[Any] = []
+
+    def setup(sup: Supervisor, bus: Bus) -> None:
+        bus.listen(lambda t, rec: legs.append(rec), ["/nav/leg"])
+
+    r = simulate(load_config(None), m, setup=setup)
     assert r["final_state"] == "IDLE" and r["faults"] == []
     field = r["steps"][0]
-    assert field["rows_completed"] == 6
-    assert field["area_m2"] == pytest.approx(6 * 30.0 * 0.75, rel=0.05)
-    for row in field["rows"]:
-        assert row["cross_track_max_m"] <= 0.08
-        assert row["distance_m"] / row["cycles"] == pytest.approx(1.0, abs=0.05)
+    assert field["rows_completed"] == 3
+    rows = field["rows"]
+    assert field["area_m2"] == pytest.approx(sum(row["distance_m"] for row in rows) * 0.75, abs=0.01)
+    assert rows[0]["distance_m"] == pytest.approx(5.0, abs=0.03)
+    for row in rows:
+        assert row["cross_track_max_m"] <= 0.05
+        assert 5.0 - 0.03 <= row["distance_m"] <= 6.0  # from past the edge (the headland) to the edge
         assert row["energy_wh"] > 0 and row["duration_s"] > 0
+    ends = [rec for rec in legs if rec.kind == "row" and rec.event == "end"]
+    assert [round(rec.end_along_m, 6) for rec in ends] == [5.0, 0.0, 5.0]  # the field's edges on each line
 
 
 def test_rows_need_a_field_table() -> None:

@@ -1,4 +1,4 @@
-"""Pose fusion: prism interpolated to IMU time, lever arm corrected with roll and pitch."""
+"""Pose fusion: the estimator's pose at the IMU's rate, lever arm corrected with roll and pitch."""
 
 from __future__ import annotations
 
@@ -56,17 +56,28 @@ def test_five_degrees_of_roll_corrected_within_a_centimetre() -> None:
     assert len(late) / span == pytest.approx(50.0, rel=0.05)
 
 
-def test_interpolates_between_fixes_and_never_passes_a_lost_fix_as_fresh() -> None:
-    est = PoseEstimator(PrismMount(x_m=0.0, y_m=0.0, z_m=0.0))
-    for i in range(11):
-        est.on_imu(ImuSample(i * 0.02, "imu", 0.0, 0.0, 0.0))
-        if i == 0:
-            assert est.on_fix(PrismFix(0.0, "position", 0.0, 0.0, 0.0, 3, 0.004)) != []
-    out = est.on_fix(PrismFix(0.2, "position", 1.0, 0.0, 0.0, 3, 0.004))
-    assert [round(p.x_m, 6) for p in out] == [round(0.1 * k, 6) for k in range(1, 11)]
-    est.on_imu(ImuSample(0.22, "imu", 0.0, 0.0, 0.0))
-    lost = est.on_fix(PrismFix(0.4, "position", 0.0, 0.0, 0.0, 0, 0.0, valid=False))
-    assert len(lost) == 1 and not lost[0].valid
+def test_a_pose_at_every_imu_sample_and_a_lost_fix_never_passes_as_fresh() -> None:
+    """The estimator's pose comes at the IMU's rate, without waiting for the next fix; before the
+    first fix it is not valid; a no-fix epoch is counted, moves nothing and is never used."""
+    from hal.config import RobotGeometry
+    from hal.messages import SlideTelemetry
+
+    est = PoseEstimator(RobotGeometry(prism=PrismMount(x_m=0.0, y_m=0.0, z_m=0.0)))
+    est.on_slide(SlideTelemetry(0.0, "slide", 0, 1.12, 0.0, 0.0, 0.0, 25.0))
+    first = est.on_imu(ImuSample(0.0, "imu", 0.0, 0.0, 0.0))
+    assert not first.valid
+    rec = est.on_fix(PrismFix(0.0, "position", 1.0, 2.0, 0.0, 3, 0.004))
+    assert rec.outcome == "init" and rec.x_m == pytest.approx(1.0) and rec.used == 0
+    poses = [est.on_imu(ImuSample(i * 0.02, "imu", 0.0, 0.0, 0.0)) for i in range(1, 11)]
+    assert all(p.valid and p.x_m == pytest.approx(1.0) and p.y_m == pytest.approx(2.0) for p in poses)
+    assert [round(p.t, 2) for p in poses] == [round(0.02 * i, 2) for i in range(1, 11)]
+    lost = est.on_fix(PrismFix(0.2, "position", 0.0, 0.0, 0.0, 0, 0.0, valid=False))
+    assert lost.outcome == "invalid" and lost.dropped == 1 and lost.used == 0
+    after = est.on_imu(ImuSample(0.22, "imu", 0.0, 0.0, 0.0))
+    assert after.valid and (after.x_m, after.y_m) == pytest.approx((1.0, 2.0))  # not pulled to (0, 0)
+    est.on_imu(ImuSample(0.24, "imu", 0.0, 0.0, 0.0))
+    used = est.on_fix(PrismFix(0.4, "position", 1.001, 2.0, 0.0, 3, 0.004))
+    assert used.outcome == "used" and used.used == 1 and used.dropped == 1
 
 
 def test_mount_offset_rotations() -> None:

@@ -73,7 +73,7 @@ def test_a_2_m_outlier_is_gated_counted_in_status_and_recorded(tmp_path: Path) -
 
     async def jump(sup: Supervisor) -> None:
         await sup.clock.sleep_until(30.0)  # mid-contraction
-        sup.devices.position.backend.errors.queued.append((2.0, 0.0))  # type: ignore[union-attr]
+        sup.devices.position.errors.queued.append((2.0, 0.0))  # type: ignore[attr-defined]
 
     m = parse_mission({"steps": [{"maneuver": "straight", "cycles": 1}]}, 1.12)
     simulate(validate_config({}), m, setup=setup, extra_tasks=[jump], log_path=str(log))
@@ -82,22 +82,29 @@ def test_a_2_m_outlier_is_gated_counted_in_status_and_recorded(tmp_path: Path) -
 
     from idrive.review.logs import iter_messages
 
-    estimates, statuses, poses = [], [], []
+    estimates: list[Any] = []
+    statuses: list[Any] = []
+    poses: list[tuple[float, Any]] = []
     for topic, _t, msg in iter_messages(log, {"/nav/estimate", "/status", "/pose", "/sim/truth"}):
         if topic == "/nav/estimate":
             estimates.append(msg)
         elif topic == "/status":
             statuses.append(msg)
         elif topic == "/pose":
-            poses.append(msg)
+            poses.append((_t, msg))
     (gated,) = [e for e in estimates if e.outcome == "gated"]
     assert 30.0 <= gated.t <= 30.25 and gated.innovation_m == pytest.approx(2.0, abs=0.02) and gated.d2 > 1e4
     assert gated.gated == 1
     assert [s.fixes_gated for s in statuses if isinstance(s, StatusRecord) and s.t > gated.t + 1.0][:1] == [1]
-    # the pose did not jump: consecutive poses (50 Hz) around it within a few millimetres
-    around = [(p["pose"]["position"]["x"], p["pose"]["position"]["y"]) for p in poses[1400:1600]]
-    steps = [math.dist(a, b) for a, b in itertools.pairwise(around)]
-    assert max(steps) < 0.005
+    # the pose did not jump: consecutive poses (50 Hz) a second either side of it move by the
+    # frame's motion (0.8 mm at 4 cm/s) and the usual corrections (a few mm, the heading still
+    # settling in the first stroke), never by anything of the outlier's size; across it, by the motion
+    near = [(t, (p["pose"]["position"]["x"], p["pose"]["position"]["y"])) for t, p in poses
+            if gated.t - 1.0 < t < gated.t + 1.0]
+    steps = [(b[0], math.dist(a[1], b[1])) for a, b in itertools.pairwise(near)]
+    assert len(steps) > 90 and max(d for _, d in steps) < 0.006
+    across = [d for t, d in steps if gated.t - 0.01 < t < gated.t + 0.03]
+    assert across and max(across) < 0.0012
 
 
 def test_heading_after_a_180_degree_turn_right_on_the_spot_with_a_biased_gyro() -> None:

@@ -126,6 +126,13 @@ class PoseFilter:
         self.q_bias = math.radians(pr.gyro_bias_walk_dps_rts) ** 2  # (rad/s)²/s
         self.r_zero_floor = math.radians(pr.zero_rate_floor_dps) ** 2
         self.lever_var = math.radians(pr.lever_heading_sigma_deg) ** 2
+        # the squared noise figures the prediction adds up at every sample
+        self.q_still = pr.still_m_per_rts ** 2
+        self.q_lat = pr.lateral_m_per_rtm ** 2
+        self.q_pivot = pr.pivot_m_per_rtrad ** 2
+        self.q_free = pr.free_mps ** 2
+        self.q_free_turn = pr.free_turn_radius_m ** 2
+        self.k_walk_slip, self.k_walk_grip, self.grip_travel = pr.k_walk_slip, pr.k_walk_grip, pr.grip_travel_m
         self.zero_max = math.radians(pr.zero_rate_max_dps)
         # the filter at time t_f
         self.s = [math.nan, math.nan, 0.0, 0.0, 0.0]
@@ -153,6 +160,7 @@ class PoseFilter:
         self._last_fix_t: float | None = None
         self._p_at_fix = (0.0, 0.0, 0.0)  # Pxx, Pyy, Pxy right after the last fix used
         self._r_at_fix = 0.0
+        self._drift = math.inf
         self._intervals: deque[float] = deque(maxlen=21)
         self._gated_fixes: list[tuple[float, float, float]] = []
         self._early: tuple[float, float, float] | None = None  # a fix before the first IMU sample
@@ -273,13 +281,18 @@ class PoseFilter:
         """How uncertain the position has become by dead reckoning since the last fix used (the
         growth of the error ellipse's major axis, with that fix's own sigma): what the failsafe
         bounds. The heading's share through the lever arm before the first strokes is not in it —
-        only driving removes that, so it must not keep the robot from driving."""
+        only driving removes that, so it must not keep the robot from driving. (Kept up to date
+        where P changes: it is read at every IMU sample.)"""
+        return self._drift
+
+    def _update_drift(self) -> None:
         if not self.position_ok:
-            return math.inf
+            self._drift = math.inf
+            return
         P, Q = self.P, self._p_at_fix
         a, b, c = P[IX][IX] - Q[0], P[IY][IY] - Q[1], P[IX][IY] - Q[2]
         grown = max(0.0, 0.5 * (a + b) + math.sqrt(0.25 * (a - b) ** 2 + c * c))
-        return math.sqrt(grown + self._r_at_fix)
+        self._drift = math.sqrt(grown + self._r_at_fix)
 
     @property
     def heading_sigma_deg(self) -> float:
@@ -371,6 +384,7 @@ class PoseFilter:
         P = self.P
         self._p_at_fix = (P[IX][IX], P[IY][IY], P[IX][IY])
         self._r_at_fix = r
+        self._update_drift()
 
     def _count_gap(self, t: float) -> None:
         last = self._last_fix_t
@@ -475,6 +489,7 @@ class PoseFilter:
             r = self.q_gyro / max(acc.t_still, 1e-6) + self.r_zero_floor
             self._scalar_update(IB, z - self.s[IB], r)
         self.s[IK] = min(1.2, max(0.0, self.s[IK]))
+        self._update_drift()
 
     def _cap_k(self) -> None:
         """k is a fraction: its spread never exceeds that of "slipping or gripping, who knows"."""
@@ -570,16 +585,17 @@ class _Chunk:
         self.sum_still = self.t_still = 0.0
 
     def add(self, f: PoseFilter, smp: Sample, dt: float) -> None:
-        """Step the filter's mean through one sample and add its share of F and Q."""
+        """Step the filter's mean through one sample and add its share of F and Q (a hot path:
+        50 times a second; the squared noise figures are the filter's, precomputed)."""
         self.empty = False
-        pr = f.p
         s = f.s
         self.q_bias += f.q_bias * dt
-        if smp.mode == STILL:
+        mode = smp.mode
+        if mode == STILL:
             self.n_still += 1
             self.sum_still += smp.rate
             self.t_still += dt
-            q = pr.still_m_per_rts ** 2 * dt
+            q = f.q_still * dt
             self.qxx += q
             self.qyy += q
             return
@@ -588,10 +604,14 @@ class _Chunk:
         c, sn = math.cos(pm), math.sin(pm)
         tau = self.t_moving + 0.5 * dt  # ∂ψm/∂b = −tau
         self.q_psi += f.q_gyro * dt
-        if smp.mode == MOVING:
-            travel = abs(smp.speed) * dt
-            d = -s[IK] * smp.speed * dt
-            bx, by = f._pivot(smp, dpsi)
+        if mode == MOVING:
+            speed = smp.speed
+            sdt = speed * dt
+            travel = sdt if sdt >= 0.0 else -sdt
+            d = -s[IK] * sdt
+            # the pivot: a contraction turning left pulls on the right spike (see PoseFilter._pivot)
+            bx = f.spike_x0 + smp.slide_m
+            by = f.spike_y if (dpsi > 0.0) == (speed > 0.0) else -f.spike_y
             rx, ry = sn * bx + c * by, -c * bx + sn * by  # J·(p − pivot) per radian
             dx, dy = d * c + dpsi * rx, d * sn + dpsi * ry
             # couplings to the chunk's start (ψ0 and b move every later step; k scales the axial part)
@@ -599,20 +619,19 @@ class _Chunk:
             self.fypsi += dx
             self.fxb += dy * tau - dt * rx
             self.fyb -= dx * tau + dt * ry
-            self.fxk += -smp.speed * dt * c
-            self.fyk += -smp.speed * dt * sn
-            qk_rate = pr.k_walk_slip if f._travel < pr.grip_travel_m else pr.k_walk_grip
-            self.q_k += qk_rate * travel
+            self.fxk -= sdt * c
+            self.fyk -= sdt * sn
+            self.q_k += (f.k_walk_slip if f._travel < f.grip_travel else f.k_walk_grip) * travel
             f._travel += travel
-            lat = pr.lateral_m_per_rtm ** 2 * travel
-            piv = pr.pivot_m_per_rtrad ** 2 * abs(dpsi)
+            lat = f.q_lat * travel
+            piv = f.q_pivot * (dpsi if dpsi >= 0.0 else -dpsi)
             s[IX] += dx
             s[IY] += dy
             self.qxx += lat * sn * sn + piv
             self.qyy += lat * c * c + piv
-            self.qxy += -lat * sn * c
+            self.qxy -= lat * sn * c
         else:  # FREE: the frame may have moved any way, and turned about anything near
-            q = pr.free_mps ** 2 * dt + pr.free_turn_radius_m ** 2 * abs(dpsi)
+            q = f.q_free * dt + f.q_free_turn * abs(dpsi)
             self.qxx += q
             self.qyy += q
         s[IPSI] += dpsi

@@ -18,6 +18,9 @@ from idrive.config import EstimatorConfig
 from idrive.control.estimator import FilterParams, FixResult, PoseFilter
 from idrive.control.records import EstimateRecord, PoseRecord
 
+_RAD = math.pi / 180.0
+_DEG = 180.0 / math.pi
+
 
 class YawUnwrapper:
     def __init__(self) -> None:
@@ -52,15 +55,17 @@ class PoseEstimator:
         self.last_estimate: EstimateRecord | None = None
         self.roll_deg = 0.0
         self.pitch_deg = 0.0
+        self._bound = self.cfg.max_position_sigma_m
 
     def on_imu(self, msg: ImuSample) -> PoseRecord:
         """The pose now (``valid`` only with a position within its bound)."""
         f = self.filter
-        f.imu(msg.t, msg.rate_z, math.radians(msg.roll_deg), math.radians(msg.pitch_deg), math.radians(msg.yaw_deg))
-        self.roll_deg, self.pitch_deg = msg.roll_deg, msg.pitch_deg
-        _t, x, y, psi = f.pose()
-        valid = f.initialised and f.drift_sigma_m <= self.cfg.max_position_sigma_m
-        self.last = PoseRecord(msg.t, x, y, 0.0, math.degrees(psi), msg.roll_deg, msg.pitch_deg, valid)
+        roll, pitch = msg.roll_deg, msg.pitch_deg
+        f.imu(msg.t, msg.rate_z, roll * _RAD, pitch * _RAD, msg.yaw_deg * _RAD)
+        self.roll_deg, self.pitch_deg = roll, pitch
+        h = f.head
+        valid = f.position_ok and f.drift_sigma_m <= self._bound
+        self.last = PoseRecord(msg.t, h[0], h[1], 0.0, h[2] * _DEG, roll, pitch, valid)
         return self.last
 
     def on_slide(self, msg: SlideTelemetry) -> None:

@@ -4,7 +4,7 @@ The bus carries frozen stdlib dataclasses (``hal.messages``, ``idrive.control.re
 pydantic models (RPC). Each type gets one pydantic serializer, built on first sight and cached:
 about 2–3 µs per message (4 µs for an IMU sample with its ten rounded floats), which is what
 the recorder may spend on the control path. Bytes go out as base64 (``contentEncoding: base64``,
-as Foxglove expects) and NaN as null.
+as Foxglove expects) and NaN as null (read back as NaN).
 
 The dataclasses cannot carry a pydantic config (they live in ``hal``, which knows nothing of
 pydantic), so each gets a *mirror*: a pydantic dataclass with the same fields and our config,
@@ -29,13 +29,14 @@ import base64
 import dataclasses
 import importlib
 import json
+import math
 import types
 import typing
 from collections.abc import Callable
 from typing import Annotated, Any
 
 import pydantic
-from pydantic import BaseModel, ConfigDict, PlainSerializer, TypeAdapter
+from pydantic import BaseModel, BeforeValidator, ConfigDict, PlainSerializer, TypeAdapter
 
 JSON_CONFIG = ConfigDict(ser_json_bytes="base64", val_json_bytes="base64", ser_json_inf_nan="null")
 
@@ -74,6 +75,10 @@ def _rounded(hint: Any, ndigits: int) -> Any:
         return Annotated[float, PlainSerializer(lambda v: round(v, ndigits), return_type=float, when_used="json")]
     return Annotated[hint, PlainSerializer(lambda v: v if v is None else round(v, ndigits),
                                            return_type=float | None, when_used="json")]
+
+
+def _null_is_nan(v: Any) -> Any:
+    return math.nan if v is None else v
 
 
 def _float_hint(hint: Any) -> bool:
@@ -117,10 +122,13 @@ def _dataclass_codec(cls: type) -> TypeCodec:
         else:
             spec = dataclasses.field()
         hint = hints[f.name]
+        plain_float = hint is float
         ndigits = precision_for(cls.__name__, f.name) if _float_hint(hint) else None
         if ndigits is not None:
             kept[f.name] = ndigits
             hint = _rounded(hint, ndigits)
+        if plain_float:  # NaN (and inf) went out as null: they come back as NaN, not as a failed load
+            hint = Annotated[hint, BeforeValidator(_null_is_nan)]
         fields.append((f.name, hint, spec))
     mirror = pydantic.dataclasses.dataclass(dataclasses.make_dataclass(cls.__name__, fields), config=JSON_CONFIG)
     ta: TypeAdapter[Any] = TypeAdapter(mirror)

@@ -1,19 +1,23 @@
 """``idrive log plot FILE --out DIR``: the paper's figures 6–9 from a recording, as PNGs.
 
 fig 6: the track (reference point x/y, prism fixes) with heading marks; fig 7: yaw over time;
-fig 8: actuator positions and the slide over time; fig 9: drive current and power. matplotlib
-(Agg, headless) is an optional dependency: ``pip install 'idrive[plot]'``.
+fig 8: actuator positions and the slide over time; fig 9: drive current and power. A simulated
+run's recording also holds the simulator's truth (``/sim/truth``): then ``estimate_error.png``
+draws the pose estimator's error against it — across and along the frame's axis, and the
+heading — inside its own ±2σ (``/nav/estimate``), with the gated fixes and the dropouts marked.
+matplotlib (Agg, headless) is an optional dependency: ``pip install 'idrive[plot]'``.
 """
 
 from __future__ import annotations
 
+import bisect
 import math
 from pathlib import Path
 from typing import Any
 
-from hal.messages import ActuatorState, ImuSample, PrismFix, SlideTelemetry
+from hal.messages import ActuatorState, ImuSample, PrismFix, SimTruth, SlideTelemetry
 from idrive.control.pose import YawUnwrapper
-from idrive.control.records import PowerRecord
+from idrive.control.records import EstimateRecord, PowerRecord
 from idrive.errors import InputError
 from idrive.review.logs import iter_messages, pose_from_foxglove
 
@@ -40,6 +44,8 @@ def plot(path: str | Path, out_dir: str | Path) -> list[Path]:
     acts: dict[str, list[tuple[float, float]]] = {}
     slide: list[tuple[float, float, float]] = []
     power: list[tuple[float, float]] = []
+    truth: list[SimTruth] = []
+    estimates: list[EstimateRecord] = []
     unwrap = YawUnwrapper()
     for topic, t, m in iter_messages(path):
         if topic == "/pose" and isinstance(m, dict):
@@ -55,6 +61,10 @@ def plot(path: str | Path, out_dir: str | Path) -> list[Path]:
             slide.append((m.t, m.position_m, m.motor_amps))
         elif isinstance(m, PowerRecord):
             power.append((m.t, m.power_w))
+        elif isinstance(m, SimTruth):
+            truth.append(m)
+        elif isinstance(m, EstimateRecord):
+            estimates.append(m)
     if not (pose or yaw or slide):
         raise InputError(str(path), ["nothing to plot: no pose, IMU or slide messages"])
     files: list[Path] = []
@@ -105,4 +115,56 @@ def plot(path: str | Path, out_dir: str | Path) -> list[Path]:
         a2.plot(*zip(*power, strict=True), lw=1, color="C1")
     a2.set(xlabel="time (s)", ylabel="power (W)")
     save(fig, "fig9_power.png")
+    errors = estimate_errors(truth, estimates)
+    if errors:
+        save(_error_figure(plt, errors), "estimate_error.png")
     return files
+
+
+def estimate_errors(truth: list[SimTruth], estimates: list[EstimateRecord]) -> list[dict[str, float]]:
+    """The estimate at each prism epoch against the truth at its measurement time: errors across
+    and along the frame's axis (m) and in heading (deg), with their sigmas and the fix's outcome."""
+    if len(truth) < 2:
+        return []
+    ts = [s.t for s in truth]
+    out = []
+    for e in estimates:
+        i = bisect.bisect_left(ts, e.measured_t_s)
+        if i <= 0 or i >= len(ts) or not math.isfinite(e.var_x):
+            continue
+        a, b = truth[i - 1], truth[i]
+        f = (e.measured_t_s - a.t) / (b.t - a.t) if b.t > a.t else 0.0
+        x, y = a.x_m + f * (b.x_m - a.x_m), a.y_m + f * (b.y_m - a.y_m)
+        h = a.heading_deg + f * (b.heading_deg - a.heading_deg)
+        c, s = math.cos(math.radians(h)), math.sin(math.radians(h))
+        ex, ey = e.x_m - x, e.y_m - y
+        var_along = c * c * e.var_x + 2 * c * s * e.cov_xy + s * s * e.var_y
+        var_across = s * s * e.var_x - 2 * c * s * e.cov_xy + c * c * e.var_y
+        out.append({"t": e.measured_t_s, "along": c * ex + s * ey, "across": -s * ex + c * ey,
+                    "heading": (e.heading_deg - h + 180.0) % 360.0 - 180.0,
+                    "s_along": math.sqrt(max(0.0, var_along)), "s_across": math.sqrt(max(0.0, var_across)),
+                    "s_heading": math.degrees(math.sqrt(max(0.0, e.var_heading))),
+                    "gated": 1.0 if e.outcome in ("gated", "reset") else 0.0,
+                    "missing": 1.0 if e.outcome == "invalid" else 0.0})
+    return out
+
+
+def _error_figure(plt: Any, errors: list[dict[str, float]]) -> Any:
+    t = [e["t"] for e in errors]
+    fig, axes = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
+    for ax, key, scale, unit in ((axes[0], "across", 100.0, "cm"), (axes[1], "along", 100.0, "cm"),
+                                 (axes[2], "heading", 1.0, "deg")):
+        sig = [2 * scale * e["s_" + key] for e in errors]
+        ax.fill_between(t, [-v for v in sig], sig, color="C0", alpha=0.2, lw=0, label="±2σ (the estimator's own)")
+        ax.plot(t, [scale * e[key] for e in errors], lw=0.8, color="C0", label="estimate − truth")
+        gated = [scale * e[key] for e in errors if e["gated"]]
+        if gated:
+            ax.plot([e["t"] for e in errors if e["gated"]], gated, "x", color="C3", ms=4, label="fix gated")
+        for e in errors:
+            if e["missing"]:
+                ax.axvspan(e["t"] - 0.1, e["t"] + 0.1, color="0.85", lw=0)
+        ax.set(ylabel=f"{key} ({unit})")
+    axes[0].set_title("Pose estimate against the simulator's truth (grey: no fix)")
+    axes[0].legend(loc="upper right", fontsize=8)
+    axes[2].set(xlabel="time (s)")
+    return fig

@@ -61,7 +61,8 @@ def replay_fsm(path: str | Path, machine_factory: Any = None) -> dict[str, Any]:
     recorded: list[tuple[Any, ...]] = []
     replayed: list[tuple[Any, ...]] = []
     inputs = 0
-    for topic, _t, msg in iter_messages(path):
+    wanted = {TOPIC_TRANSITION, slide_topic, fix_topic, imu_topic, "/fsm/input", *act_topics}
+    for topic, _t, msg in iter_messages(path, wanted):  # only what the machine is fed is decoded
         if topic == TOPIC_TRANSITION:
             recorded.append(_key(msg))
         elif topic == slide_topic and isinstance(msg, SlideTelemetry):
