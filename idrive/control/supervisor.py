@@ -88,7 +88,7 @@ class Supervisor(Intake):
         gains = NavGains(n.row_control, n.lookahead_m, n.deadband_deg, n.max_correction_deg, n.turn_efficiency)
         self.fsm = Machine(cfg.robot, Limits(cfg.limits.stroke_end_margin_m, cfg.limits.max_heading_cycles, gains))
         self.ctrl = SlideController(cfg.limits, cfg.robot.stroke_m)
-        self.pose = PoseEstimator(cfg.robot.prism)
+        self.pose = PoseEstimator(cfg.robot, cfg.estimator)
         self.power = PowerMonitor(cfg.power)
         self.devices: Devices | None = None
         self.last_slide: SlideTelemetry | None = None
@@ -115,9 +115,11 @@ class Supervisor(Intake):
         self._links_down: dict[str, str] = {}
         self._reports: list[Report] = []
         self._last_act: dict[str, ActuatorState] = {}
+        self._spike_out = {"left": False, "right": False}  # measured fully retracted (unknown: in the soil)
         self._from_failsafe = False
         self._fs_source = ""
         self.recorder_state: RecorderState | None = None  # the last /recorder/state (None: no recorder)
+        self._paused_by: str | None = None  # the failsafe cause of the pause in force, if it was one
 
     # ---- conveniences --------------------------------------------------------------------------
     @property
@@ -207,10 +209,14 @@ class Supervisor(Intake):
         acts = {n: ActuatorInput(a.current_a, a.overcurrent, a.error_code) for n, a in self._last_act.items()}
         have_power = self.power.soc0 is not None
         rs = self.recorder_state
+        sigma: float | None = self.pose.drift_sigma_m
+        if sigma == math.inf and self.fsm.mission is None:
+            sigma = None  # no fix yet, and nothing to drive: not a condition until a mission runs
         inp = Inputs(dict(self._last_seen), dict(self._links_down), slide, acts,
                      self.power.soc if have_power else None, self.power.volts if have_power else None,
                      tick_late_s, self._reports,
-                     recorder_down=(rs.reason or rs.state) if rs is not None and rs.state != "recording" else None)
+                     recorder_down=(rs.reason or rs.state) if rs is not None and rs.state != "recording" else None,
+                     position_sigma_m=sigma)
         self._reports = []
         return inp
 
@@ -224,6 +230,8 @@ class Supervisor(Intake):
         if d.cleared:  # on the record, not on stdout (simulate --json prints one object)
             self.bus.publish(TOPIC_LOG, LogRecord(d.t, "info", "failsafe_cleared", {
                 "cause": d.cause, "device": d.device, "action": d.action.label, "reason": d.reason}))
+            if execute and d.cause in self.failsafe.resuming():
+                self._resume_after(d)
             return
         self.bus.publish(TOPIC_FAULT, FaultRecord(d.t, d.device, d.reason, self.fsm.state.value, dict(d.values),
                                                   d.cause, d.action.label, d.onset_t, d.bound_s))
@@ -234,9 +242,19 @@ class Supervisor(Intake):
             return  # warnings are recorded only; a pause pauses a running mission only
         self._from_failsafe = True
         try:
-            self.dispatch(event, source=d.device, reason=d.reason)
+            result = self.dispatch(event, source=d.device, reason=d.reason)
         finally:
             self._from_failsafe = False
+        if event is Event.PAUSE and result.ok:
+            self._paused_by = d.cause
+
+    def _resume_after(self, d: Decision) -> None:
+        """A pause that resumes by itself (the pose estimate converged again): resume the mission
+        it paused, unless something else holds it or someone else paused it since."""
+        if self.fsm.state is not State.PAUSED or self._paused_by != d.cause or self.failsafe.holding_pause():
+            return
+        self._paused_by = None
+        self.dispatch(Event.RESUME, source="failsafe", reason=d.reason)
 
     # ---- the executor -------------------------------------------------------------------------------
     def dispatch(self, event: Event, source: str = "", **payload: Any) -> Result:
@@ -257,6 +275,19 @@ class Supervisor(Intake):
         self._apply(result)
         if result.refused:
             self.bus.publish(TOPIC_REJECTED, Rejected(self.now(), event.value, result.refused, source))
+        if result.ok and event is Event.PAUSE and not self._from_failsafe:
+            self._paused_by = None  # an operator's pause is resumed by an operator
+        if result.ok and event is Event.START and self.fsm.state is State.RUNNING:
+            holds = self.failsafe.holding_pause()
+            if holds:  # a mission started while a pause condition holds: paused at once
+                d = holds[0]
+                self._from_failsafe = True
+                try:
+                    paused = self.dispatch(Event.PAUSE, source=d.device, reason=d.reason)
+                finally:
+                    self._from_failsafe = False
+                if paused.ok:
+                    self._paused_by = d.cause
         return result
 
     def _failsafe_holds(self, event: Event) -> str:
@@ -400,6 +431,9 @@ class Supervisor(Intake):
             self.recorder_state.state if self.recorder_state is not None else "none",
             self.recorder_state.reason if self.recorder_state is not None and
             self.recorder_state.state != "recording" else "",
+            self.pose.position_sigma_m, self.pose.drift_sigma_m, self.pose.filter.heading_sigma_deg,
+            self.pose.filter.bias_dps,
+            self.pose.filter.used, self.pose.filter.gated, self.pose.dropped(self.now()),
         )
 
     @property

@@ -1,8 +1,9 @@
 """``idrive log replay FILE``: re-run the recorded inputs against today's code (ArduPilot's idea).
 
 - The FSM: a fresh ``Machine`` (built from the config recorded in the file) gets the same
-  observations the supervisor made (slide and actuator telemetry, the IMU heading through a fresh
-  ``PoseEstimator``) and the same calls (``/fsm/input``), in the file's order, which is the bus's
+  observations the supervisor made (slide and actuator telemetry, the heading and pose from a
+  fresh ``PoseEstimator`` fed the recorded IMU samples, slide telemetry and prism fixes) and the
+  same calls (``/fsm/input``), in the file's order, which is the bus's
   order. Its decisions are compared one by one with the recorded ``/fsm/transition`` records;
   every difference is reported. A recording of a simulated run replays with zero differences; a
   changed table or action shows up as the first decision that moved and everything after it.
@@ -23,7 +24,7 @@ from collections import Counter, defaultdict
 from pathlib import Path
 from typing import Any
 
-from hal.messages import ActuatorState, ImuSample, RawFrame, SlideTelemetry
+from hal.messages import ActuatorState, ImuSample, PrismFix, RawFrame, SlideTelemetry
 from idrive.config import AppConfig
 from idrive.control.records import TOPIC_TRANSITION
 from idrive.errors import InputError
@@ -78,9 +79,10 @@ def replay_fsm(path: str | Path, machine_factory: Any = None,
     gaps = rec.gaps
     stop_ns = gaps[0][0] if gaps else None  # the last message read before the first hole
     epoch = float(rec.metadata.get("idrive", {}).get("clock_wall_epoch", 0.0))
-    pose = PoseEstimator(cfg.robot.prism)
-    slide_topic = "/slide/telemetry"
+    pose = PoseEstimator(cfg.robot, cfg.estimator)
+    slide_topic, fix_topic = "/slide/telemetry", "/position/fix"
     imu_topic, act_topics = "/imu/imu", {f"/{n}/state": role for n, role in ROLE_OF.items()}
+    spike_out = {"left": False, "right": False}
     recorded: list[tuple[Any, ...]] = []
     replayed: list[tuple[Any, ...]] = []
     inputs = after_hole = 0
@@ -91,12 +93,21 @@ def replay_fsm(path: str | Path, machine_factory: Any = None,
         if topic == TOPIC_TRANSITION:
             recorded.append(_key(msg))
         elif topic == slide_topic and isinstance(msg, SlideTelemetry):
+            pose.on_slide(msg)
             machine.observe_slide(msg.position_m)
+        elif topic == fix_topic and isinstance(msg, PrismFix):
+            pose.on_fix(msg)
         elif topic in act_topics and isinstance(msg, ActuatorState):
             role = act_topics[topic]
-            machine.observe_actuator(role, mode_at(cfg, role, msg.position_mm))
+            mode = mode_at(cfg, role, msg.position_mm)
+            machine.observe_actuator(role, mode)
+            if role in spike_out:
+                spike_out[role] = mode == "retracted"
+                pose.on_spikes(not all(spike_out.values()))
         elif topic == imu_topic and isinstance(msg, ImuSample):
-            machine.observe_heading(pose.on_imu(msg))
+            p = pose.on_imu(msg)
+            machine.observe_heading(p.heading_deg)
+            machine.observe_pose(p)
         elif topic == "/fsm/input":
             inputs += 1
             payload = json.loads(msg.payload)
