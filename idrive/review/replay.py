@@ -24,10 +24,12 @@ from collections import Counter, defaultdict
 from pathlib import Path
 from typing import Any
 
+from pydantic import ValidationError
+
 from hal.messages import ActuatorState, ImuSample, PrismFix, RawFrame, SlideTelemetry
 from idrive.config import AppConfig
 from idrive.control.records import TOPIC_TRANSITION
-from idrive.errors import InputError
+from idrive.errors import InputError, format_validation_error
 from idrive.review.logs import read_messages
 from idrive.review.reader import RECOVER_METADATA, Recording
 
@@ -47,7 +49,11 @@ def _config(path: str | Path, rec: Recording) -> AppConfig:
     data = rec.attachment_json("config.json")
     if not data:
         raise InputError(str(path), ["no config.json attachment: not an idrive recording"])
-    return AppConfig.model_validate(data)
+    try:
+        return AppConfig.model_validate(data)
+    except ValidationError as exc:  # a recording made before the config's ranges tightened, or edited
+        raise InputError(str(path), ["config.json attachment: " + line
+                                     for line in format_validation_error(exc)]) from None
 
 
 def _unreadable_inputs(rec: Recording, read: int) -> int | None:
