@@ -57,30 +57,88 @@ class ActuatorPositions(Strict):
         return self
 
 
-class RobotGeometry(Strict):
-    """The push-pull frame and the turning model of equations (1) and (2).
+class DriveConfig(Strict):
+    """The slide drive: DC motor, gearbox, chain sprocket, slide guides (``docs/model.md`` §1).
 
-    x1/x2: distance along the axis from the frame's centre of resistance A to the spikes with the
-    slide at the front / back (x1 - x2 is the stroke). y1/y2 and z1/z2: the shifts of A by dynamic
-    weight transfer during expansion, at full expansion / full contraction (paper: x3 = x1 - y1,
-    x4 = x2 - y2, s3 = s1 - z1, s4 = s2 - z2). Calibrated, not measured: see the paper's note that
-    they "should be calibrated in the field".
+    The daemon converts motor amps to the chain's force with these (``force_per_amp_n``), so
+    ``idrive calibrate`` can tell draft and castor resistance from the currents of straight runs;
+    the simulator runs the motor on them. Defaults: an assumed 120 W 24 V permanent-magnet motor of
+    the BCI-63.55's size (no datasheet figures at hand), geared so the full-command slide speed is
+    the simulator's; the no-load current is calibrated so the paper's 1.5 A return comes out.
+    """
+
+    torque_constant_nm_per_a: float = Field(0.06, gt=0, description="k_t = k_e (V s/rad) of the motor")
+    resistance_ohm: float = Field(0.5, ge=0, description="armature resistance incl. brushes and wiring")
+    no_load_a: float = Field(1.28, ge=0, description="motor + gearbox current at stroke speed with no load")
+    gear_ratio: float = Field(175.0, gt=0, description="motor turns per sprocket turn")
+    sprocket_radius_m: float = Field(0.025, gt=0, description="pitch radius of the chain sprocket")
+    efficiency: float = Field(0.6, gt=0, le=1, description="gearbox x chain")
+    rail_n: float = Field(55.0, ge=0, description="slide on its guides, spikes out: the return stroke's load")
+    guide_friction: float = Field(0.2, ge=0, description="slide guide friction against a twisting load")
+    guide_base_m: float = Field(0.10, gt=0, description="distance between the slide's guide rollers")
+
+    @property
+    def force_per_amp_n(self) -> float:
+        """Chain force per motor amp above the no-load current: G eta k_t / r."""
+        return self.gear_ratio * self.efficiency * self.torque_constant_nm_per_a / self.sprocket_radius_m
+
+    def torsion(self, spike_lateral_m: float) -> float:
+        """Extra guide friction per newton pulled when one spike holds: the pull is offset by s from the
+        chain, the guides carry the couple F s / b, and each guide's friction is mu times its share."""
+        return 2.0 * self.guide_friction * spike_lateral_m / self.guide_base_m
+
+
+class CastorConfig(Strict):
+    """The frame's castor wheels (``docs/model.md`` §4): how they resist rolling, rotating and swivelling."""
+
+    trail_m: float = Field(0.06, gt=0, description="castor trail: swivel axis ahead of the wheel's contact")
+    reach_m: float = Field(0.35, gt=0, description="distance from an anchored spike to the nearest castors")
+    crosswise_gain: float = Field(0.7, gt=0, le=1, description="turn / model turn while the castors stand crosswise")
+    gyration_m: float = Field(0.8, ge=0, description="radius of gyration of the castor loads about A")
+    realign_m: float = Field(0.5, gt=0, description="straight travel that swings them back in line (1/e)")
+
+    @property
+    def swivel_deg(self) -> float:
+        """Frame rotation that swivels the castors (1/e): a trailing castor turns into its path within
+        about one trail of travel at its contact, and the nearest castors travel reach x angle."""
+        return math.degrees(self.trail_m / self.reach_m)
+
+
+class RobotGeometry(Strict):
+    """The push-pull frame, the turning model of equations (1) and (2), and the drive.
+
+    x1/x2: distance along the axis from the frame's centre of resistance A to the spikes' mounts with
+    the slide at the front / back (x1 - x2 is the stroke). The active spike leans back so that it
+    digs in under a backward load; its tip, which is what pivots in the soil, trails the mount by
+    ``spike_trail_m``. y1/y2: the forward shift of A by dynamic weight transfer during expansion, at
+    full expansion / full contraction (paper: x3 = x1 - y1, x4 = x2 - y2); z1/z2: its sideways shift
+    then, in the body frame (positive to the left: s3 = s - z for the left spike, s + z for the
+    right one). Shifts are calibrated (``idrive calibrate``); see ``docs/model.md`` §3.
     """
 
     length_m: float = Field(2.0, gt=0)
     width_m: float = Field(0.55, gt=0)
     stroke_m: float = Field(1.12, gt=0)
+    mass_kg: float = Field(90.0, gt=0)
     spike_lateral_m: float = Field(0.25, gt=0, description="s: lateral offset of each spike from the axis")
+    spike_trail_m: float = Field(0.065, ge=0, description="the active spike's tip behind its mount")
+    spike_depth_m: float = Field(0.08, gt=0, description="depth an active spike is pushed to")
+    spike_max_depth_m: float = Field(0.15, gt=0, description="deepest a dragged spike can dig")
+    spike_dig_rate: float = Field(0.15, ge=0, description="depth a dragged spike gains per metre (its rake)")
     resistance_x_m: float = Field(-0.60, description="A: body x of the frame's centre of resistance")
     x1_m: float = Field(1.55, gt=0)
     x2_m: float = Field(0.43, gt=0)
-    y1_m: float = 0.25
-    y2_m: float = 0.30
-    z1_m: float = 0.03
-    z2_m: float = 0.03
+    y1_m: float = 0.15
+    y2_m: float = 0.15
+    z1_m: float = 0.02
+    z2_m: float = 0.02
+    tool_depth_m: float = Field(0.05, gt=0, le=0.3, description="working depth of the lowered tool")
+    tool_x_m: float = Field(-0.95, description="body x of the tool")
     counts_per_m: float = Field(20000.0, gt=0, description="chain encoder counts per metre of slide travel")
     prism: PrismMount = PrismMount()
     actuators: ActuatorPositions = ActuatorPositions()
+    drive: DriveConfig = DriveConfig()
+    castors: CastorConfig = CastorConfig()
 
     @model_validator(mode="after")
     def _consistent(self) -> RobotGeometry:
@@ -88,32 +146,57 @@ class RobotGeometry(Strict):
             raise ValueError(
                 f"x1_m - x2_m must equal stroke_m ({self.x1_m} - {self.x2_m} != {self.stroke_m})"
             )
-        if self.x2_m - self.y2_m <= 0 or self.x1_m - self.y1_m <= 0:
-            raise ValueError("y1_m/y2_m must be smaller than x1_m/x2_m (x3, x4 must stay positive)")
-        if self.spike_lateral_m - max(self.z1_m, self.z2_m) <= 0:
-            raise ValueError("z1_m/z2_m must be smaller than spike_lateral_m (s3, s4 must stay positive)")
+        if self.x2_m - self.spike_trail_m - self.y2_m <= 0 or self.x1_m - self.spike_trail_m - self.y1_m <= 0:
+            raise ValueError("y1_m/y2_m must be smaller than x1_m/x2_m less spike_trail_m "
+                             "(x3, x4 must stay positive)")
+        if self.spike_lateral_m - max(abs(self.z1_m), abs(self.z2_m)) <= 0:
+            raise ValueError("|z1_m|, |z2_m| must be smaller than spike_lateral_m (s3, s4 must stay positive)")
+        if self.spike_max_depth_m < self.spike_depth_m:
+            raise ValueError("spike_max_depth_m must not be less than spike_depth_m")
         if 2 * self.spike_lateral_m > self.width_m:
             raise ValueError("spikes stick out of the robot: 2 * spike_lateral_m > width_m")
         return self
 
     def spike_x(self, slide_m: float) -> float:
-        """Body x of the spikes with the slide at ``slide_m`` (0 = back)."""
+        """Body x of the spikes' mounts with the slide at ``slide_m`` (0 = back)."""
         return self.resistance_x_m + self.x2_m + slide_m
+
+    def pivot_x(self, slide_m: float) -> float:
+        """Body x of an active spike's tip (where it pivots) with the slide at ``slide_m``."""
+        return self.spike_x(slide_m) - self.spike_trail_m
+
+    @property
+    def weight_n(self) -> float:
+        return self.mass_kg * 9.80665
+
+
+SOIL_PRESETS = ("concrete", "loam", "sand", "wet_clay", "soil")
 
 
 class SoilConfig(Strict):
-    """How the ground answers the spikes. Presets in ``sim_backends.soil``; every value overridable."""
+    """How the ground answers the robot: a named preset (``sim_backends.soil``), every value overridable.
 
-    preset: Literal["soil", "concrete"] = "soil"
-    slip_pull_m: float | None = Field(None, ge=0, description="slip before both spikes grip pulling the tool")
-    slip_turn_m: float | None = Field(None, ge=0, description="slip before one active spike grips")
-    slip_passive_m: float | None = Field(None, ge=0, description="slip before a passive spike digs in")
-    slip_jitter: float | None = Field(None, ge=0, description="relative spread of the slip per spike and stroke")
-    castor_gain0: float | None = Field(None, gt=0, le=1, description="turn gain before the castors swivel")
-    castor_lag_deg: float | None = Field(None, gt=0, description="turning that swivels the castors (1/e)")
-    hard_gain: float | None = Field(None, ge=0, description="relative slip change per unit of soil hardness")
-    hard_wavelength_m: float | None = Field(None, gt=0, description="size of the patches of harder soil")
-    slip_event_p: float | None = Field(None, ge=0, le=1, description="chance per grip that the soil gives way")
+    ``soil`` is the paper's compacted soil bin, the same as ``loam``. See ``docs/model.md`` §5.
+    """
+
+    preset: Literal["concrete", "loam", "sand", "wet_clay", "soil"] = "loam"
+    rolling_resistance: float | None = Field(None, ge=0, le=1, description="castor rolling resistance coefficient")
+    draft_n_per_cm: float | None = Field(None, ge=0, description="tool draft per cm of depth at zero speed")
+    draft_speed_per_kmh: float | None = Field(None, ge=0, description="relative draft increase per km/h")
+    holding_n: float | None = Field(None, gt=0, description="what an active spike holds at its set depth")
+    depth_exponent: float | None = Field(None, ge=0, le=3, description="holding ~ depth ** this (0: friction)")
+    sensitivity: float | None = Field(None, ge=1, description="peak / remoulded strength (1: none)")
+    remould_m: float | None = Field(None, gt=0, description="spike travel through the soil that remoulds it (1/e)")
+    creep_per_m: float | None = Field(None, ge=0, description="creep of a held spike per metre pulled, at full load")
+    creep_exponent: float | None = Field(None, ge=1, description="how steeply creep grows with the load ratio")
+    penetration_n: float | None = Field(None, ge=0, description="LA25 force to push a spike to full depth")
+    extraction_n: float | None = Field(None, ge=0, description="LA25 force to pull it out")
+    press_n: float | None = Field(None, ge=0, description="weight a set spike takes off the castors")
+    tool_penetration_n: float | None = Field(None, ge=0, description="LA25 force to push the tool in")
+    hardness_gain: float | None = Field(None, ge=0, description="relative holding change per unit of hardness")
+    hardness_wavelength_m: float | None = Field(None, gt=0, description="size of the patches of harder soil")
+    holding_jitter: float | None = Field(None, ge=0, description="relative spread of holding per spike and set")
+    slip_event_p: float | None = Field(None, ge=0, le=1, description="chance per grip that a stone or root gives way")
     slip_event_m: float | None = Field(None, gt=0.02, description="longest such slip")
 
 
@@ -123,7 +206,7 @@ class SimConfig(Strict):
     seed: int = 1
     tick_s: float = Field(0.02, gt=0, le=0.1, description="physics and sensor scheduling step")
     soil: SoilConfig = SoilConfig()
-    slide_speed_mps: float = Field(0.0415, gt=0, description="slide speed at full command")
+    slide_speed_mps: float = Field(0.0415, gt=0, description="slide speed at full command (closed-loop speed mode)")
     slide_accel_mps2: float = Field(0.2, gt=0)
     actuator_speed_mmps: float = Field(12.5, gt=0, description="LA25 speed under load")
     imu_rate_hz: float = Field(50.0, gt=0, le=400)
@@ -135,17 +218,14 @@ class SimConfig(Strict):
     imu_gyro_bias_dps: float = Field(0.002, ge=0, description="yaw drift, deg/s (spread of the seeded bias)")
     prism_noise_m: float = Field(0.004, ge=0)
     current_noise_a: float = Field(0.05, ge=0)
-    # Electrical model (paper section IV): drive amps by load, actuator amps, base load.
-    motor_return_a: float = Field(1.5, ge=0, description="slide returning, no spike gripping")
-    motor_pull_tool_a: float = Field(3.0, ge=0, description="pulling the frame with the tool lowered")
-    motor_pull_a: float = Field(2.0, ge=0, description="pulling the frame with the tool raised")
-    motor_turn_a: float = Field(2.0, ge=0, description="one spike gripping")
-    actuator_move_a: float = Field(0.45, ge=0)
-    actuator_dig_a: float = Field(0.9, ge=0, description="spike pushed into the soil")
+    # Electrical model (docs/model.md): currents follow from the forces; these are what has no force.
+    actuator_move_a: float = Field(0.45, ge=0, description="LA25 current moving with no load")
+    actuator_n_per_a: float = Field(800.0, gt=0, description="LA25 force per amp above the no-load current")
     battery_ah: float = Field(17.0, gt=0)
     battery_soc: float = Field(0.95, ge=0, le=1)
-    battery_resistance_ohm: float = Field(0.1, ge=0)
+    battery_resistance_ohm: float = Field(0.1, ge=0, description="the pack's internal resistance and wiring")
     electronics_a: float = Field(0.8, ge=0, description="tablet, controller logic, sensors")
+    current_limit_a: float = Field(8.0, gt=0, description="the Roboteq's amps limit (ALIM): motor amps against a jam")
     start_x_m: float = 0.0
     start_y_m: float = 0.0
     start_heading_deg: float = 0.0

@@ -25,6 +25,7 @@ PLUGINS = [
     "idrive.review.cli",  # idrive log ..., idrive calibrate
     "idrive.daemon.cli",  # idrive run, idrive ctl
     "idrive.bench.soak_cli",  # idrive soak
+    "idrive.bench.paper",  # idrive paper
 ]
 
 

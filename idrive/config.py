@@ -82,6 +82,16 @@ class NavConfig(_Strict):
     turn_efficiency: float = Field(0.85, gt=0, le=1.5, description="measured / modelled turn of a correction")
 
 
+class TractionConfig(_Strict):
+    """Spike tear-out (idrive.control.traction): how it is seen and what is tried before a pause."""
+
+    window_m: float = Field(0.15, gt=0, le=1.0, description="slide travel over which the frame's follow is judged")
+    min_follow: float = Field(0.3, gt=0, lt=1, description="frame advance / slide travel below this: not holding")
+    grip_within_m: float = Field(0.45, gt=0, description="slide travel the spikes may slip while they dig in")
+    max_retries: int = Field(2, ge=0, le=5, description="re-sets with a shorter stroke before the mission pauses")
+    retry_scale: float = Field(0.5, gt=0.1, lt=1, description="each retry's stroke, relative to the last")
+
+
 class DaemonConfig(_Strict):
     tick_hz: float = Field(10.0, gt=0, le=200)
     socket: str | None = None
@@ -128,6 +138,7 @@ class AppConfig(_Strict):
     limits: LimitsConfig = LimitsConfig()
     power: PowerConfig = PowerConfig()
     nav: NavConfig = NavConfig()
+    traction: TractionConfig = TractionConfig()
     sim: SimConfig = SimConfig()
     daemon: DaemonConfig = DaemonConfig()
     rpc: RpcConfig = RpcConfig()

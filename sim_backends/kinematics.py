@@ -56,6 +56,13 @@ def grip(pose: Pose, side: int, spike_bx: float, s_lateral: float, s_eff: float,
     return Anchor(side, sx, sy, pose.theta + p, pose.theta, p)
 
 
+def pose_about(sx: float, sy: float, spike_bx: float, spike_by: float, theta: float) -> Pose:
+    """The frame's pose at heading ``theta`` with the body point (spike_bx, spike_by) at the world
+    point (sx, sy): an anchored spike stays where it is in the soil, whatever the frame does."""
+    c, s = math.cos(theta), math.sin(theta)
+    return Pose(sx - (c * spike_bx - s * spike_by), sy - (s * spike_bx + c * spike_by), theta)
+
+
 def single_spike_pose(
     anchor: Anchor, spike_bx: float, s_lateral: float, s_eff: float, x_eff: float, gain: float
 ) -> Pose:
@@ -67,9 +74,7 @@ def single_spike_pose(
     """
     theta_model = anchor.psi - phi(anchor.side, s_eff, x_eff)
     theta = anchor.theta0 + gain * (theta_model - anchor.theta0)
-    c, s = math.cos(theta), math.sin(theta)
-    by = anchor.side * s_lateral
-    return Pose(anchor.sx - (c * spike_bx - s * by), anchor.sy - (s * spike_bx + c * by), theta)
+    return pose_about(anchor.sx, anchor.sy, spike_bx, anchor.side * s_lateral, theta)
 
 
 def both_spikes_pose(pose_at_grip: Pose, spike_bx_at_grip: float, spike_bx: float) -> Pose:

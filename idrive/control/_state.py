@@ -46,6 +46,7 @@ class Event(StrEnum):
     SLIDE_AT_TARGET = "slide_at_target"
     HEADING_REACHED = "heading_reached"
     DISTANCE_REACHED = "distance_reached"
+    TRACTION_LOST = "traction_lost"  # the failsafe's spike_tearout (retry): the spikes tore out
     STROKE_TIMEOUT = "stroke_timeout"
     ACTUATOR_TIMEOUT = "actuator_timeout"
     FAULT = "fault"
@@ -66,6 +67,8 @@ class Phase(StrEnum):
     CONTRACTING = "contracting"  # slide to the back: gripping spikes pull the frame forward
     SET_CORRECT = "set_correct"  # a row correction: one spike lifted, the slide stopped
     CORRECTING = "correcting"  # the rest of the contraction on one spike: the frame turns
+    REGRIP = "regrip"  # the spikes tore out: slide stopped, spikes out of the soil
+    SET_REGRIP = "set_regrip"  # spikes into fresh soil, for the rest of the stroke (shortened)
     SET_EXPAND = "set_expand"  # spikes to their expansion modes
     EXPANDING = "expanding"  # slide to the front
     CYCLE_END = "cycle_end"
@@ -148,6 +151,7 @@ DEVICE_EVENTS = (
     Event.SLIDE_AT_TARGET,
     Event.HEADING_REACHED,
     Event.DISTANCE_REACHED,
+    Event.TRACTION_LOST,
 )
 SEQUENCE_EVENTS = (*DEVICE_EVENTS, Event.BEGIN_STEP, Event.CORRECT, Event.NEXT_CYCLE, Event.STEP_DONE,
                    Event.NEXT_STEP)
@@ -251,6 +255,10 @@ SEQUENCE: dict[tuple[Phase, Event], Outcome] = {
     (P.SET_CORRECT, E.ACTUATORS_DONE): Go(P.CORRECTING, "correct"),
     (P.CORRECTING, E.SLIDE_AT_BACK): Go(P.SET_EXPAND, "set_expand"),
     (P.CORRECTING, E.SLIDE_AT_TARGET): Go(P.SET_EXPAND, "set_expand"),
+    # spike tear-out (failsafe spike_tearout): spikes out, into fresh soil, the stroke on, shortened
+    (P.CONTRACTING, E.TRACTION_LOST): Go(P.REGRIP, "regrip"),
+    (P.REGRIP, E.ACTUATORS_DONE): Go(P.SET_REGRIP, "set_regrip"),
+    (P.SET_REGRIP, E.ACTUATORS_DONE): Go(P.CONTRACTING, "recontract"),
     (P.SET_EXPAND, E.ACTUATORS_DONE): Go(P.EXPANDING, "expand"),
     (P.EXPANDING, E.SLIDE_AT_FRONT): Go(P.CYCLE_END, "end_cycle"),
     (P.EXPANDING, E.HEADING_REACHED): Go(P.STEP_END, "end_step"),

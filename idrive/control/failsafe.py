@@ -6,8 +6,10 @@ the tests drive it with explicit time. No I/O, no clock, no bus here.
 
 - Every condition is a ``Rule``: its cause, its action, how it is detected, how long it must hold
   (debounce) and how long it must be gone before a warn or pause clears.
-- Actions are ordered by severity, WARN < PAUSE < SAFE_STOP < ESTOP; a decision's action is the
-  rule's, and the supervisor executes the most severe first (the FSM records the rest).
+- Actions are ordered by severity, WARN < RETRY < PAUSE < SAFE_STOP < ESTOP; a decision's action is
+  the rule's, and the supervisor executes the most severe first (the FSM records the rest). RETRY
+  is the stroke sequence's own answer (``spike_tearout``: re-set the spikes on fresh soil and go on
+  with a shorter stroke), escalated by the sequence to a pause when retries do not help.
 - Clearing is explicit: WARN and PAUSE clear when the condition has been gone for ``clear_s``
   (a pause then *allows* a resume; nothing resumes by itself); SAFE_STOP and ESTOP latch until a
   reset, and the reset is refused while the condition is still present.
@@ -25,9 +27,10 @@ from typing import Any
 class Action(IntEnum):
     NONE = 0
     WARN = 1
-    PAUSE = 2
-    SAFE_STOP = 3
-    ESTOP = 4
+    RETRY = 2
+    PAUSE = 3
+    SAFE_STOP = 4
+    ESTOP = 5
 
     @property
     def label(self) -> str:
@@ -67,6 +70,10 @@ RULES: dict[str, Rule] = {r.cause: r for r in (
     Rule("actuator_not_reached", A.SAFE_STOP, "position not reached in limits.actuator_timeout_s (FSM timer)"),
     Rule("actuator_error", A.SAFE_STOP, "a non-zero actuator error code, or an error the driver reports"),
     Rule("actuator_warning", A.WARN, "a command the actuator refused (bad_command)"),
+    Rule("spike_tearout", A.RETRY, "contraction on both spikes: the frame follows less than traction.min_follow "
+         "of the slide over traction.window_m, after traction.grip_within_m to dig in (pose against encoder); "
+         "spikes re-set on fresh soil, the stroke shortened by traction.retry_scale; after "
+         "traction.max_retries, a pause"),
     Rule("roboteq_overheat", A.SAFE_STOP, "Roboteq ?FF bit 1 (telemetry or driver DeviceFault)"),
     Rule("roboteq_overvoltage", A.SAFE_STOP, "Roboteq ?FF bit 2"),
     Rule("roboteq_undervoltage", A.SAFE_STOP, "Roboteq ?FF bit 4"),
@@ -126,12 +133,14 @@ class Limits:
     soc_hysteresis: float = 0.03
     overrun_ticks: float = 3.0
     stall_s: float = 2.0
+    tearout_window_s: float = 4.6  # the traction window at the slide's speed, and the pose's lag
 
     @classmethod
     def from_config(cls, cfg: Any) -> Limits:
         s, lim = cfg.sim, cfg.limits
         act = 1.0 / s.actuator_rate_hz
-        return cls(tick_s=1.0 / cfg.daemon.tick_hz,
+        tearout = cfg.traction.window_m / s.slide_speed_mps + 2.0 / s.prism_rate_hz
+        return cls(tick_s=1.0 / cfg.daemon.tick_hz, tearout_window_s=tearout,
                    periods={"imu": 1.0 / s.imu_rate_hz, "position": 1.0 / s.prism_rate_hz,
                             "slide": 1.0 / s.slide_rate_hz, "spike_left": act, "spike_right": act, "tool": act},
                    motor_limit_a=lim.motor_current_limit_a, stall_a=0.9 * lim.motor_current_limit_a,
@@ -152,6 +161,8 @@ class Limits:
             window = self.stall_stop_s + self.stall_still_s + self.tick_s  # the encoder is read at the tick
         elif cause == "tick_stalled":
             window = self.stall_s
+        elif cause == "spike_tearout":
+            window = self.tearout_window_s
         return window + rule.debounce_s + period + self.tick_s + 1e-6
 
 

@@ -153,6 +153,7 @@ class Machine(Sequencer):
 
     def _a_sequence(self, ev: Event, payload: dict[str, Any], result: Result) -> None:
         outcome = SEQUENCE[(self.phase, ev)]
+        self._event_payload = payload
         if isinstance(outcome, Go):
             before = self.phase
             self.phase = Phase(outcome.to)
@@ -171,6 +172,7 @@ class Machine(Sequencer):
             Phase.PREPARE: "prepare", Phase.SET_CONTRACT: "set_contract", Phase.SET_EXPAND: "set_expand",
             Phase.TO_FRONT: "to_front", Phase.CONTRACTING: "contract", Phase.EXPANDING: "expand",
             Phase.SET_CORRECT: "set_correct", Phase.CORRECTING: "correct",
+            Phase.REGRIP: "regrip", Phase.SET_REGRIP: "set_regrip",
         }.get(self.phase)
         if action in ("contract", "expand", "correct"):
             # reached while it was stopping? then the stroke is over: go on from there

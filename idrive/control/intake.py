@@ -30,6 +30,7 @@ if TYPE_CHECKING:
     from idrive.control.power import PowerMonitor
     from idrive.control.sequence import Result
     from idrive.control.slide import SlideController
+    from idrive.control.traction import TractionMonitor
 
 log = structlog.get_logger("idrive.supervisor")
 
@@ -40,6 +41,7 @@ class Intake:
         bus: Bus
         fsm: Machine
         ctrl: SlideController
+        traction: TractionMonitor
         pose: PoseEstimator
         power: PowerMonitor
         devices: Devices | None
@@ -91,6 +93,7 @@ class Intake:
         self._mark_seen("slide")
         self._last_seen["slide"] = msg.t
         self.bus.publish(TOPIC_POWER, self.power.on_slide(msg))
+        self.traction.on_slide(msg.position_m)
         if self.ctrl.target is not None:
             self._control_slide(msg.position_m)
 
@@ -145,6 +148,10 @@ class Intake:
         for pose in poses:
             self.bus.publish(TOPIC_POSE, pose)
             self.fsm.observe_pose(pose)
+            lost = self.traction.on_pose(pose)
+            if lost is not None:  # the spikes tore out: the failsafe decides (retry), the sequence acts
+                self._reports.append(lost)
+                self._evaluate_failsafe()
         tgt = self.ctrl.target
         if poses and tgt is not None and tgt.distance is not None and poses[-1].valid:
             self._check_distance(poses[-1], tgt.distance)

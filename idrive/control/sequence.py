@@ -100,6 +100,9 @@ class Limits:
     end_margin_m: float = 0.005
     max_heading_cycles: int = 8
     nav: NavGains = field(default_factory=NavGains)
+    tearout_retries: int = 2  # re-sets with a shorter stroke after a spike tear-out, then a pause
+    tearout_scale: float = 0.5  # each retry's stroke, relative to the one before
+    min_stroke_m: float = 0.1
 
 
 
@@ -141,6 +144,13 @@ class Sequencer:
         # the headland advance: (x0, y0, ux, uy, distance, reverse), planned when a cycle starts
         self._advance: tuple[float, float, float, float, float, bool] | None = None
         self._records: list[LegRecord] = []
+        # spike tear-out: retries in this leg, the stroke's scale, where and what the torn stroke was
+        self.retries = 0
+        self.stroke_scale = 1.0
+        self._regrip_at: float | None = None
+        self._retry_target: SlideTo | None = None
+        self._event_payload: dict[str, Any] = {}
+        self._tool_lifted = False  # the tool was raised for a row correction
 
     @property
     def front_m(self) -> float:
@@ -277,6 +287,8 @@ class Sequencer:
     def _s_prepare(self, result: Result, resumed: bool = False) -> None:
         if not resumed:
             self.cycle = self.strokes = 0
+            self.retries, self.stroke_scale = 0, 1.0
+            self._tool_lifted = False
             self._begin_leg()
             self.heading_start = self.heading_deg
             self.heading_target = self._heading_goal()
@@ -319,10 +331,18 @@ class Sequencer:
         self._set_actuators(self.plan.contraction, None, result, resumed)
 
     def _s_set_expand(self, result: Result, resumed: bool = False) -> None:
-        self._set_actuators(self.plan.expansion, None, result, resumed)
+        tool = None
+        if self._tool_lifted:  # back into the soil for the next contraction, while the spikes come out
+            tool, self._tool_lifted = ToolMode.LOWERED, False
+        self._set_actuators(self.plan.expansion, tool, result, resumed)
+
+    def _stroke_length(self) -> float:
+        """The step's stroke, shortened by the tear-out retries of this leg."""
+        length = self.step.stroke_m or self.geo.stroke_m
+        return length if self.stroke_scale >= 1.0 else max(self.limits.min_stroke_m, length * self.stroke_scale)
 
     def _stroke_cmd(self, stroke: str) -> SlideTo:
-        length = self.step.stroke_m or self.geo.stroke_m
+        length = self._stroke_length()
         target = max(self.back_m, self.front_m - length) if stroke == "contraction" else self.front_m
         return SlideTo(target, stroke, self.heading_target, self.plan.turn_sign)
 
@@ -343,10 +363,17 @@ class Sequencer:
         self._send_slide(cmd, result)
 
     def _s_set_correct(self, result: Result, resumed: bool = False) -> None:
+        """One spike out for the correction, and the tool out of the soil with it: one spike alone
+        cannot hold the tool's draft without being dragged deeper (docs/model.md §5), which would eat
+        the few centimetres the correction turns over. The tool rises while the spike does (no time
+        lost) and goes back in while the spikes come out for the expansion."""
         assert self._correction is not None
         keep = "right" if self._correction.lift == "left" else "left"
         modes = {self._correction.lift: SpikeMode.RETRACTED, keep: SpikeMode.ACTIVE}
-        self._set_actuators(StrokeModes(modes["left"], modes["right"]), None, result, resumed)
+        tool = None
+        if self.tool_target is ToolMode.LOWERED or self._tool_lifted:
+            tool, self._tool_lifted = ToolMode.RAISED, True
+        self._set_actuators(StrokeModes(modes["left"], modes["right"]), tool, result, resumed)
 
     def _s_correct(self, result: Result, resumed: bool = False) -> None:
         if self.row is not None:
@@ -364,6 +391,43 @@ class Sequencer:
         cmd = self._stroke_cmd("expansion")
         if isinstance(self.step, AdvanceLeg) and self._advance is not None and self._advance[5]:
             cmd = SlideTo(cmd.target_m, "expansion", distance=self._advance[:5])
+        self._send_slide(cmd, result)
+
+    # ---- spike tear-out: the failsafe's retry ---------------------------------------------------------
+    def _s_regrip(self, result: Result, resumed: bool = False) -> None:
+        """The spikes tore out: stop the slide and pull them out, to set them again on fresh soil and go
+        on with a shorter stroke. Past the retries, pause: the operator decides (raise the tool, wait)."""
+        if not resumed:
+            self.retries += 1
+            at = self._event_payload.get("slide_m")
+            self._regrip_at = float(at) if isinstance(at, int | float) else None
+            self._retry_target = self._slide_target
+            if self.retries > self.limits.tearout_retries:
+                self._queue.append((Event.PAUSE, {"reason": (
+                    f"spike tear-out: the spikes did not hold after {self.limits.tearout_retries} retries with "
+                    f"shorter strokes (last {self._stroke_length():.2f} m); raise the tool or wait for firmer "
+                    f"soil, then resume")}))
+                return
+            self.stroke_scale *= self.limits.tearout_scale
+        result.commands.append(SlideHalt())
+        self.slide = self._step_table("slide", SLIDE, self.slide, SlideEvent.STOP, result, SlideState)
+        self._slide_target = None
+        self._set_actuators(StrokeModes(SpikeMode.RETRACTED, SpikeMode.RETRACTED), None, result, resumed)
+
+    def _s_set_regrip(self, result: Result, resumed: bool = False) -> None:
+        self._set_actuators(self.plan.contraction, None, result, resumed)
+
+    def _s_recontract(self, result: Result, resumed: bool = False) -> None:
+        """The torn contraction goes on from where it stopped: shortened for a plain straight step; a row
+        or a headland advance keeps its own target (its controller planned the stroke)."""
+        orig, at = self._retry_target, self._regrip_at
+        if orig is None:
+            cmd = self._stroke_cmd("contraction")
+        elif self.row is not None or isinstance(self.step, AdvanceLeg) or at is None:
+            cmd = orig
+        else:
+            target = max(self.back_m, orig.target_m, at - self._stroke_length())
+            cmd = SlideTo(target, "contraction", orig.heading_target_deg, orig.turn_sign, orig.distance)
         self._send_slide(cmd, result)
 
     def _heading_done(self) -> bool:

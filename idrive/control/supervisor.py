@@ -38,6 +38,7 @@ from idrive.control.commands import (
     SlideRelease,
     SlideTo,
 )
+from idrive.control.cycle import StrokeModes
 from idrive.control.devices import Devices, build_devices, spike_mm, start_simulators, tool_mm
 from idrive.control.failsafe import RULES, Action, ActuatorInput, Decision, Failsafe, Inputs, Report, SlideInput
 from idrive.control.failsafe import Limits as FailsafeLimits
@@ -64,6 +65,7 @@ from idrive.control.records import (
 from idrive.control.row import NavGains
 from idrive.control.sequence import Limits, Result
 from idrive.control.slide import SlideController
+from idrive.control.traction import TractionLimits, TractionMonitor
 
 log = structlog.get_logger("idrive.supervisor")
 
@@ -84,7 +86,10 @@ class Supervisor(Intake):
         self._clock = clock
         n = cfg.nav
         gains = NavGains(n.row_control, n.lookahead_m, n.deadband_deg, n.max_correction_deg, n.turn_efficiency)
-        self.fsm = Machine(cfg.robot, Limits(cfg.limits.stroke_end_margin_m, cfg.limits.max_heading_cycles, gains))
+        tr = cfg.traction
+        self.fsm = Machine(cfg.robot, Limits(cfg.limits.stroke_end_margin_m, cfg.limits.max_heading_cycles, gains,
+                                             tr.max_retries, tr.retry_scale))
+        self.traction = TractionMonitor(TractionLimits(tr.window_m, tr.min_follow, tr.grip_within_m))
         self.ctrl = SlideController(cfg.limits, cfg.robot.stroke_m)
         self.pose = PoseEstimator(cfg.robot.prism)
         self.power = PowerMonitor(cfg.power)
@@ -221,12 +226,16 @@ class Supervisor(Intake):
                                                   d.cause, d.action.label, d.onset_t, d.bound_s))
         if not execute:
             return
-        event = {Action.PAUSE: Event.PAUSE, Action.SAFE_STOP: Event.FAULT, Action.ESTOP: Event.ESTOP}.get(d.action)
-        if event is None or (event is Event.PAUSE and self.fsm.state is not State.RUNNING):
-            return  # warnings are recorded only; a pause pauses a running mission only
+        event = {Action.RETRY: Event.TRACTION_LOST, Action.PAUSE: Event.PAUSE, Action.SAFE_STOP: Event.FAULT,
+                 Action.ESTOP: Event.ESTOP}.get(d.action)
+        if event is None or (event in (Event.PAUSE, Event.TRACTION_LOST) and self.fsm.state is not State.RUNNING):
+            return  # warnings are recorded only; a retry or a pause acts on a running mission only
+        extra: dict[str, Any] = {}
+        if event is Event.TRACTION_LOST and self.last_slide is not None:
+            extra["slide_m"] = self.last_slide.position_m
         self._from_failsafe = True
         try:
-            self.dispatch(event, source=d.device, reason=d.reason)
+            self.dispatch(event, source=d.device, reason=d.reason, **extra)
         finally:
             self._from_failsafe = False
 
@@ -301,6 +310,10 @@ class Supervisor(Intake):
     def _stroke_bookkeeping(self, before: Phase, after: Phase, now: float) -> None:
         pos = self.last_slide.position_m if self.last_slide else 0.0
         heading = self.heading or 0.0
+        if before in STROKE_PHASES:
+            self.traction.stop()
+        if after is Phase.CONTRACTING and self.fsm.plan.contraction == StrokeModes(SpikeMode.ACTIVE, SpikeMode.ACTIVE):
+            self.traction.start(pos, self.pose.last)  # both spikes set: the frame must follow the slide
         if before in STROKE_PHASES and self._stroke is not None:
             t0, kind, h0, p0 = self._stroke
             self.bus.publish(TOPIC_STROKE, StrokeRecord(t0, now, kind, self.fsm.step_index, self.fsm.cycle,
