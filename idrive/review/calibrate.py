@@ -1,23 +1,25 @@
-"""``idrive calibrate FILE...``: fit the turning model's shifts (y1, y2, z1, z2) to recorded turns.
+"""``idrive calibrate FILE...``: fit the turning model to recorded turns, and slip and draft to straight runs.
 
-The model (paper eqs. 1–2, ``idrive.control.cycle.predicted_turn_deg``, ``sim_backends.kinematics``): with
-one spike gripping, the frame turns about it so that the angle phi(u) of the spike seen from the
-centre of resistance A follows the slide position u: tan phi = s_eff(u) / x_eff(u), with
-x_eff = x2 + u - y(u) and s_eff = s - z(u); during an expansion A shifts linearly from (y2, z2) at
-the back to (y1, z1) at the front, during a contraction it does not shift. A stroke turns the frame
-by g · (phi(u_grip) - phi(u)), g the castor gain (1 in the paper's model).
+Turning (paper eqs. 1-2, ``docs/model.md`` §3): with one spike holding, the frame turns about the
+spike's tip so that the angle phi(u) of the tip seen from the centre of resistance A follows the
+slide position u: tan phi = s_eff(u) / x_eff(u), x_eff = x2 - trail + u - y(u), s_eff = s - side z(u)
+(side +1 for the left spike). During an expansion A shifts linearly from (y2, z2) at the back to
+(y1, z1) at the front; during a contraction it does not shift. A stroke turns the frame by
+g (phi(u_ref) - phi(u)), g a gain the contractions determine (1 if the design geometry is right).
 
-What is fitted: every turning stroke's *curve* (heading against slide position, from the IMU and
-the slide telemetry), from a reference sample just after the spike gripped (so the slip before the
-grip does not matter). Contraction strokes depend on the design geometry only and give the gain g;
-expansion strokes give the shifts.
+What is fitted: every turning stroke's heading curve (IMU heading against slide position) from a
+reference sample just after the spike bit, so the slip before it does not matter. Strokes in which
+the castors still swivel (the first of a turn, docs/model.md §4) are left out: the castor effect
+is real and on, but it is not the shifts.
 
-Identifiability, said plainly: heading curves determine only **two** combinations of
-(y1, y2, z1, z2): tan phi is a ratio of two linear functions of u, and angle differences fix it up
-to one more degree of freedom (the Jacobian has rank 2; ``tests/test_calibrate.py`` checks it).
-So two of the four are fitted and the other two are held at their configured values: by default
-y1 and y2 (the large, weight-transfer shifts along the axis), holding z1 and z2; ``--fit z1,z2``
-or any other pair is allowed. More data cannot lift this: it is the model's own symmetry.
+Identifiability, said plainly: a heading curve sees only the ratio s_eff / x_eff, and with z in the
+body frame, turns to one side leave one combination of (y1, y2, z1, z2) unseen (scaling A's
+distance from the spike). Turns to both sides see all four. The fit finds the unseen directions
+from the Jacobian itself and says which maneuver would show them; it then holds the parameters
+the data cannot see at their configured values and says so. Every fitted value is bounded
+physically (0 <= y < x - trail, |z| < s) and comes with a 95 % interval.
+
+Straight runs (slip and draft): ``idrive.review.calibrate_straight``.
 """
 
 from __future__ import annotations
@@ -27,183 +29,333 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 from hal.config import RobotGeometry
 from hal.messages import ImuSample, SlideTelemetry
 from idrive.control.pose import YawUnwrapper
 from idrive.control.records import StrokeRecord
 from idrive.errors import InputError
+from idrive.review import calibrate_straight, fitting
 
 PARAMS = ("y1_m", "y2_m", "z1_m", "z2_m")
-MIN_TURN_DEG = 2.0  # strokes turning less than this are straight ones: not used
+MIN_TURN_DEG = 2.0  # strokes turning less than this are straight ones: not used here
 GRIP_DEG = 0.3  # the reference sample: the first after the heading moved this much
+SWIVELLED = 4.0  # a stroke is used once the turn has gone on for this many castor swivel angles
+MIN_SAMPLES = 5
+DRIFT_MAX = 0.05  # deg/s: a VN-100's gyro bias is far below this
+SCALE = {"y1_m": 0.01, "y2_m": 0.01, "z1_m": 0.01, "z2_m": 0.01, "gain": 0.01}
+OTHER_SIDE = "record a turn to the other side"
 
 
 @dataclass
 class StrokeData:
-    kind: str
+    kind: str  # contraction | expansion
+    side: int  # the holding spike: +1 left, -1 right
     u: list[float]  # slide positions from the reference sample on
-    dtheta: list[float]  # measured turn since the reference sample, degrees, positive
+    dtheta: list[float]  # measured turn since the reference sample, degrees, counter-clockwise
+    used: bool = True  # False: the castors were still swivelling
+    turned_before_deg: float = 0.0  # turning of this maneuver before the reference sample
+    t: list[float] = field(default_factory=list)  # the samples' times (for the IMU's drift)
+    run: int = 0  # which recording: each has its own IMU drift
+
+
+@dataclass
+class Estimate:
+    value: float
+    low: float
+    high: float
+    fitted: bool  # False: held at the configured value
+    note: str = ""
+
+    def within(self, truth: float, rel: float) -> bool:
+        return abs(self.value - truth) <= rel * abs(truth)
 
 
 @dataclass
 class Fit:
     params: dict[str, float]
-    fitted: tuple[str, ...]
+    estimates: dict[str, Estimate]
     gain: float
     rms_deg: float
     points: int
     strokes: int
+    used: int
+    sides: tuple[int, ...]
+    warnings: list[str] = field(default_factory=list)
     per_stroke: list[dict[str, Any]] = field(default_factory=list)
 
+    @property
+    def fitted(self) -> tuple[str, ...]:
+        return tuple(k for k in PARAMS if self.estimates[k].fitted)
+
     def toml(self) -> str:
-        lines = ["[robot]  # from idrive calibrate: " + ", ".join(self.fitted) + " fitted, the rest held"]
-        lines += [f"{k} = {self.params[k]:.4f}" for k in PARAMS]
+        """A ``[robot]`` snippet of the fitted values only; held ones are comments, with why."""
+        lines = ["[robot]  # from idrive calibrate: " + (", ".join(self.fitted) or "nothing") + " fitted"]
+        for k in PARAMS:
+            e = self.estimates[k]
+            if e.fitted:
+                lines.append(f"{k} = {e.value:.4f}  # 95 % {e.low:.4f} .. {e.high:.4f}")
+            else:
+                lines.append(f"# {k} = {e.value:.4f}  held: {e.note}")
         return "\n".join(lines) + "\n"
 
 
-def _phi(geo: RobotGeometry, p: dict[str, float], u: float, expansion: bool) -> float:
+# ---- the model -----------------------------------------------------------------------------------
+def _phi(geo: RobotGeometry, p: dict[str, float], u: float, expansion: bool, side: int) -> float:
     if expansion:
         f = u / geo.stroke_m
         y = p["y2_m"] + (p["y1_m"] - p["y2_m"]) * f
         z = p["z2_m"] + (p["z1_m"] - p["z2_m"]) * f
     else:
         y = z = 0.0
-    return math.atan2(geo.spike_lateral_m - z, geo.x2_m + u - y)
+    return math.atan2(side * (geo.spike_lateral_m - side * z), geo.x2_m - geo.spike_trail_m + u - y)
 
 
-def predicted(geo: RobotGeometry, p: dict[str, float], s: StrokeData, gain: float) -> list[float]:
-    exp = s.kind == "expansion"
-    ref = _phi(geo, p, s.u[0], exp)
-    sign = 1.0 if exp else -1.0
-    return [gain * sign * math.degrees(ref - _phi(geo, p, u, exp)) for u in s.u]
+def _phis(geo: RobotGeometry, p: dict[str, float], u: np.ndarray, expansion: bool, side: int) -> np.ndarray:
+    if expansion:
+        f = u / geo.stroke_m
+        y = p["y2_m"] + (p["y1_m"] - p["y2_m"]) * f
+        z = p["z2_m"] + (p["z1_m"] - p["z2_m"]) * f
+    else:
+        y = z = np.zeros_like(u)
+    return np.arctan2(side * (geo.spike_lateral_m - side * z), geo.x2_m - geo.spike_trail_m + u - y)
 
 
-def extract(messages: list[tuple[str, float, Any]]) -> list[StrokeData]:
-    """The turning strokes of a recording, as (u, turn) curves from the grip on."""
-    slide = [(m.t, m.position_m) for topic, _t, m in messages if isinstance(m, SlideTelemetry)]
-    unwrap = YawUnwrapper()
-    heading = [(m.t, unwrap.update(m.yaw_deg)) for _topic, _t, m in messages if isinstance(m, ImuSample)]
-    strokes = [m for _topic, _t, m in messages if isinstance(m, StrokeRecord)]
-    ht = [h[0] for h in heading]
+def castor_gain(geo: RobotGeometry, s: StrokeData) -> np.ndarray:
+    """The castors' share of the model's rotation at each sample (docs/model.md §4), from how far the
+    turn has gone (measured): crosswise_gain + (1 - crosswise_gain)(1 - exp(-turned / swivel))."""
+    c = geo.castors
+    turned = s.turned_before_deg + np.abs(np.asarray(s.dtheta))
+    return c.crosswise_gain + (1.0 - c.crosswise_gain) * (1.0 - np.exp(-turned / c.swivel_deg))
 
-    def heading_at(t: float) -> float:
-        i = bisect.bisect_left(ht, t)
-        if i <= 0:
-            return heading[0][1]
-        if i >= len(ht):
-            return heading[-1][1]
-        (t0, h0), (t1, h1) = heading[i - 1], heading[i]
-        return h0 + (h1 - h0) * (t - t0) / (t1 - t0) if t1 > t0 else h1
 
-    out: list[StrokeData] = []
-    for st in strokes:
-        if abs(st.heading_change_deg) < MIN_TURN_DEG or not heading:
-            continue
-        sign = 1.0 if st.heading_change_deg > 0 else -1.0
-        samples = [(u, sign * heading_at(t)) for t, u in slide if st.t_start <= t <= st.t]
-        if len(samples) < 5:
-            continue
-        h0 = samples[0][1]
-        start = next((i for i, (_u, h) in enumerate(samples) if h - h0 > GRIP_DEG), None)
-        if start is None or len(samples) - start < 5:
-            continue
-        ref_h = samples[start][1]
-        out.append(StrokeData(st.kind, [u for u, _h in samples[start:]], [h - ref_h for _u, h in samples[start:]]))
+def predicted(geo: RobotGeometry, p: dict[str, float], s: StrokeData, gain: float, drift: float = 0.0,
+              castors: bool = True) -> np.ndarray:
+    """The model's turn since the reference sample, degrees, at each of the stroke's samples."""
+    u = np.asarray(s.u, float)
+    model = -np.degrees(_phis(geo, p, u, s.kind == "expansion", s.side))
+    model -= model[0]
+    if castors:
+        steps = np.diff(model, prepend=model[0]) * castor_gain(geo, s)
+        model = np.cumsum(steps)
+    out = gain * model
+    if drift and s.t:
+        t = np.asarray(s.t, float)
+        out = out + drift * (t - t[0])
     return out
 
 
-def _solve(a: list[list[float]], b: list[float]) -> list[float]:
-    n = len(b)
-    m = [[*row, b[i]] for i, row in enumerate(a)]
-    for c in range(n):
-        piv = max(range(c, n), key=lambda r: abs(m[r][c]))
-        m[c], m[piv] = m[piv], m[c]
-        if abs(m[c][c]) < 1e-300:
-            raise ArithmeticError("singular normal equations")
-        for r in range(n):
-            if r != c:
-                k = m[r][c] / m[c][c]
-                m[r] = [x - k * y for x, y in zip(m[r], m[c], strict=True)]
-    return [m[i][n] / m[i][i] for i in range(n)]
+def bounds(geo: RobotGeometry) -> dict[str, tuple[float, float]]:
+    """Physical bounds: A shifts forward during expansion (y >= 0) but the tip stays ahead of it
+    (x - trail - y > 2 cm, and no shift longer than the stroke); sideways, A stays between the spikes."""
+    ymax = min(geo.stroke_m, geo.x2_m - geo.spike_trail_m - 0.02)
+    zmax = geo.spike_lateral_m - 0.02
+    return {"y1_m": (0.0, ymax), "y2_m": (0.0, ymax), "z1_m": (-zmax, zmax), "z2_m": (-zmax, zmax),
+            "gain": (0.5, 1.5)}
 
 
-def _residuals(geo: RobotGeometry, p: dict[str, float], data: list[StrokeData], gain: float) -> list[float]:
-    r: list[float] = []
-    for s in data:
-        r += [pr - me for pr, me in zip(predicted(geo, p, s, gain), s.dtheta, strict=True)]
-    return r
+# ---- the data -------------------------------------------------------------------------------------
+def extract(messages: list[tuple[str, float, Any]], geo: RobotGeometry | None = None, run: int = 0) -> list[StrokeData]:
+    """The turning strokes of a recording, as (u, turn) curves from the grip on."""
+    geo = geo or RobotGeometry()
+    slide = [(m.t, m.position_m) for _topic, _t, m in messages if isinstance(m, SlideTelemetry)]
+    unwrap = YawUnwrapper()
+    heading = [(m.t, unwrap.update(m.yaw_deg)) for _topic, _t, m in messages if isinstance(m, ImuSample)]
+    strokes = sorted((m for _topic, _t, m in messages if isinstance(m, StrokeRecord)), key=lambda s: s.t_start)
+    st_t = [s[0] for s in slide]
+
+    def slide_at(t: float) -> float | None:
+        """The slide position at an IMU sample's time (the slide moves smoothly; the IMU is faster)."""
+        i = bisect.bisect_left(st_t, t)
+        if i <= 0 or i >= len(st_t):
+            return None
+        (t0, u0), (t1, u1) = slide[i - 1], slide[i]
+        return u0 + (u1 - u0) * (t - t0) / (t1 - t0) if t1 > t0 else u1
+
+    out: list[StrokeData] = []
+    turned, turn_sign = 0.0, 0
+    swivel = geo.castors.swivel_deg
+    for st in strokes:
+        if abs(st.heading_change_deg) < MIN_TURN_DEG or not heading or st.kind not in ("contraction", "expansion"):
+            turned, turn_sign = 0.0, 0  # straight travel swings the castors back in line
+            continue
+        sign = 1 if st.heading_change_deg > 0 else -1
+        if sign != turn_sign:
+            turned, turn_sign = 0.0, sign
+        before = turned
+        turned += abs(st.heading_change_deg)
+        samples = [(u, h, t) for t, h in heading if st.t_start <= t <= st.t and (u := slide_at(t)) is not None]
+        if len(samples) < MIN_SAMPLES:
+            continue
+        h0 = samples[0][1]
+        start = next((i for i, (_u, h, _t) in enumerate(samples) if sign * (h - h0) > GRIP_DEG), None)
+        if start is None or len(samples) - start < MIN_SAMPLES:
+            continue
+        ref_h = samples[start][1]
+        side = -sign if st.kind == "contraction" else sign
+        turned_ref = before + sign * (ref_h - h0)
+        out.append(StrokeData(st.kind, side, [u for u, _h, _t in samples[start:]],
+                              [h - ref_h for _u, h, _t in samples[start:]],
+                              used=turned_ref >= SWIVELLED * swivel, turned_before_deg=turned_ref,
+                              t=[t for _u, _h, t in samples[start:]], run=run))
+    return out
 
 
-def fit(geo: RobotGeometry, data: list[StrokeData], fit_params: tuple[str, ...] = ("y1_m", "y2_m")) -> Fit:
+# ---- the fit --------------------------------------------------------------------------------------
+def _blind_message(blind: list[dict[str, float]], sides: tuple[int, ...]) -> str:
+    names = sorted({n for d in blind for n in d if n in PARAMS}, key=PARAMS.index)
+    if len(sides) < 2 and names:
+        return (f"{', '.join(names)}: not identifiable from turns to one side only (scaling A's distance "
+                f"from the spike leaves every heading curve the same): {OTHER_SIDE}")
+    return f"{', '.join(names) or 'gain'}: not identifiable from these strokes: record a longer turn (more cycles)"
+
+
+def fit(geo: RobotGeometry, data: list[StrokeData], fit_params: tuple[str, ...] = PARAMS) -> Fit:
+    unknown = [p for p in fit_params if p not in PARAMS]
+    if unknown:
+        raise InputError("calibrate", [f"--fit: {', '.join(unknown)} is not one of {', '.join(PARAMS)}"])
     if not data:
         raise InputError("calibrate", ["no turning strokes in the recordings (a turn step is needed)"])
-    unknown = [p for p in fit_params if p not in PARAMS]
-    if unknown or len(fit_params) != 2:
-        raise InputError("calibrate", [f"--fit: two of {', '.join(p[:2] for p in PARAMS)}; got {fit_params}"])
-    p = {k: float(getattr(geo, k)) for k in PARAMS}
-    contractions = [s for s in data if s.kind == "contraction"]
-    expansions = [s for s in data if s.kind == "expansion"]
-    gain = 1.0
-    if contractions:  # least-squares gain: measured = g * model, the model needing no shifts
-        num = den = 0.0
-        for s in contractions:
-            model = predicted(geo, p, s, 1.0)
-            num += sum(m * d for m, d in zip(model, s.dtheta, strict=True))
-            den += sum(m * m for m in model)
-        gain = num / den if den > 0 else 1.0
-    if not expansions:
-        raise InputError("calibrate", ["no turning expansion strokes: the shifts act only during expansion"])
-    lam = 1e-3
-    cost = sum(x * x for x in _residuals(geo, p, expansions, gain))
-    for _ in range(100):
-        r = _residuals(geo, p, expansions, gain)
-        jac = []
-        for k in fit_params:
-            q = dict(p)
-            q[k] += 1e-6
-            jac.append([(a - b) / 1e-6 for a, b in zip(_residuals(geo, q, expansions, gain), r, strict=True)])
-        jtj = [[sum(a * b for a, b in zip(ji, jj, strict=True)) for jj in jac] for ji in jac]
-        jtr = [sum(a * b for a, b in zip(ji, r, strict=True)) for ji in jac]
-        for i in range(len(jtj)):
-            jtj[i][i] *= 1.0 + lam
-        step = _solve(jtj, [-x for x in jtr])
-        trial = dict(p)
-        for k, d in zip(fit_params, step, strict=True):
-            trial[k] += d
-        try:
-            new_cost = sum(x * x for x in _residuals(geo, trial, expansions, gain))
-        except (ValueError, ZeroDivisionError):
-            new_cost = math.inf
-        if new_cost < cost:
-            p, lam = trial, lam / 3
-            done = cost - new_cost < 1e-12 * max(cost, 1e-12)
-            cost = new_cost
-            if done:
-                break
+    used = [s for s in data if s.used]
+    if not any(s.kind == "expansion" for s in used):
+        raise InputError("calibrate", ["no turning expansion with the castors swivelled: the shifts act only "
+                                       "during expansion; record a turn of at least 2 cycles"])
+    config = {k: float(getattr(geo, k)) for k in PARAMS}
+    sides = tuple(sorted({s.side for s in used if s.kind == "expansion"}))
+    bnd = bounds(geo)
+    warnings: list[str] = []
+    free = ["gain", *fit_params]
+    result = _run(geo, used, config, free, bnd)
+    blind = [d for d in result.blind() if any(n in PARAMS for n in d)]
+    held_note = ""
+    if blind:
+        warnings.append(_blind_message(blind, sides))
+        held_note = warnings[-1].split(": ", 1)[-1]
+        unseen = {n for d in blind for n in d if n in PARAMS}
+        # hold the lateral shifts (or whatever the blind direction involves most) and fit the rest
+        hold = [n for n in ("z1_m", "z2_m") if n in unseen] or sorted(unseen)[: len(blind)]
+        free = ["gain", *[n for n in fit_params if n not in hold]]
+        result = _run(geo, used, config, free, bnd)
+    params = dict(config)
+    params.update({n: float(v) for n, v in zip(result.names, result.x, strict=True) if n in PARAMS})
+    gain = float(result.x[result.names.index("gain")])
+    ci = result.intervals()
+    for n in (b for b in result.at_bound() if b in PARAMS or b == "gain"):
+        lo, hi = bnd[n]
+        warnings.append(f"{n} ended on its physical bound ({lo:.3f} .. {hi:.3f}): the data ask for more than "
+                        f"the model allows; check x1_m/x2_m and spike_trail_m before using it")
+    estimates: dict[str, Estimate] = {}
+    for k in PARAMS:
+        if k in result.names:
+            lo, hi = ci[k]
+            estimates[k] = Estimate(params[k], lo, hi, True)
         else:
-            lam *= 10
-            if lam > 1e8:
-                break
-    n = sum(len(s.u) for s in expansions)
+            estimates[k] = Estimate(config[k], config[k], config[k], False,
+                                    held_note or "not asked for (--fit)")
+    if abs(gain - 1.0) > 0.05:
+        warnings.append(f"contraction gain {gain:.3f}: the contractions turn {abs(gain - 1):.0%} "
+                        f"{'more' if gain > 1 else 'less'} than the design geometry says: check spike_trail_m, x2_m")
     per = []
     for s in data:
-        pr = predicted(geo, p, s, gain)
-        per.append({"kind": s.kind, "measured_deg": round(s.dtheta[-1], 3), "model_deg": round(pr[-1], 3)})
-    return Fit(p, tuple(fit_params), gain, math.sqrt(cost / max(n, 1)), n, len(data), per)
+        pr = predicted(geo, params, s, gain)
+        per.append({"kind": s.kind, "side": "left" if s.side > 0 else "right", "used": s.used,
+                    "measured_deg": round(s.dtheta[-1], 3), "model_deg": round(pr[-1], 3)})
+    n = sum(len(s.u) for s in used)
+    return Fit(params, estimates, gain, result.rms, n, len(data), len(used), sides, warnings, per)
 
 
-def calibrate_files(paths: list[str], fit_params: tuple[str, ...] = ("y1_m", "y2_m"),
-                    geo: RobotGeometry | None = None) -> Fit:
-    """Fit over every turning stroke of every file; the geometry comes from the first file's config."""
+def _run(geo: RobotGeometry, data: list[StrokeData], config: dict[str, float], free: list[str],
+         bnd: dict[str, tuple[float, float]]) -> fitting.Result:
+    """One bounded fit of ``free`` (and each recording's IMU drift, a nuisance: a gyro bias turns
+    the measured heading slowly, which over a stroke would pass for a shift)."""
+    meas_parts = [np.asarray(s.dtheta, float) for s in data]
+    runs = sorted({s.run for s in data})
+    names = [*free, *(f"drift{r}" for r in runs)]
+
+    def residuals(x: np.ndarray) -> np.ndarray:
+        p = dict(config)
+        p.update({n: float(v) for n, v in zip(free, x, strict=False)})
+        gain = p.pop("gain", 1.0)
+        drift = {r: float(v) for r, v in zip(runs, x[len(free):], strict=True)}
+        # each stroke's curve starts from one noisy reference sample: its offset is free (profiled out)
+        out = []
+        for s, m in zip(data, meas_parts, strict=True):
+            r = predicted(geo, p, s, gain, drift[s.run]) - m
+            out.append(r - r.mean())
+        return np.concatenate(out)
+
+    x0 = [1.0 if n == "gain" else config[n] for n in free] + [0.0] * len(runs)
+    lower = [bnd[n][0] for n in free] + [-DRIFT_MAX] * len(runs)
+    upper = [bnd[n][1] for n in free] + [DRIFT_MAX] * len(runs)
+    scale = [SCALE[n] for n in free] + [0.001] * len(runs)
+    return fitting.fit(residuals, names, x0, lower, upper, scale, blocks=[len(s.u) for s in data])
+
+
+# ---- files ----------------------------------------------------------------------------------------
+TOPICS = {"/slide/telemetry", "/imu/imu", "/stroke", "/pose", "/tool/state"}
+
+
+def read(paths: list[str], geo: RobotGeometry | None = None) -> tuple[RobotGeometry, dict[str, Any],
+                                                                      list[list[tuple[str, float, Any]]]]:
+    """The geometry (the first file's config unless given), that config, and each file's messages."""
     from idrive.review.logs import iter_messages, scan
 
-    data: list[StrokeData] = []
+    runs = []
+    config: dict[str, Any] = {}
     for path in paths:
+        cfg = scan(path).attachment_json("config.json")
+        if not cfg:
+            raise InputError(path, ["no config.json attachment: not an idrive recording"])
+        if not config:
+            config = cfg
         if geo is None:
-            cfg = scan(path).attachment_json("config.json")
-            if not cfg:
-                raise InputError(path, ["no config.json attachment: not an idrive recording"])
             geo = RobotGeometry.model_validate(cfg["robot"])
-        data += extract(list(iter_messages(path, {"/slide/telemetry", "/imu/imu", "/stroke"})))
+        runs.append(list(iter_messages(path, TOPICS)))
     assert geo is not None
+    return geo, config, runs
+
+
+def calibrate_files(paths: list[str], fit_params: tuple[str, ...] = PARAMS,
+                    geo: RobotGeometry | None = None) -> Fit:
+    """Fit the shifts over every turning stroke of every file."""
+    geo, _config, runs = read(paths, geo)
+    data: list[StrokeData] = []
+    for i, messages in enumerate(runs):
+        data += extract(messages, geo, i)
     return fit(geo, data, fit_params)
+
+
+@dataclass
+class Calibration:
+    turn: Fit | None
+    straight: calibrate_straight.StraightFit | None
+    notes: list[str] = field(default_factory=list)  # what could not be fitted at all, and why
+
+
+def calibrate_all(paths: list[str], fit_params: tuple[str, ...] = PARAMS, geo: RobotGeometry | None = None,
+                  soil: calibrate_straight.HeldSoil | None = None) -> Calibration:
+    """Whatever the recordings can tell: the turning model from their turns, slip and draft from their
+    straight runs. An ``InputError`` only if they hold neither."""
+    geo, _config, runs = read(paths, geo)
+    turns: list[StrokeData] = []
+    straight: list[calibrate_straight.StraightStroke] = []
+    returns: list[float] = []
+    for i, messages in enumerate(runs):
+        turns += extract(messages, geo, i)
+        st, ret = calibrate_straight.extract(messages, geo)
+        straight += st
+        returns += ret
+    out = Calibration(None, None)
+    try:
+        out.turn = fit(geo, turns, fit_params)
+    except InputError as exc:
+        out.notes += [f"turning: {e}" for e in exc.errors]
+    if straight and returns:
+        out.straight = calibrate_straight.fit(geo, straight, returns, soil)
+    else:
+        out.notes.append("slip and draft: no straight run with its expansions (spikes out) in the recordings: "
+                         "record a straight run of 2 cycles or more")
+    if out.turn is None and out.straight is None:
+        raise InputError("calibrate", out.notes)
+    return out

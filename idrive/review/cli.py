@@ -92,30 +92,63 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
-    from idrive.review.calibrate import calibrate_files
+    from idrive.review.calibrate import PARAMS, calibrate_all
+    from idrive.review.calibrate_straight import HeldSoil
 
     geo = None
     if args.config:
         from idrive.config import load_config
 
         geo = load_config(args.config).robot
-    params = tuple(p if p.endswith("_m") else f"{p}_m" for p in args.fit.split(","))
-    fit = calibrate_files(args.files, params, geo)
+    params = tuple(p if p.endswith("_m") else f"{p}_m" for p in args.fit.split(",")) if args.fit else PARAMS
+    cal = calibrate_all(args.files, params, geo, HeldSoil(depth_exponent=args.depth_exponent))
+    snippets = "".join(x.toml() + "\n" for x in (cal.turn, cal.straight) if x is not None)
     if args.json:
-        print(json.dumps({"params": fit.params, "fitted": fit.fitted, "gain": fit.gain, "rms_deg": fit.rms_deg,
-                          "points": fit.points, "strokes": fit.per_stroke}, sort_keys=True))
+        out: dict[str, Any] = {"notes": cal.notes}
+        if cal.turn is not None:
+            t = cal.turn
+            out["turn"] = {"params": t.params, "fitted": t.fitted, "gain": t.gain, "rms_deg": t.rms_deg,
+                           "points": t.points, "strokes": t.per_stroke, "warnings": t.warnings,
+                           "intervals": {k: [e.low, e.high] for k, e in t.estimates.items()}}
+        if cal.straight is not None:
+            s = cal.straight
+            out["straight"] = {"estimates": {k: {"value": e.value, "low": e.low, "high": e.high, "n": e.n,
+                                                 "fitted": e.fitted, "note": e.note} for k, e in s.estimates.items()},
+                               "return_a": s.return_a, "strokes": s.per_stroke, "warnings": s.warnings}
+        print(json.dumps(out, sort_keys=True, default=str))
     else:
-        print(f"{fit.strokes} turning strokes, {fit.points} points; contraction gain {fit.gain:.3f}")
-        for k in fit.fitted:
-            print(f"  {k} = {fit.params[k]:.4f}")
-        print(f"residual: {fit.rms_deg:.3f}° rms (heading against slide position, expansion strokes)")
-        for s in fit.per_stroke:
-            print(f"  {s['kind']:<12} measured {s['measured_deg']:8.3f}°  model {s['model_deg']:8.3f}°")
-        print("\n" + fit.toml())
+        _print_calibration(cal)
+        print("\n" + snippets.rstrip("\n"))
     if args.out:
         with open(args.out, "w", encoding="utf-8") as f:
-            f.write(fit.toml())
+            f.write(snippets)
     return 0
+
+
+def _print_calibration(cal: Any) -> None:
+    t = cal.turn
+    if t is not None:
+        print(f"turning: {t.strokes} strokes ({t.used} with the castors swivelled), {t.points} points, "
+              f"{'both sides' if len(t.sides) > 1 else 'one side'}; contraction gain {t.gain:.3f}")
+        for k, e in t.estimates.items():
+            state = f"95 % {e.low:.4f} .. {e.high:.4f}" if e.fitted else f"held: {e.note}"
+            print(f"  {k} = {e.value:.4f}  ({state})")
+        print(f"  residual: {t.rms_deg:.3f}° rms (heading against slide position)")
+        for s in t.per_stroke:
+            print(f"  {s['kind']:<12} {s['side']:<5} {'' if s['used'] else '(castors swivelling) '}"
+                  f"measured {s['measured_deg']:8.3f}°  model {s['model_deg']:8.3f}°")
+        for w in t.warnings:
+            print(f"  warning: {w}")
+    s = cal.straight
+    if s is not None:
+        print(f"slip and draft: {s.strokes} straight contractions; slide alone {s.return_a:.2f} A")
+        for k, e in s.estimates.items():
+            state = f"95 % {e.low:.4g} .. {e.high:.4g}, {e.n} strokes" if e.fitted else e.note
+            print(f"  {k} = {e.value:.4g}  ({state})")
+        for w in s.warnings:
+            print(f"  warning: {w}")
+    for n in cal.notes:
+        print(f"note: {n}")
 
 
 def add_commands(sub: Any) -> None:
@@ -144,9 +177,11 @@ def add_commands(sub: Any) -> None:
     r.add_argument("--json", action="store_true")
     r.set_defaults(fn=cmd_recover)
 
-    c = sub.add_parser("calibrate", help="fit the turning model's shifts to recorded turns")
+    c = sub.add_parser("calibrate", help="fit the turning model to recorded turns, slip and draft to straight runs")
     c.add_argument("files", nargs="+", metavar="FILE")
-    c.add_argument("--fit", default="y1,y2", help="the two shifts to fit (default y1,y2; the others are held)")
+    c.add_argument("--fit", default=None, help="the shifts to fit (default all of y1,y2,z1,z2; the rest are held)")
+    c.add_argument("--depth-exponent", type=float, default=2.0,
+                   help="the soil's holding ~ depth ** m, held in the slip fit (2 loam/sand, ~1 clay)")
     c.add_argument("--config", default=None, help="start from this config's robot (default: the recording's)")
     c.add_argument("--out", default=None, metavar="FILE.toml", help="also write the [robot] snippet here")
     c.add_argument("--json", action="store_true")
