@@ -2,8 +2,8 @@
 
 They live in ``hal`` (the contract) rather than in ``idrive`` because both the daemon and the
 backends read them, and imports only point into ``hal``. Defaults are the paper's robot
-(``shared/reference/paper-figures.md``); the derived turning parameters are calibrated so that
-the simulator reproduces the paper's measured turns (see ``sim_backends.kinematics``).
+(``shared/reference/paper-figures.md``); ``docs/model.md`` gives every parameter's provenance
+(paper, derived, calibrated to one of the paper's figures, or assumed) and the equations.
 """
 
 from __future__ import annotations

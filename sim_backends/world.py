@@ -39,6 +39,7 @@ ROLES = ("spike_left", "spike_right", "tool")
 ROLL_PER_SPIKE_DEG = 1.5
 PITCH_SINGLE_DEG = 0.4
 TILT_TAU_S = 1.0
+TORE_AFTER_M = 0.05  # a spike that held this far and lets go has torn out (less: it was still biting)
 STALLED_ACTUATOR_A = 1.8  # an LA25 held against something it cannot move: past its over-current flag
 
 
@@ -85,7 +86,8 @@ class SpikeGrip:
     side: int
     capable: bool = False  # set: in a mode and a direction in which it can hold
     gripping: bool = False  # holding: the frame follows the slide
-    torn: bool = False  # held, then the soil gave way under it: it ploughs until it is set again
+    torn: bool = False  # as deep as it digs and holding less than the pull: it ploughs until set again
+    lost: bool = False  # it held, then tore out (counted once per set)
     holding_n: float = 0.0  # what it holds at its set depth (soil, hardness patch, spread)
     depth: float = 1.0  # its depth / the set depth (a passive spike sits at half)
     d: float = 0.0  # its travel through the soil since it was set (it remoulds a sensitive soil)
@@ -151,7 +153,7 @@ class World:
         # forces, for the currents and the record (the simulator's truth)
         self.frame_force_n = 0.0  # what the ground resists the frame with
         self.chain_force_n = 0.0
-        self.tearouts = 0  # spikes that held and then tore out of the soil
+        self.tearouts = 0  # spikes that tore out of the soil (held, then let go; or could never hold)
         self.battery = Battery(sim.battery_ah, sim.battery_soc, sim.battery_resistance_ohm)
         self.energy_wh = 0.0  # drawn from the pack: the electrical truth the power monitor estimates
         self.charge_ah = 0.0
@@ -283,7 +285,7 @@ class World:
         spread = max(0.2, 1.0 + soil.holding_jitter * self.rng.gauss(0.0, 1.0))
         g.holding_n = soil.holding_n * hard * spread
         g.depth = 1.0 if active else 0.5
-        g.gripping = g.torn = False
+        g.gripping = g.torn = g.lost = False
         g.d = g.free = g.travel = g.creep = g.resist_n = 0.0
         g.release_after = math.inf
 
@@ -376,7 +378,9 @@ class World:
                         self._grip(g)
                     elif self._bottomed(g):  # as deep as it goes and still less than the pull
                         g.torn = True
-                        self.tearouts += 1
+                        if not g.lost:
+                            g.lost = True
+                            self.tearouts += 1
         single = sum(1 for g in self.grips.values() if g.gripping) == 1
         self._move_frame(u0, direction)
         return dragged, single
@@ -410,11 +414,13 @@ class World:
             g.resist_n = min(h, load)
             if h < load:
                 # the load grew (the other spike let go) or the soil softened: it is dragged on and
-                # digs deeper; if it is as deep as it goes, it tears out
+                # digs deeper; if it is as deep as it goes, it cannot hold again
                 g.gripping = False
+                if g.travel >= TORE_AFTER_M and not g.lost:
+                    g.lost = True  # it held, and now the soil gives way: a tear-out
+                    self.tearouts += 1
                 if self._bottomed(g):
                     g.torn = True
-                    self.tearouts += 1
         self._creep += creep / len(holding)
 
     def _move_frame(self, u0: float, direction: int) -> None:

@@ -1,77 +1,187 @@
-"""idrive calibrate: logs simulated with known shifts give them back; the model's symmetry, shown."""
+"""idrive calibrate finds what was planted, or says it cannot and what to record.
+
+Recordings are simulated with the castor effect and the sensor noise on (the defaults), with
+parameters moved by ±30 % from the config the fit starts from; the fit must bring each back within
+5 %, or name the maneuver that would make it identifiable.
+"""
 
 from __future__ import annotations
 
 import math
 import tomllib
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from hal.config import RobotGeometry
 from idrive.bench.simulate import simulate
 from idrive.cli import main
-from idrive.config import DEFAULT_CONFIG, ROOT, validate_config
-from idrive.control.mission import load_mission
-from idrive.review.calibrate import PARAMS, StrokeData, calibrate_files, predicted
+from idrive.config import DEFAULT_CONFIG, load_config, validate_config
+from idrive.control.mission import Mission, StraightStep, TurnStep
+from idrive.review.calibrate import OTHER_SIDE, PARAMS, StrokeData, calibrate_all, calibrate_files, fit, predicted
+from idrive.review.calibrate_straight import TOOL_RAISED
+from sim_backends.soil import PRESETS
 
-TRUE = {"y1_m": 0.20, "y2_m": 0.36}  # the nominal config says 0.25, 0.30
+NOMINAL = RobotGeometry()  # where the fits start from
+TRUE = {"y1_m": NOMINAL.y1_m * 1.3, "y2_m": NOMINAL.y2_m * 0.7, "z1_m": NOMINAL.z1_m * 1.3, "z2_m": NOMINAL.z2_m * 0.7}
+# per soil: the factors planted on its preset (directions that keep the spikes slipping)
+SOIL_PLANT = {"loam": {"holding_n": 1.3, "draft_n_per_cm": 1.3, "rolling_resistance": 0.7},
+              "sand": {"holding_n": 0.7, "draft_n_per_cm": 1.3, "rolling_resistance": 0.7}}
+
+
+def soil_truth(soil: str) -> dict[str, float]:
+    return {k: getattr(PRESETS[soil], k) * f for k, f in SOIL_PLANT[soil].items()}
+
+
+def _record_turn(args: tuple[str, int, str]) -> str:
+    direction, seed, path = args
+    data = tomllib.loads(DEFAULT_CONFIG.read_text())
+    data["robot"].update(TRUE)
+    data["sim"]["seed"] = seed
+    m = Mission(name=direction, steps=[TurnStep(maneuver="turn", direction=direction, cycles=4)])
+    assert simulate(validate_config(data), m, log_path=path)["final_state"] == "IDLE"
+    return path
+
+
+def _record_straight(args: tuple[str, str, int, str]) -> str:
+    soil, tool, seed, path = args
+    ov = {"sim.seed": seed, "sim.soil.preset": soil, **{f"sim.soil.{k}": v for k, v in soil_truth(soil).items()}}
+    m = Mission(name=tool, steps=[StraightStep(maneuver="straight", cycles=3, tool=tool)])
+    assert simulate(load_config(None, ov), m, log_path=path)["final_state"] == "IDLE"
+    return path
 
 
 @pytest.fixture(scope="module")
-def turn_logs(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
-    data = tomllib.loads(DEFAULT_CONFIG.read_text())
-    data["robot"].update(TRUE)
-    # castor gain 1: the castors' swivel lag is a separate effect the paper's model does not have
-    data["sim"].setdefault("soil", {})["castor_gain0"] = 1.0
-    cfg = validate_config(data)
+def logs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """Two 4-cycle turns (left, right) and, per soil, 3 straight cycles with the tool lowered and raised."""
     d = tmp_path_factory.mktemp("cal")
-    paths = []
-    for seed, direction in ((1, "left"), (2, "right")):
-        mission = load_mission(ROOT / "configs" / "missions" / "paper-turn.toml", 1.12)
-        if direction == "right":
-            mission = mission.model_copy(update={"steps": [mission.steps[0].model_copy(update={"direction": "right"})]})
-        cfg_s = cfg.model_copy(update={"sim": cfg.sim.model_copy(update={"seed": seed})})
-        p = d / f"turn-{direction}.mcap"
-        assert simulate(cfg_s, mission, log_path=str(p))["final_state"] == "IDLE"
-        paths.append(p)
-    return paths
+    turns = [("left", 1, str(d / "turn-left.mcap")), ("right", 2, str(d / "turn-right.mcap"))]
+    straights = [(soil, tool, seed, str(d / f"{soil}-{tool}.mcap"))
+                 for seed, (soil, tool) in enumerate(((s, t) for s in SOIL_PLANT for t in ("lowered", "raised")), 3)]
+    with ProcessPoolExecutor(max_workers=2) as pool:
+        a = pool.map(_record_turn, turns)
+        b = pool.map(_record_straight, straights)
+        paths = [*a, *b]
+    return {Path(p).stem: Path(p) for p in paths}
 
 
-def test_round_trip_within_10_percent(turn_logs: list[Path]) -> None:
-    fit = calibrate_files([str(p) for p in turn_logs], geo=RobotGeometry())  # start from the nominal values
+# ---- turning ---------------------------------------------------------------------------------------
+def test_turns_to_both_sides_give_all_four_shifts_back_within_5_percent(logs: dict[str, Path]) -> None:
+    f = calibrate_files([str(logs["turn-left"]), str(logs["turn-right"])], geo=NOMINAL)
+    assert f.warnings == [] and f.sides == (-1, 1)
+    assert f.used == 12 and f.strokes == 16  # the first cycle of each turn: castors swivelling, left out
     for k, v in TRUE.items():
-        assert fit.params[k] == pytest.approx(v, rel=0.10), k
-        assert fit.params[k] == pytest.approx(v, rel=0.03), k  # in fact much better than 10 %
-    assert fit.rms_deg < 0.2 and fit.strokes == 12
-    assert fit.gain == pytest.approx(1.0, abs=0.02)
-    snippet = tomllib.loads(fit.toml())["robot"]
-    assert set(snippet) == set(PARAMS) and snippet["z1_m"] == 0.03
+        e = f.estimates[k]
+        assert e.fitted and e.within(v, 0.05), (k, e, v)
+        assert e.high - e.low < 0.1 * v  # an interval that says so
+    assert f.gain == pytest.approx(1.0, abs=0.01) and f.rms_deg < 0.06  # the IMU's 0.05° noise
+    snippet = tomllib.loads(f.toml())["robot"]
+    assert set(snippet) == set(PARAMS)
+    assert snippet["z2_m"] == pytest.approx(TRUE["z2_m"], rel=0.05)
 
 
-def test_cli_prints_values_residual_and_snippet(turn_logs: list[Path], tmp_path: Path,
-                                               capsys: pytest.CaptureFixture[str]) -> None:
+def test_turns_to_one_side_say_so_and_hold_the_lateral_shifts(logs: dict[str, Path]) -> None:
+    f = calibrate_files([str(logs["turn-left"])], geo=NOMINAL)
+    assert len(f.warnings) == 2 and f.warnings[0].endswith(f"not identifiable from turns to one side only "
+                                                           f"(scaling A's distance from the spike leaves every "
+                                                           f"heading curve the same): {OTHER_SIDE}")
+    assert f.warnings[1] == ("y1_m, y2_m: fitted with the others held at their configured values; their "
+                             "intervals assume those")
+    assert not f.estimates["z1_m"].fitted and not f.estimates["z2_m"].fitted
+    assert f.estimates["z1_m"].value == NOMINAL.z1_m  # held, not a number the data never saw
+    snippet = tomllib.loads(f.toml())["robot"]
+    assert set(snippet) == {"y1_m", "y2_m"}  # the held ones are comments, with why
+    assert "record a turn to the other side" in f.toml()
+
+
+def _synthetic(geo: RobotGeometry, p: dict[str, float], sides: tuple[int, ...], noise: float = 0.0,
+               seed: int = 1) -> list[StrokeData]:
+    rng = np.random.default_rng(seed)
+    out = []
+    for side in sides:
+        for kind in ("contraction", "expansion", "contraction", "expansion"):
+            u = list(np.linspace(1.1, 0.01, 400) if kind == "contraction" else np.linspace(0.01, 1.1, 400))
+            s = StrokeData(kind, side if kind == "expansion" else -side, u, [0.0] * 400, turned_before_deg=90.0)
+            clean = predicted(geo, p, s, 1.0)
+            s.dtheta = list(clean + rng.normal(0.0, noise, len(u)))
+            out.append(s)
+    return out
+
+
+def test_the_blind_direction_is_found_from_the_jacobian() -> None:
+    truth = {"y1_m": 0.2, "y2_m": 0.1, "z1_m": 0.03, "z2_m": 0.01}
+    both = fit(NOMINAL, _synthetic(NOMINAL, truth, (1, -1)))
+    assert both.warnings == [] and all(abs(both.params[k] - v) < 1e-4 for k, v in truth.items())
+    one = fit(NOMINAL, _synthetic(NOMINAL, truth, (1,)))
+    assert OTHER_SIDE in one.warnings[0] and one.fitted == ("y1_m", "y2_m")
+    # what one side cannot see: another set of shifts with the same heading curves, far apart
+    s, x2, L = NOMINAL.spike_lateral_m, NOMINAL.x2_m - NOMINAL.spike_trail_m, NOMINAL.stroke_m
+    k = 1.08
+    z2 = s - k * (s - truth["z2_m"])
+    z1 = z2 + k * (truth["z1_m"] - truth["z2_m"])
+    y2 = x2 - k * (x2 - truth["y2_m"])
+    y1 = y2 + L - k * (L - (truth["y1_m"] - truth["y2_m"]))
+    twin = {"y1_m": y1, "y2_m": y2, "z1_m": z1, "z2_m": z2}
+    stroke = _synthetic(NOMINAL, truth, (1,))[1]
+    a, b = predicted(NOMINAL, truth, stroke, 1.0), predicted(NOMINAL, twin, stroke, 1.0)
+    assert np.max(np.abs(a - b)) < 1e-3 and abs(y1 - truth["y1_m"]) > 0.05
+
+
+def test_shifts_are_bounded_physically() -> None:
+    """Curves that ask for A to shift backwards (negative y) get y = 0 and a warning, never a negative
+    number in the snippet."""
+    bad = {"y1_m": -0.06, "y2_m": -0.08, "z1_m": 0.0, "z2_m": 0.0}
+    geo = NOMINAL.model_copy(update={"y1_m": 0.0, "y2_m": 0.0, "z1_m": 0.0, "z2_m": 0.0})
+    f = fit(NOMINAL, _synthetic(geo, bad, (1, -1), noise=0.02))
+    assert f.params["y1_m"] >= 0.0 and f.params["y2_m"] >= 0.0
+    assert any(w.startswith("y2_m refused: it ended on its physical bound") for w in f.warnings)
+    assert not f.estimates["y2_m"].fitted and "y2_m" not in tomllib.loads(f.toml())["robot"]
+
+
+def test_cli_prints_values_intervals_and_snippets(logs: dict[str, Path], tmp_path: Path,
+                                                  capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "robot.toml"
-    assert main(["calibrate", str(turn_logs[0]), "--config", str(DEFAULT_CONFIG), "--out", str(out)]) == 0
+    files = [str(logs["turn-left"]), str(logs["turn-right"]), str(logs["loam-lowered"]), str(logs["loam-raised"])]
+    assert main(["calibrate", *files, "--config", str(DEFAULT_CONFIG), "--out", str(out)]) == 0
     text = capsys.readouterr().out
-    assert "y1_m = 0.2" in text and "residual" in text and "[robot]" in text
-    assert tomllib.loads(out.read_text())["robot"]["y2_m"] == pytest.approx(0.36, rel=0.1)
-    assert main(["calibrate", str(turn_logs[0]), "--fit", "y1,q9"]) == 2
+    assert "95 %" in text and "residual" in text and "[robot]" in text and "[sim.soil]" in text
+    written = tomllib.loads(out.read_text())
+    assert written["robot"]["y2_m"] == pytest.approx(TRUE["y2_m"], rel=0.05)
+    assert written["sim"]["soil"]["draft_n_per_cm"] == pytest.approx(soil_truth("loam")["draft_n_per_cm"], rel=0.05)
+    assert main(["calibrate", str(logs["turn-left"]), "--fit", "y1,q9"]) == 2
 
 
-def test_only_two_of_the_four_shifts_are_identifiable() -> None:
-    """tan(phi) is a ratio of linear functions of u: scaling numerator and denominator together
-    (a 1-parameter family), and the unknown reference angle, leave every heading curve unchanged."""
-    geo = RobotGeometry()
-    s, x2, L = geo.spike_lateral_m, geo.x2_m, geo.stroke_m
-    p0 = {"y1_m": 0.25, "y2_m": 0.30, "z1_m": 0.03, "z2_m": 0.03}
-    k = 1.08  # another set of shifts: s_eff and x_eff both scaled by k
-    z2 = s - k * (s - p0["z2_m"])
-    z1 = z2 + k * (p0["z1_m"] - p0["z2_m"])
-    y2 = x2 - k * (x2 - p0["y2_m"])
-    y1 = y2 + L - k * (L - (p0["y1_m"] - p0["y2_m"]))
-    p1 = {"y1_m": y1, "y2_m": y2, "z1_m": z1, "z2_m": z2}
-    stroke = StrokeData("expansion", [0.05 + i * 0.01 for i in range(100)], [0.0] * 100)
-    a, b = predicted(geo, p0, stroke, 1.0), predicted(geo, p1, stroke, 1.0)
-    assert max(abs(x - y) for x, y in zip(a, b, strict=True)) < 1e-9
-    assert abs(y1 - p0["y1_m"]) > 0.05 and not math.isclose(z2, p0["z2_m"])  # yet they differ a lot
+# ---- slip and draft --------------------------------------------------------------------------------
+@pytest.mark.parametrize("soil", sorted(SOIL_PLANT))
+def test_slip_and_draft_come_back_within_5_percent(logs: dict[str, Path], soil: str) -> None:
+    cal = calibrate_all([str(logs[f"{soil}-lowered"]), str(logs[f"{soil}-raised"])], geo=NOMINAL)
+    s = cal.straight
+    assert s is not None and s.warnings == [] and s.strokes == 6
+    for k, v in soil_truth(soil).items():
+        e = s.estimates[k]
+        assert e.fitted and e.within(v, 0.05), (soil, k, e, v)
+        assert e.low < v < e.high or e.within(v, 0.02)
+    assert s.return_a == pytest.approx(1.5, abs=0.05)  # the slide alone: the paper's return current
+
+
+@pytest.mark.parametrize("soil", sorted(SOIL_PLANT))
+def test_lowered_runs_alone_cannot_split_draft_from_rolling(logs: dict[str, Path], soil: str) -> None:
+    cal = calibrate_all([str(logs[f"{soil}-lowered"])], geo=NOMINAL)
+    s = cal.straight
+    assert s is not None
+    assert not s.estimates["rolling_resistance"].fitted and not s.estimates["draft_n_per_cm"].fitted
+    assert any(w.endswith(TOOL_RAISED) for w in s.warnings)
+    assert math.isnan(s.estimates["draft_n_per_cm"].value)
+    # what slipped still tells what the spikes hold
+    assert s.estimates["holding_n"].within(soil_truth(soil)["holding_n"], 0.05)
+    assert "draft_n_per_cm" not in tomllib.loads(s.toml())["sim"]["soil"]
+
+
+def test_raised_runs_alone_cannot_tell_the_holding(logs: dict[str, Path]) -> None:
+    cal = calibrate_all([str(logs["loam-raised"])], geo=NOMINAL)
+    s = cal.straight
+    assert s is not None and s.estimates["rolling_resistance"].within(soil_truth("loam")["rolling_resistance"], 0.05)
+    assert not s.estimates["holding_n"].fitted and "the spikes did not slip" in s.estimates["holding_n"].note
+    assert "record a straight run with the tool lowered" in s.estimates["holding_n"].note

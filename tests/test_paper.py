@@ -1,4 +1,6 @@
-"""The simulated robot reproduces the paper's figures (shared/reference/paper-figures.md)."""
+"""The simulated robot reproduces the paper's figures (shared/reference/paper-figures.md), from its
+force model (docs/model.md), on the paper's conditions: the straight run on the soil bin (loam), the
+turn calibrated on concrete and repeated on the soil bin."""
 
 from __future__ import annotations
 
@@ -8,6 +10,7 @@ from typing import Any
 
 import pytest
 
+from idrive.bench.paper import paper_figures
 from idrive.bench.simulate import simulate
 from idrive.config import load_config
 from idrive.control.mission import Mission, TurnStep, parse_mission
@@ -23,6 +26,32 @@ def run_mission(m: Mission, seed: int = 1) -> dict[str, Any]:
     return simulate(load_config(None, {"sim.seed": seed}), m)
 
 
+# the figures the issue names, each within 5 % of the paper's (docs/model.md §6 on the 75 W)
+WITHIN_5_PERCENT = (
+    "advance, 5 straight cycles", "turn per cycle (3 cycles for 180°)", "turn per cycle, soil bin",
+    "power, straight weeding (while pulling)", "drive current pulling the implement",
+    "drive current, slide back to the front", "drive current turning",
+)
+
+
+@pytest.fixture(scope="module")
+def figures() -> dict[str, dict[str, Any]]:
+    return {r["figure"]: r for r in paper_figures()}
+
+
+@pytest.mark.parametrize("name", WITHIN_5_PERCENT)
+def test_paper_figure_within_5_percent(figures: dict[str, dict[str, Any]], name: str) -> None:
+    r = figures[name]
+    assert abs(r["deviation"]) <= 0.05, r
+
+
+def test_turning_never_above_100_w_and_the_qualitative_figures(figures: dict[str, dict[str, Any]]) -> None:
+    assert figures["power turning, peak"]["simulated"] <= 100.0
+    assert figures["180° turn, duration"]["deviation"] == pytest.approx(0.0, abs=0.15)
+    assert figures["first turning cycle the smallest"]["simulated"] == "yes"
+    assert figures["expansion turns more than contraction"]["simulated"] == "yes"
+
+
 def test_straight_five_cycles() -> None:
     r = run("paper-straight")
     assert r["final_state"] == "IDLE" and r["faults"] == []
@@ -30,7 +59,8 @@ def test_straight_five_cycles() -> None:
     assert r["distance_m"] == pytest.approx(4.98, rel=0.05)
     assert abs(r["heading_change_deg"]) < 2.0
     assert r["duration_s"] / r["cycles"] == pytest.approx(70.0, rel=0.15)
-    assert 60.0 <= r["mean_power_w"] <= 90.0
+    # over the whole run (spikes and tool moving, the slide returning) less than the 75 W while pulling
+    assert 45.0 <= r["mean_power_w"] <= 70.0
 
 
 def test_turn_left_180_in_three_cycles() -> None:

@@ -109,3 +109,23 @@ def test_status_rpc_carries_power(tmp_path: Any) -> None:
     d = power_of(pm)
     assert d["volts"] == 25.0 and 0.0 < d["soc"] <= 1.0 and d["battery_ah"] == 17.0
     assert set(d) >= {"power_w", "energy_wh", "soc", "autonomy_h", "autonomy_cycles", "wh_per_cycle", "rested"}
+
+
+def test_monitor_energy_agrees_with_the_simulators_electrical_truth_on_sand() -> None:
+    """On dry sand the currents are not the paper's (the castors sink, the draft is lower): the power
+    monitor, from the Roboteq's battery amps and volts, the actuators' amps and the base load, must
+    still agree with what the simulated pack delivered (its volts x total amps, integrated per tick)."""
+    worlds: list[Any] = []
+
+    def setup(sup: Supervisor, bus: Bus) -> None:
+        sup.on_tick.append(lambda s: worlds.append(s.resources.get("sim.world")) if not worlds and s.resources
+                           else None)
+
+    r = simulate(load_config(None, {"sim.soil.preset": "sand"}), mission("paper-straight"), setup=setup)
+    world = worlds[0]
+    paper = simulate(load_config(None), mission("paper-straight"))
+    assert r["final_state"] == "IDLE"
+    # the currents differ from the paper's: less power on sand than on the soil bin
+    assert r["mean_power_w"] < 0.95 * paper["mean_power_w"]
+    assert r["power"]["energy_wh"] == pytest.approx(world.energy_wh, rel=0.02)
+    assert r["power"]["charge_ah"] == pytest.approx(world.charge_ah, rel=0.02)

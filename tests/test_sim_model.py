@@ -29,9 +29,16 @@ def test_single_spike_contraction_matches_equation_1() -> None:
 
 
 def test_prediction_equation_2_with_paper_shift() -> None:
-    geo = RobotGeometry(y1_m=0.15, y2_m=0.15, z1_m=0.0, z2_m=0.0)
+    # the paper's uncalibrated geometry: the spike pivots under its mount, A shifts 0.15 m forward
+    geo = RobotGeometry(y1_m=0.15, y2_m=0.15, z1_m=0.0, z2_m=0.0, spike_trail_m=0.0)
     assert predicted_turn_deg(geo, "expansion") == pytest.approx(31.6, abs=0.2)  # the paper's β ≈ 32°
     assert predicted_turn_deg(geo, "contraction") == pytest.approx(21.0, abs=0.1)
+    # the simulator's: the active spike's tip trails its mount, A also shifts sideways (body frame)
+    sim = RobotGeometry()
+    alpha = predicted_turn_deg(sim, "contraction")
+    beta_left, beta_right = predicted_turn_deg(sim, "expansion", side=1), predicted_turn_deg(sim, "expansion", side=-1)
+    assert alpha == pytest.approx(24.85, abs=0.1) and beta_left == pytest.approx(37.16, abs=0.1)
+    assert beta_right - beta_left == pytest.approx(2.88, abs=0.05)  # z to the left: a right turn turns more
 
 
 def test_battery_sags_and_discharges() -> None:

@@ -28,6 +28,7 @@ from idrive.control.records import TOPIC_POWER, TOPIC_STROKE, PowerRecord, Strok
 from idrive.control.supervisor import Supervisor
 
 SOILS = ("concrete", "loam", "sand", "wet_clay")
+BOUNDS = {"power turning, peak"}  # the paper gives an upper bound ("never exceeding 100 W"), not a value
 RUNNING = 0.5  # a telemetry sample counts for a stroke's mean once the slide runs at half its full speed
 
 
@@ -109,12 +110,13 @@ def paper_figures(seed: int = 1) -> list[dict[str, Any]]:
         ("turn per cycle, soil bin", 60.0, ts["heading_change_deg"] / ts["cycles"], "°", "loam"),
         ("180° turn, duration", 220.0, ts["duration_s"], "s", "loam"),
         ("drive current turning", 2.0, ts_el.stroke_amps(("contraction", "expansion"), speed), "A", "loam"),
-        ("power turning, peak (paper: never above)", 100.0, ts["peak_power_w"], "W", "loam"),
+        ("power turning, peak", 100.0, ts["peak_power_w"], "W", "loam"),
         ("turn footprint x (prism)", 1.2, sorted(ts["footprint_m"])[0], "m", "loam"),
         ("turn footprint y (prism)", 1.9, sorted(ts["footprint_m"])[1], "m", "loam"),
     ]
     out = [{"figure": name, "paper": paper, "simulated": round(sim, 3), "unit": unit, "conditions": cond,
-            "deviation": round((sim - paper) / paper, 4)} for name, paper, sim, unit, cond in rows]
+            "deviation": round((sim - paper) / paper, 4), "bound": name in BOUNDS}
+           for name, paper, sim, unit, cond in rows]
     out.append({"figure": "first turning cycle the smallest", "paper": "yes", "conditions": "concrete",
                 "simulated": "yes" if cycles_c[0] < min(cycles_c[1:]) else "no",
                 "per_cycle_deg": [round(c, 2) for c in cycles_c]})
@@ -144,6 +146,8 @@ def soil_figures(seed: int = 1, cycles: int = 3) -> list[dict[str, Any]]:
             if abs(tu["heading_change_deg"]) > 1 else math.inf,
             "turn_a": round(tu_el.stroke_amps(("contraction", "expansion"), speed), 2),
             "tearouts": getattr(world, "tearouts", 0),
+            "retries": sum(1 for f in st["faults"] if f.get("cause") == "spike_tearout"),
+            "final_state": st["final_state"],
             "faults": sorted({f.get("cause", "") for f in st["faults"] + tu["faults"]}),
         })
     return rows
@@ -155,13 +159,18 @@ def markdown(paper: list[dict[str, Any]], soils: list[dict[str, Any]]) -> str:
         if isinstance(r["paper"], str):
             lines.append(f"| {r['figure']} | {r['conditions']} | {r['paper']} | {r['simulated']} | — |")
             continue
+        if r.get("bound"):
+            lines.append(f"| {r['figure']} | {r['conditions']} | ≤ {r['paper']:g} {r['unit']} | "
+                         f"{r['simulated']:.3g} {r['unit']} | within |")
+            continue
         lines.append(f"| {r['figure']} | {r['conditions']} | {r['paper']:g} {r['unit']} | "
                      f"{r['simulated']:.3g} {r['unit']} | {r['deviation']:+.1%} |")
-    lines += ["", "| soil | advance per cycle | Wh per metre | pull current | turn per cycle | Wh per degree "
-              "| turn current |", "| --- | --- | --- | --- | --- | --- | --- |"]
+    lines += ["", "| soil | advance per cycle | Wh per metre | pull current | tear-outs (retries) | turn per cycle "
+              "| Wh per degree | turn current |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     for s in soils:
         lines.append(f"| {s['soil']} | {s['advance_per_cycle_m']:.2f} m | {s['wh_per_m']:.2f} | {s['pull_a']:.2f} A | "
-                     f"{s['turn_deg_per_cycle']:.1f}° | {s['wh_per_deg']:.4f} | {s['turn_a']:.2f} A |")
+                     f"{s['tearouts']} ({s['retries']}) | {s['turn_deg_per_cycle']:.1f}° | {s['wh_per_deg']:.4f} | "
+                     f"{s['turn_a']:.2f} A |")
     return "\n".join(lines)
 
 

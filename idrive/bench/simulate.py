@@ -2,18 +2,36 @@
 
 from __future__ import annotations
 
+import asyncio
 from collections.abc import Callable
 from typing import Any
 
 from hal.clock import Clock
 from idrive.bus import Bus
 from idrive.config import DEVICES, AppConfig
+from idrive.control._state import State
 from idrive.control.mission import Mission
 from idrive.control.summary import Summary
-from idrive.control.supervisor import Supervisor
+from idrive.control.supervisor import MissionFinished, Supervisor
 from idrive.vtime import run_virtual
 
 SIM_EPOCH = 1_750_000_000.0  # fixed wall time for simulated recordings: same seed, same file
+UNATTENDED_PAUSE_S = 600.0  # a simulation has no operator: a pause nobody resumes for this long ends it
+
+
+async def end_unattended_pause(sup: Supervisor) -> None:
+    """Nothing resumes by itself (the failsafe's rule) and a simulation has no operator unless a test
+    or the fault injector plays one: a mission paused for ``UNATTENDED_PAUSE_S`` ends the run, with
+    final_state PAUSED, rather than running virtual time for ever."""
+    since: float | None = None
+    while True:
+        await asyncio.sleep(5.0)
+        if sup.state is State.PAUSED:
+            since = sup.now() if since is None else since
+            if sup.now() - since >= UNATTENDED_PAUSE_S:
+                raise MissionFinished
+        else:
+            since = None
 
 
 def simulate(
@@ -58,8 +76,9 @@ def simulate(
             recorder = Recorder.for_run(log_path, clock=clock, cfg=cfg, mission=mission)
             recorder.attach(bus, machine=sup.fsm)
             recorder.start()
+        tasks = [*(extra_tasks or []), end_unattended_pause] if until_done else extra_tasks
         try:
-            await sup.run(mission, extra_tasks=extra_tasks, until_done=until_done)
+            await sup.run(mission, extra_tasks=tasks, until_done=until_done)
         finally:
             if recorder is not None:
                 recorder.close()

@@ -46,16 +46,19 @@ def plan_for(maneuver: str, direction: str | None = None) -> CyclePlan:
     raise ValueError(f"unknown maneuver {maneuver!r}")
 
 
-def predicted_turn_deg(geo: RobotGeometry, stroke: str, length_m: float | None = None) -> float:
-    """Equations (1) and (2): the model's rotation for one full (or partial, from the front) stroke."""
-    s, x1, x2 = geo.spike_lateral_m, geo.x1_m, geo.x2_m
+def predicted_turn_deg(geo: RobotGeometry, stroke: str, length_m: float | None = None, side: int = 1) -> float:
+    """Equations (1) and (2): the model's rotation for one full (or partial, from the front) stroke,
+    about the tip of the ``side`` spike (+1 left), which trails its mount by ``spike_trail_m``; z is
+    in the body frame (docs/model.md §3)."""
+    s = geo.spike_lateral_m
+    x1, x2 = geo.x1_m - geo.spike_trail_m, geo.x2_m - geo.spike_trail_m
     length = geo.stroke_m if length_m is None else length_m
     if stroke == "contraction":
         xa, xb = x1, x1 - length
         return math.degrees(math.atan(s / xb) - math.atan(s / xa))
-    # expansion from the back: x4 = x2 - y2 .. x3 = x1 - y1, s4 = s - z2 .. s3 = s - z1
+    # expansion from the back: x4 = x2 - y2 .. x3 = x1 - y1, s4 = s - side z2 .. s3 = s - side z1
     x3, x4 = x1 - geo.y1_m, x2 - geo.y2_m
-    s3, s4 = s - geo.z1_m, s - geo.z2_m
+    s3, s4 = s - side * geo.z1_m, s - side * geo.z2_m
     f = length / geo.stroke_m
     xe, se = x4 + (x3 - x4) * f, s4 + (s3 - s4) * f
     return math.degrees(math.atan(s4 / x4) - math.atan(se / xe))

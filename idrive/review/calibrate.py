@@ -241,13 +241,20 @@ def fit(geo: RobotGeometry, data: list[StrokeData], fit_params: tuple[str, ...] 
     params.update({n: float(v) for n, v in zip(result.names, result.x, strict=True) if n in PARAMS})
     gain = float(result.x[result.names.index("gain")])
     ci = result.intervals()
-    for n in (b for b in result.at_bound() if b in PARAMS or b == "gain"):
-        lo, hi = bnd[n]
-        warnings.append(f"{n} ended on its physical bound ({lo:.3f} .. {hi:.3f}): the data ask for more than "
-                        f"the model allows; check x1_m/x2_m and spike_trail_m before using it")
+    refused = [b for b in result.at_bound() if b in PARAMS or b == "gain"]
+    for name in refused:
+        lo, hi = bnd[name]
+        warnings.append(f"{name} refused: it ended on its physical bound ({lo:.3f} .. {hi:.3f}), the data ask for "
+                        f"more than the model allows; check x1_m/x2_m and spike_trail_m")
+    if held_note and len(free) > 1:
+        warnings.append(f"{', '.join(n for n in free if n in PARAMS)}: fitted with the others held at their "
+                        f"configured values; their intervals assume those")
     estimates: dict[str, Estimate] = {}
     for k in PARAMS:
-        if k in result.names:
+        if k in refused:
+            estimates[k] = Estimate(params[k], params[k], params[k], False,
+                                    f"refused: on its physical bound {bnd[k][0]:.3f} .. {bnd[k][1]:.3f}")
+        elif k in result.names:
             lo, hi = ci[k]
             estimates[k] = Estimate(params[k], lo, hi, True)
         else:
@@ -260,9 +267,9 @@ def fit(geo: RobotGeometry, data: list[StrokeData], fit_params: tuple[str, ...] 
     for s in data:
         pr = predicted(geo, params, s, gain)
         per.append({"kind": s.kind, "side": "left" if s.side > 0 else "right", "used": s.used,
-                    "measured_deg": round(s.dtheta[-1], 3), "model_deg": round(pr[-1], 3)})
-    n = sum(len(s.u) for s in used)
-    return Fit(params, estimates, gain, result.rms, n, len(data), len(used), sides, warnings, per)
+                    "measured_deg": round(s.dtheta[-1], 3), "model_deg": round(float(pr[-1]), 3)})
+    points = sum(len(s.u) for s in used)
+    return Fit(params, estimates, gain, result.rms, points, len(data), len(used), sides, warnings, per)
 
 
 def _run(geo: RobotGeometry, data: list[StrokeData], config: dict[str, float], free: list[str],

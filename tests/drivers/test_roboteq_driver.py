@@ -396,7 +396,7 @@ def test_paper_straight_with_the_real_roboteq_driver() -> None:
     assert out["distance_m"] == pytest.approx(4.98, rel=0.05)
     assert abs(out["heading_change_deg"]) < 2.0
     assert out["duration_s"] / out["cycles"] == pytest.approx(70.0, rel=0.15)
-    assert 60.0 <= out["mean_power_w"] <= 90.0
+    assert 45.0 <= out["mean_power_w"] <= 70.0  # the whole run; 75 W is while pulling (docs/model.md §6)
 
 
 # ---- decode CLI and bench ------------------------------------------------------------------------
