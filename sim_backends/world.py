@@ -32,6 +32,7 @@ from hal.config import RobotGeometry, SimConfig
 from hal.interfaces import SharedResources
 from sim_backends import forces
 from sim_backends.battery import Battery
+from sim_backends.ground import Ground, SpikeGrip
 from sim_backends.kinematics import Anchor, Pose, both_spikes_pose, grip, phi, pose_about
 from sim_backends.soil import Soil, soil_from_config
 
@@ -39,7 +40,6 @@ ROLES = ("spike_left", "spike_right", "tool")
 ROLL_PER_SPIKE_DEG = 1.5
 PITCH_SINGLE_DEG = 0.4
 TILT_TAU_S = 1.0
-TORE_AFTER_M = 0.05  # a spike that held this far and lets go has torn out (less: it was still biting)
 STALLED_ACTUATOR_A = 1.8  # an LA25 held against something it cannot move: past its over-current flag
 
 
@@ -79,32 +79,13 @@ class ActuatorSim:
         return step
 
 
-@dataclass
-class SpikeGrip:
-    """One spike's state in the soil since it was last set (pushed in)."""
-
-    side: int
-    capable: bool = False  # set: in a mode and a direction in which it can hold
-    gripping: bool = False  # holding: the frame follows the slide
-    torn: bool = False  # as deep as it digs and holding less than the pull: it ploughs until set again
-    lost: bool = False  # it held, then tore out (counted once per set)
-    holding_n: float = 0.0  # what it holds at its set depth (soil, hardness patch, spread)
-    depth: float = 1.0  # its depth / the set depth (a passive spike sits at half)
-    d: float = 0.0  # its travel through the soil since it was set (it remoulds a sensitive soil)
-    free: float = 0.0  # travel left with no bite at all (a stone or root gave way)
-    release_after: float = math.inf  # an occasional slip: lose the grip after this much travel
-    travel: float = 0.0  # slide travel since it gripped
-    creep: float = 0.0  # of it, what the spike crept through the soil
-    resist_n: float = 0.0  # what it resists now
-
-
 @dataclass(frozen=True, slots=True)
 class _Sensor:
     period: float
     fn: Callable[[float], None]
 
 
-class World:
+class World(Ground):
     def __init__(self, clock: Clock, geometry: RobotGeometry, sim: SimConfig) -> None:
         self.clock = clock
         self.geo = geometry
@@ -274,155 +255,6 @@ class World:
         p = self.geo.actuators
         return self.actuators["tool"].position_mm > (p.tool_raised_mm + p.tool_lowered_mm) / 2
 
-    # ---- spikes and frame: who holds, what the frame resists, where it goes -----------------------
-    def _set_holding(self, role: str, g: SpikeGrip, active: bool) -> None:
-        """A spike was set: what it can hold here (the soil, its mode, the patch it went into)."""
-        soil = self.soil
-        bx = self.geo.spike_x(self.u)
-        here = self.hardness(*self.pose.to_world(bx, g.side * self.geo.spike_lateral_m))
-        mid = self.hardness(*self.pose.to_world(bx, 0.0))
-        hard = max(0.2, 1.0 + soil.hardness_gain * (here - mid))
-        spread = max(0.2, 1.0 + soil.holding_jitter * self.rng.gauss(0.0, 1.0))
-        g.holding_n = soil.holding_n * hard * spread
-        g.depth = 1.0 if active else 0.5
-        g.gripping = g.torn = g.lost = False
-        g.d = g.free = g.travel = g.creep = g.resist_n = 0.0
-        g.release_after = math.inf
-
-    def castor_load_n(self) -> float:
-        """Weight on the castors: the robot's, less what set spikes press into the ground."""
-        press = sum(self.soil.press_n for g in self.grips.values() if g.capable)
-        return max(0.1 * self.geo.weight_n, self.geo.weight_n - press)
-
-    def frame_resistance(self, gripping: frozenset[str], direction: int) -> float:
-        """What the ground resists the frame with when the ``gripping`` spikes hold (docs/model.md §2)."""
-        soil, geo = self.soil, self.geo
-        draft = soil.draft_n(geo.tool_depth_m, self.v) if self.tool_lowered() else 0.0
-        load = self.castor_load_n()
-        if len(gripping) != 1:
-            return forces.straight_resistance(soil.rolling_resistance, load, draft)
-        (role,) = gripping
-        s_eff, x_eff = self._resistance(self.u, direction, self.grips[role].side)
-        rho2 = s_eff * s_eff + x_eff * x_eff
-        dx_du = 1.0 - ((geo.y1_m - geo.y2_m) / geo.stroke_m if direction > 0 else 0.0)
-        rolling = forces.turning_resistance(soil.rolling_resistance, load, geo.castors, s_eff, x_eff, dx_du)
-        # the tool point moves with A and swings with the frame's rotation
-        tool_arm = abs(geo.tool_x_m - geo.resistance_x_m)
-        tool_rate = abs(x_eff) / math.sqrt(rho2) + tool_arm * abs(s_eff) / rho2
-        return rolling + draft * tool_rate
-
-    def _slipping(self, g: SpikeGrip, ds: float) -> None:
-        """A spike dragged ``ds`` through the soil without holding: being raked, it digs deeper (down to
-        the deepest it can go) and resists with what it holds there."""
-        if g.free > 0.0:
-            g.free -= ds
-            g.resist_n = 0.0
-            if g.free <= 0.0:
-                g.free = 0.0  # a fresh bite beyond the stone
-            return
-        self._drag(g, ds)
-
-    def _drag(self, g: SpikeGrip, ds: float) -> None:
-        geo = self.geo
-        g.d += ds
-        g.depth = min(geo.spike_max_depth_m / geo.spike_depth_m, g.depth + ds * geo.spike_dig_rate / geo.spike_depth_m)
-        g.resist_n = self.soil.holding(g.holding_n, g.depth, g.d)
-
-    def _bottomed(self, g: SpikeGrip) -> bool:
-        return g.depth >= self.geo.spike_max_depth_m / self.geo.spike_depth_m - 1e-9
-
-    def _step_spikes(self, u0: float, du: float) -> tuple[float, bool]:
-        """Who holds after this tick, and the frame's move. Returns (force of spikes dragged through
-        the soil with nothing holding, whether one spike alone holds)."""
-        direction = 0 if abs(du) < 1e-12 else (1 if du > 0 else -1)
-        tol = self.geo.actuators.tolerance_mm
-        capable: list[tuple[str, SpikeGrip]] = []
-        for role, g in self.grips.items():
-            act = self.actuators[role]
-            depth = self._depth(role)
-            active = depth >= 2.0 - tol / 50.0 and not act.moving
-            passive = 1.0 - 0.1 <= depth < 2.0 - tol / 50.0
-            can = active or (passive and direction < 0) or (passive and g.gripping and direction <= 0)
-            if not can:
-                g.capable = g.gripping = g.torn = False
-                g.resist_n = 0.0
-                continue
-            if not g.capable:
-                g.capable = True
-                self._set_holding(role, g, active)
-            capable.append((role, g))
-        ds = abs(du)
-        dragged = 0.0
-        if direction != 0 and capable:
-            holding = [(r, g) for r, g in capable if g.gripping]
-            if holding:
-                self.frame_force_n = frame = self.frame_resistance(frozenset(r for r, _ in holding), direction)
-                share = self.frame_resistance(frozenset(r for r, _ in capable), direction) / len(capable)
-                for _r, g in capable:
-                    if not g.gripping:
-                        self._slipping(g, ds)
-                        dragged += g.resist_n
-                        if not g.torn and g.free <= 0.0 and g.resist_n >= share:
-                            self._grip(g)  # it bit again: it takes its share from the next tick on
-                self._hold(holding, max(0.0, frame - dragged) / len(holding), ds)
-                dragged = 0.0  # the frame moves: the chain pulls the frame's resistance, not the drag
-            else:
-                demand = self.frame_resistance(frozenset(r for r, _ in capable), direction) / len(capable)
-                self.frame_force_n = 0.0
-                for _r, g in capable:
-                    self._slipping(g, ds)
-                    dragged += g.resist_n
-                    if g.torn or g.free > 0.0:
-                        continue
-                    if g.resist_n >= demand:
-                        self._grip(g)
-                    elif self._bottomed(g):  # as deep as it goes and still less than the pull
-                        g.torn = True
-                        if not g.lost:
-                            g.lost = True
-                            self.tearouts += 1
-        single = sum(1 for g in self.grips.values() if g.gripping) == 1
-        self._move_frame(u0, direction)
-        return dragged, single
-
-    def _grip(self, g: SpikeGrip) -> None:
-        g.gripping = True
-        g.travel = 0.0
-        # under the draft of the lowered tool a stone or root sometimes gives way
-        loaded = self.tool_lowered() and self.rng.random() < self.soil.slip_event_p
-        g.release_after = self.rng.uniform(0.1, 0.7) if loaded else math.inf
-
-    def _hold(self, holding: list[tuple[str, SpikeGrip]], load: float, ds: float) -> None:
-        """Spikes holding ``load`` each over ``ds`` of slide travel: they creep in a soil that does,
-        remould it as they go, and tear out when what is left of it holds less than the load."""
-        soil = self.soil
-        creep = 0.0
-        for _r, g in holding:
-            g.travel += ds
-            if g.travel >= g.release_after:  # the stone gives way: no bite for a while
-                g.gripping = False
-                g.free = self.rng.uniform(0.02, soil.slip_event_m)
-                g.release_after = math.inf
-                continue
-            h = soil.holding(g.holding_n, g.depth, g.d)
-            if soil.creep_per_m > 0.0 and h > 0.0:
-                c = min(ds, soil.creep_per_m * min(1.0, load / h) ** soil.creep_exponent * ds)
-                self._drag(g, c)
-                g.creep += c
-                creep += c
-                h = g.resist_n
-            g.resist_n = min(h, load)
-            if h < load:
-                # the load grew (the other spike let go) or the soil softened: it is dragged on and
-                # digs deeper; if it is as deep as it goes, it cannot hold again
-                g.gripping = False
-                if g.travel >= TORE_AFTER_M and not g.lost:
-                    g.lost = True  # it held, and now the soil gives way: a tear-out
-                    self.tearouts += 1
-                if self._bottomed(g):
-                    g.torn = True
-        self._creep += creep / len(holding)
-
     def _move_frame(self, u0: float, direction: int) -> None:
         gripping = frozenset(r for r, g in self.grips.items() if g.gripping)
         geo = self.geo
@@ -534,10 +366,12 @@ class World:
             motor = 0.0
         else:
             motor = forces.motor_amps(drive, self.chain_force_n)
-        el = forces.electrics(drive, self.v, motor, self.battery.volts)
+        if motor > 0.0:
+            el = forces.electrics(drive, self.v, motor, self.battery.volts)
+            self.duty, self.battery_amps_ctrl = el.duty, el.battery_a
+        else:
+            self.duty = self.battery_amps_ctrl = 0.0
         self.motor_amps = motor + self.extra_motor_a
-        self.duty = el.duty
-        self.battery_amps_ctrl = el.battery_a
         amps = self.battery_amps_ctrl + act_current + cfg.electronics_a
         self.battery.step(amps, dt)
         self.energy_wh += self.battery.volts * amps * dt / 3600.0

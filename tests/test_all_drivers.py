@@ -71,7 +71,7 @@ def test_straight_on_real_drivers_reproduces_the_paper() -> None:
     assert r["distance_m"] == pytest.approx(4.98, rel=0.05)
     assert abs(r["heading_change_deg"]) < 2.0
     assert r["duration_s"] / r["cycles"] == pytest.approx(70.0, rel=0.15)
-    assert 60.0 <= r["mean_power_w"] <= 90.0
+    assert 45.0 <= r["mean_power_w"] <= 70.0  # the whole run; 75 W is while pulling (docs/model.md §6)
 
 
 def test_turn_on_real_drivers_reproduces_the_paper() -> None:

@@ -304,7 +304,7 @@ def test_end_to_end_paper_straight_with_vn100() -> None:
     assert r["distance_m"] == pytest.approx(4.98, rel=0.05)
     assert abs(r["heading_change_deg"]) < 2.0
     assert r["duration_s"] / r["cycles"] == pytest.approx(70.0, rel=0.15)
-    assert 60.0 <= r["mean_power_w"] <= 90.0
+    assert 45.0 <= r["mean_power_w"] <= 70.0  # the whole run; 75 W is while pulling (docs/model.md §6)
 
 
 def test_end_to_end_turn_right_90_closed_loop_on_vn100() -> None:
