@@ -174,6 +174,14 @@ class EstimatorConfig(_Strict):
             raise ValueError(f"resume_position_sigma_m ({self.resume_position_sigma_m}) must be below "
                              f"max_position_sigma_m ({self.max_position_sigma_m})")
         return self
+class TractionConfig(_Strict):
+    """Spike tear-out (idrive.control.traction): how it is seen and what is tried before a pause."""
+
+    window_m: float = Field(0.15, gt=0, le=1.0, description="slide travel over which the frame's follow is judged")
+    min_follow: float = Field(0.3, gt=0, lt=1, description="frame advance / slide travel below this: not holding")
+    grip_within_m: float = Field(0.45, gt=0, le=2, description="slide travel the spikes may slip while they dig in")
+    max_retries: int = Field(2, ge=0, le=5, description="re-sets with a shorter stroke before the mission pauses")
+    retry_scale: float = Field(0.5, gt=0.1, lt=1, description="each retry's stroke, relative to the last")
 
 
 class DaemonConfig(_Strict):
@@ -307,6 +315,7 @@ class AppConfig(_Strict):
     power: PowerConfig = PowerConfig()
     nav: NavConfig = NavConfig()
     estimator: EstimatorConfig = EstimatorConfig()
+    traction: TractionConfig = TractionConfig()
     sim: SimConfig = SimConfig()
     daemon: DaemonConfig = DaemonConfig()
     rpc: RpcConfig = RpcConfig()

@@ -1,17 +1,21 @@
 """The simulated robot and its ground: one object, shared by every ``sim`` backend.
 
 It steps on the injected clock (virtual time in simulations) at ``sim.tick_s``. Motion is
-kinematic (``sim_backends.kinematics``): the frame moves only because a spike grips. What makes it
-the paper's robot rather than an ideal one:
+kinematic (``sim_backends.kinematics``): the frame moves only because a spike holds. Forces and
+currents follow from the soil (``sim_backends.soil``) and the robot (``sim_backends.forces``);
+``docs/model.md`` writes the model down. What makes it the paper's robot rather than an ideal one:
 
-- spikes slip while they penetrate before they grip (about 0.12 m of a 1.12 m stroke when both
-  pull the lowered tool, so a straight cycle advances ~1 m), with a seeded spread per spike and
-  stroke, which gives the small heading disturbances of fig. 7;
+- a spike slips until what it holds (its load-displacement curve in this soil) matches the pull on
+  it; so slip grows with the tool's draft and the castors' rolling resistance, and a spike whose
+  pull exceeds what it can hold tears out and ploughs on at the remoulded strength;
+- patches of harder soil make one spike slip longer than the other: small heading disturbances;
 - a passive spike digs in only under a backward load and pulls out when dragged forward;
-- dynamic weight transfer shifts the frame's centre of resistance during expansion (y, z);
-- the castor wheels first have to swivel: the first turning strokes turn less;
-- actuators travel at a finite speed, the slide accelerates, currents follow the load, and the
-  lead-acid battery sags under it.
+- the active spike's tip, where it pivots, trails its mount; dynamic weight transfer shifts the
+  frame's centre of resistance during expansion (y, z);
+- the castor wheels first have to swivel: the first turning stroke turns less;
+- the slide drive holds its speed (closed-loop) with a duty that follows the load and the battery
+  voltage; the motor's current follows the chain's force, the actuators' currents the soil's
+  forces on them, and the lead-acid pack sags under the total.
 """
 
 from __future__ import annotations
@@ -26,16 +30,17 @@ from dataclasses import dataclass
 from hal.clock import Clock
 from hal.config import RobotGeometry, SimConfig
 from hal.interfaces import SharedResources
+from sim_backends import forces
 from sim_backends.battery import Battery
-from sim_backends.kinematics import Anchor, Pose, both_spikes_pose, grip, single_spike_pose
+from sim_backends.ground import Ground, SpikeGrip
+from sim_backends.kinematics import Anchor, Pose, both_spikes_pose, grip, phi, pose_about
 from sim_backends.soil import Soil, soil_from_config
 
 ROLES = ("spike_left", "spike_right", "tool")
-STALL_AMPS = 8.0
 ROLL_PER_SPIKE_DEG = 1.5
 PITCH_SINGLE_DEG = 0.4
 TILT_TAU_S = 1.0
-CASTOR_REALIGN_M = 0.5
+STALLED_ACTUATOR_A = 1.8  # an LA25 held against something it cannot move: past its over-current flag
 
 
 def rng_for(seed: int, name: str) -> random.Random:
@@ -74,24 +79,13 @@ class ActuatorSim:
         return step
 
 
-@dataclass
-class SpikeGrip:
-    side: int
-    capable: bool = False
-    gripping: bool = False
-    slip_need: float = 0.0
-    slip_done: float = 0.0
-    release_after: float = math.inf  # an occasional slip: lose the grip after this much travel
-    travel: float = 0.0
-
-
 @dataclass(frozen=True, slots=True)
 class _Sensor:
     period: float
     fn: Callable[[float], None]
 
 
-class World:
+class World(Ground):
     def __init__(self, clock: Clock, geometry: RobotGeometry, sim: SimConfig) -> None:
         self.clock = clock
         self.geo = geometry
@@ -113,9 +107,10 @@ class World:
         self.stalled = False
         self.motor_amps = 0.0
         self.battery_amps_ctrl = 0.0
+        self.duty = 0.0
         self.slide_jammed = False  # fault injection: the slide cannot move
         # more fault-injection hooks (sim_backends.faults)
-        self.default_stall_amps = self.stall_amps = STALL_AMPS  # motor amps against a jam
+        self.default_stall_amps = self.stall_amps = sim.current_limit_a  # motor amps against a jam
         self.extra_motor_a = 0.0
         self.slide_fault_flags = 0  # extra Roboteq ?FF bits in the slide's telemetry
         self.battery_sag_v = 0.0
@@ -130,13 +125,21 @@ class World:
         }
         self.grips = {"spike_left": SpikeGrip(+1), "spike_right": SpikeGrip(-1)}
         self._anchor: Anchor | None = None
+        self._anchor_role = ""
+        self._theta_model = 0.0
         self._both_at: tuple[Pose, float] | None = None
+        self._creep = 0.0  # what the holding spikes crept since both gripped
         self._anchor_key: tuple[frozenset[str], int] = (frozenset(), 0)
-        self._anchor_gain = 1.0
-        self.castor = 0.0  # 0 = aligned for straight travel, 1 = swivelled for turning
+        self.castor = 0.0  # -1 .. 1: swivelled for turning clockwise .. counter-clockwise; 0 = in line
+        # forces, for the currents and the record (the simulator's truth)
+        self.frame_force_n = 0.0  # what the ground resists the frame with
+        self.chain_force_n = 0.0
+        self.tearouts = 0  # spikes that tore out of the soil (held, then let go; or could never hold)
         self.battery = Battery(sim.battery_ah, sim.battery_soc, sim.battery_resistance_ohm)
+        self.energy_wh = 0.0  # drawn from the pack: the electrical truth the power monitor estimates
+        self.charge_ah = 0.0
         wrng = rng_for(sim.seed, "soil")
-        lam = self.soil.hard_wavelength_m
+        lam = self.soil.hardness_wavelength_m
         self._waves = []
         for _ in range(3):
             k = 2 * math.pi / (lam * wrng.uniform(0.6, 1.6))
@@ -209,15 +212,10 @@ class World:
         self._step_slide(now, dt)
         du = self.u - u0
         theta0 = self.pose.theta
-        self._step_spikes(u0, du)
-        dtheta = self.pose.theta - theta0
-        self.yaw_rate = dtheta / dt
-        if dtheta:
-            self.castor = 1.0 - (1.0 - self.castor) * math.exp(-abs(math.degrees(dtheta)) / self.soil.castor_lag_deg)
-        elif len([g for g in self.grips.values() if g.gripping]) == 2 and du:
-            self.castor *= math.exp(-abs(du) / CASTOR_REALIGN_M)
+        dragged, single = self._step_spikes(u0, du)
+        self.yaw_rate = (self.pose.theta - theta0) / dt
         self._step_tilt(dt, du)
-        self._step_power(dt, act_current)
+        self._step_power(dt, act_current, dragged, single)
         for i, s in enumerate(self._sensors):
             while self._due[i] <= now + 1e-9:
                 s.fn(self._due[i])
@@ -257,58 +255,6 @@ class World:
         p = self.geo.actuators
         return self.actuators["tool"].position_mm > (p.tool_raised_mm + p.tool_lowered_mm) / 2
 
-    def _step_spikes(self, u0: float, du: float) -> None:
-        direction = 0 if abs(du) < 1e-12 else (1 if du > 0 else -1)
-        tol = self.geo.actuators.tolerance_mm
-        capable_now = []
-        for role, g in self.grips.items():
-            act = self.actuators[role]
-            depth = self._depth(role)
-            active = depth >= 2.0 - tol / 50.0 and not act.moving
-            passive = 1.0 - 0.1 <= depth < 2.0 - tol / 50.0
-            capable = active or (passive and direction < 0) or (passive and g.gripping and direction <= 0)
-            if not capable:
-                g.capable = g.gripping = False
-                g.slip_done = 0.0
-                continue
-            if not g.capable:
-                g.capable = True
-                g.slip_done = 0.0
-                g.slip_need = -1.0  # drawn when the situation is known (below)
-            capable_now.append((role, g, active))
-        n_capable = len(capable_now)
-        for _role, g, active in capable_now:
-            if g.slip_need < 0:
-                if not active:
-                    base = self.soil.slip_passive_m
-                elif n_capable == 2 and self.tool_lowered():
-                    base = self.soil.slip_pull_m
-                else:
-                    base = self.soil.slip_turn_m
-                # harder soil under one spike than the other: that one slips longer, the frame turns
-                # (relative to the slide's midpoint, so the mean advance per cycle stays the paper's)
-                bx = self.geo.spike_x(self.u)
-                here = self.hardness(*self.pose.to_world(bx, g.side * self.geo.spike_lateral_m))
-                mid = self.hardness(*self.pose.to_world(bx, 0.0))
-                hard = self.soil.hard_gain * (here - mid)
-                jitter = self.soil.slip_jitter * self.rng.gauss(0.0, 1.0)
-                g.slip_need = max(0.0, base * (1.0 + hard + jitter))
-            if not g.gripping and direction != 0:
-                g.slip_done += abs(du)
-                if g.slip_done >= g.slip_need:
-                    g.gripping = True
-                    g.travel = 0.0
-                    # under the draft of the lowered tool the soil sometimes gives way
-                    loaded = self.tool_lowered() and self.rng.random() < self.soil.slip_event_p
-                    g.release_after = self.rng.uniform(0.1, 0.7) if loaded else math.inf
-            elif g.gripping and direction != 0:
-                g.travel += abs(du)
-                if g.travel >= g.release_after:  # the soil gives way under this spike for a while
-                    g.gripping = False
-                    g.slip_done = 0.0
-                    g.slip_need = self.rng.uniform(0.02, self.soil.slip_event_m)
-        self._move_frame(u0, direction)
-
     def _move_frame(self, u0: float, direction: int) -> None:
         gripping = frozenset(r for r, g in self.grips.items() if g.gripping)
         geo = self.geo
@@ -326,22 +272,41 @@ class World:
             self._both_at = None
             if len(gripping) == 1:
                 (role,) = gripping
-                s_eff, x_eff = self._resistance(u0, direction)
                 side = self.grips[role].side
-                self._anchor = grip(self.pose, side, geo.spike_x(u0), geo.spike_lateral_m, s_eff, x_eff)
-                self._anchor_gain = self.soil.castor_gain0 + (1.0 - self.soil.castor_gain0) * self.castor
+                s_eff, x_eff = self._resistance(u0, direction, side)
+                self._anchor = grip(self.pose, side, geo.pivot_x(u0), geo.spike_lateral_m, s_eff, x_eff)
+                self._anchor_role = role
+                self._theta_model = self.pose.theta
             elif len(gripping) == 2:
                 self._both_at = (self.pose, geo.spike_x(u0))
+                self._creep = 0.0
         if self._anchor is not None:
-            s_eff, x_eff = self._resistance(self.u, direction)
-            self.pose = single_spike_pose(
-                self._anchor, geo.spike_x(self.u), geo.spike_lateral_m, s_eff, x_eff, self._anchor_gain
-            )
+            a = self._anchor
+            s_eff, x_eff = self._resistance(self.u, direction, a.side)
+            model = a.psi - phi(a.side, s_eff, x_eff)
+            d_model = model - self._theta_model
+            self._theta_model = model
+            theta = self.pose.theta + self._castor_gain(d_model) * d_model
+            self.pose = pose_about(a.sx, a.sy, geo.pivot_x(self.u), a.side * geo.spike_lateral_m, theta)
         elif self._both_at is not None:
-            self.pose = both_spikes_pose(self._both_at[0], self._both_at[1], geo.spike_x(self.u))
+            bx = geo.spike_x(self.u) - direction * self._creep  # the spikes crept back through the soil
+            self.pose = both_spikes_pose(self._both_at[0], self._both_at[1], bx)
+            self.castor *= math.exp(-abs(self.u - u0) / geo.castors.realign_m)
 
-    def _resistance(self, u: float, direction: int) -> tuple[float, float]:
-        """(s_eff, x_eff) of the spikes from A: weight transfer shifts A during expansion only."""
+    def _castor_gain(self, d_model: float) -> float:
+        """The share of the model's rotation the frame makes while its castors swivel (docs/model.md §4):
+        crosswise_gain with the castors in line for another motion, 1 once they have swivelled; they
+        swivel over about trail / reach of the frame's rotation."""
+        c = self.geo.castors
+        sign = 1.0 if d_model > 0 else -1.0
+        gain = c.crosswise_gain + (1.0 - c.crosswise_gain) * max(0.0, self.castor * sign)
+        turned = abs(math.degrees(gain * d_model))
+        self.castor = sign - (sign - self.castor) * math.exp(-turned / c.swivel_deg)
+        return gain
+
+    def _resistance(self, u: float, direction: int, side: int) -> tuple[float, float]:
+        """(s_eff, x_eff) of an active spike's tip from A: weight transfer shifts A during expansion only,
+        forward by y and to the left by z (body frame)."""
         geo = self.geo
         if direction > 0:
             f = u / geo.stroke_m
@@ -349,7 +314,7 @@ class World:
             z = geo.z2_m + (geo.z1_m - geo.z2_m) * f
         else:
             y = z = 0.0
-        return geo.spike_lateral_m - z, geo.spike_x(u) - (geo.resistance_x_m + y)
+        return geo.spike_lateral_m - side * z, geo.pivot_x(u) - (geo.resistance_x_m + y)
 
     def _step_tilt(self, dt: float, du: float) -> None:
         d_l, d_r = self._depth("spike_left"), self._depth("spike_right")
@@ -360,39 +325,57 @@ class World:
         self.roll += (roll_t + self.roll_offset - self.roll) * k
         self.pitch += (pitch_t - self.pitch) * k
 
+    # ---- currents --------------------------------------------------------------------------------
+    def _actuator_force(self, role: str, act: ActuatorSim, travel: float) -> float:
+        """The soil's force against an LA25 moving ``travel`` mm: pushing a spike in (tip resistance and
+        sleeve friction over the depth reached), pulling it out, pushing the tool in."""
+        p, soil = self.geo.actuators, self.soil
+        x = act.position_mm
+        if role == "tool":
+            contact = (p.tool_raised_mm + p.tool_lowered_mm) / 2
+            if x <= contact:
+                return 0.0
+            return soil.tool_penetration_n if travel > 0 else 0.3 * soil.tool_penetration_n
+        if x <= p.passive_mm:
+            return 0.0
+        f = min(1.0, (x - p.passive_mm) / (p.active_mm - p.passive_mm))
+        return soil.penetration_n * (0.6 + 0.4 * f) if travel > 0 else soil.extraction_n * f
+
     def _actuator_current(self, role: str, act: ActuatorSim, travel: float) -> float:
         cfg = self.cfg
         if act.extra_current_a:
             act.current_a = act.extra_current_a + (cfg.actuator_move_a if travel else 0.0)
         elif act.stalled and abs(act.target_mm - act.position_mm) > 1e-6:
-            act.current_a = 2.0 * cfg.actuator_dig_a
+            act.current_a = STALLED_ACTUATOR_A
         elif not travel:
             act.current_a = 0.0
-        elif role != "tool" and travel > 0 and act.position_mm > self.geo.actuators.passive_mm:
-            act.current_a = cfg.actuator_dig_a
         else:
-            act.current_a = cfg.actuator_move_a
+            act.current_a = forces.actuator_amps(cfg.actuator_move_a, cfg.actuator_n_per_a,
+                                                 self._actuator_force(role, act, travel))
         return act.current_a
 
-    def _step_power(self, dt: float, act_current: float) -> None:
-        cfg = self.cfg
-        n_grip = sum(1 for g in self.grips.values() if g.gripping)
-        slipping = any(g.capable and not g.gripping for g in self.grips.values())
+    def _step_power(self, dt: float, act_current: float, dragged: float, single: bool) -> None:
+        cfg, drive = self.cfg, self.geo.drive
+        moving = abs(self.v) >= 1e-5
+        frame = self.frame_force_n if any(g.gripping for g in self.grips.values()) else 0.0
+        self.chain_force_n = forces.chain_force(drive, self.geo.spike_lateral_m, frame, dragged, single) \
+            if moving else 0.0
         if self.stalled:
             motor = self.stall_amps
-        elif abs(self.v) < 1e-5:
+        elif not moving:
             motor = 0.0
-        elif n_grip == 2:
-            motor = cfg.motor_pull_tool_a if self.tool_lowered() else cfg.motor_pull_a
-        elif n_grip == 1:
-            motor = cfg.motor_turn_a
-        elif slipping:
-            motor = 0.5 * (cfg.motor_return_a + cfg.motor_pull_tool_a)
         else:
-            motor = cfg.motor_return_a
+            motor = forces.motor_amps(drive, self.chain_force_n)
+        if motor > 0.0:
+            el = forces.electrics(drive, self.v, motor, self.battery.volts)
+            self.duty, self.battery_amps_ctrl = el.duty, el.battery_a
+        else:
+            self.duty = self.battery_amps_ctrl = 0.0
         self.motor_amps = motor + self.extra_motor_a
-        self.battery_amps_ctrl = motor * max(abs(self.command), abs(self.v) / cfg.slide_speed_mps)
-        self.battery.step(self.battery_amps_ctrl + act_current + cfg.electronics_a, dt)
+        amps = self.battery_amps_ctrl + act_current + cfg.electronics_a
+        self.battery.step(amps, dt)
+        self.energy_wh += self.battery.volts * amps * dt / 3600.0
+        self.charge_ah += amps * dt / 3600.0
 
     # ---- what the sensors see ----------------------------------------------------------------
     def prism_position(self) -> tuple[float, float, float]:

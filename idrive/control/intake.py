@@ -30,6 +30,7 @@ if TYPE_CHECKING:
     from idrive.control.power import PowerMonitor
     from idrive.control.sequence import Result
     from idrive.control.slide import SlideController
+    from idrive.control.traction import TractionMonitor
 
 log = structlog.get_logger("idrive.supervisor")
 
@@ -40,6 +41,7 @@ class Intake:
         bus: Bus
         fsm: Machine
         ctrl: SlideController
+        traction: TractionMonitor
         pose: PoseEstimator
         power: PowerMonitor
         devices: Devices | None
@@ -94,6 +96,7 @@ class Intake:
         self._mark_seen("slide")
         self._last_seen["slide"] = msg.t
         self.bus.publish(TOPIC_POWER, self.power.on_slide(msg))
+        self.traction.on_slide(msg.position_m)
         if self.ctrl.target is not None:
             self._control_slide(msg.position_m)
 
@@ -158,6 +161,12 @@ class Intake:
         if msg.valid:
             self._last_seen[msg.device] = msg.t
         self.bus.publish(TOPIC_ESTIMATE, self.pose.on_fix(msg))
+        pose = self.pose.last
+        if msg.valid and pose is not None:  # the frame's follow of the slide, judged on corrected poses
+            lost = self.traction.on_pose(pose)
+            if lost is not None:  # the spikes tore out: the failsafe decides (retry), the sequence acts
+                self._reports.append(lost)
+                self._evaluate_failsafe()
 
     def _check_distance(self, pose: PoseRecord, goal: tuple[float, float, float, float, float]) -> None:
         """Closed loop on the estimated pose: stop once the frame has advanced far enough (the pose
