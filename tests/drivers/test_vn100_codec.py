@@ -326,9 +326,10 @@ def test_ascii_output_sentence_round_trips_at_its_nominal_size(
     assert len(line) == ASCII_OUTPUT_BYTES[14]  # fixed width for every in-range value
     (ev,) = decode(line)
     assert isinstance(ev, Ymr)
-    assert (ev.yaw, ev.pitch, ev.roll) == pytest.approx(ypr, abs=5e-4)
-    assert ev.mag == pytest.approx(mag, abs=5e-5) and ev.accel == pytest.approx(accel, abs=5e-4)
-    assert ev.gyro == pytest.approx(gyro, abs=5e-7)
+    half = 1.001 / 2  # half a unit in the last printed digit (ties round to even), plus float slack
+    assert (ev.yaw, ev.pitch, ev.roll) == pytest.approx(ypr, abs=half * 1e-3)
+    assert ev.mag == pytest.approx(mag, abs=half * 1e-4) and ev.accel == pytest.approx(accel, abs=half * 1e-3)
+    assert ev.gyro == pytest.approx(gyro, abs=half * 1e-6)
 
 
 # ------------------------------------------------------------------------------- property tests
