@@ -92,6 +92,10 @@ def cmd_decode(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
+    if getattr(args, "suite", "all") == "nav":
+        from idrive.bench.nav import main as nav_main
+
+        return nav_main(args)
     from idrive.bench.figures import main as bench_main
 
     return bench_main(args)
@@ -134,9 +138,14 @@ def build_parser() -> argparse.ArgumentParser:
     dc.add_argument("--stats", action="store_true", help="print counts and throughput instead")
     dc.set_defaults(fn=cmd_decode)
 
-    b = sub.add_parser("bench", help="print performance figures")
+    b = sub.add_parser("bench", help="print performance figures (nav: the pose and rows against the truth)")
+    b.add_argument("suite", nargs="?", choices=["all", "nav"], default="all",
+                   help="all: the performance figures; nav: the estimator and row benchmark (minutes)")
     b.add_argument("--json", action="store_true")
     b.add_argument("--quick", action="store_true")
+    b.add_argument("--seeds", type=int, default=None, help="nav: seeds per heading (default 5)")
+    b.add_argument("--length-m", type=float, default=None, help="nav: row length (default 100)")
+    b.add_argument("--jobs", type=int, default=None, help="nav: runs in parallel (default: the CPUs)")
     b.set_defaults(fn=cmd_bench)
     for name in PLUGINS:
         try:

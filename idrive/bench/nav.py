@@ -26,6 +26,7 @@ import bisect
 import math
 import os
 import time
+from collections import Counter
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
@@ -84,7 +85,9 @@ class TruthLog:
         self.legs: list[LegRecord] = []
         self.estimates: list[EstimateRecord] = []
         self.pose: PoseRecord | None = None
-        self.heading_err: list[tuple[float, float]] = []  # (t, estimate − truth) at truth samples
+        self.heading_sigma_deg = math.inf
+        self.heading_err: list[tuple[float, float]] = []  # (t, estimate − truth), once it has converged
+        self.heading_err_all: list[tuple[float, float]] = []  # ... and from the start
 
     def attach(self, bus: Bus) -> None:
         bus.listen(self._on, [TOPIC_SIM_TRUTH, TOPIC_LEG, TOPIC_POSE, TOPIC_ESTIMATE])
@@ -95,13 +98,17 @@ class TruthLog:
             self.truth.append(msg)
             p = self.pose
             if p is not None and p.valid:
-                self.heading_err.append((msg.t, wrap_deg(p.heading_deg - msg.heading_deg)))
+                err = (msg.t, wrap_deg(p.heading_deg - msg.heading_deg))
+                self.heading_err_all.append(err)
+                if self.heading_sigma_deg < 1.0:  # past the first strokes (the 30° prior learned)
+                    self.heading_err.append(err)
         elif isinstance(msg, PoseRecord):
             self.pose = msg
         elif isinstance(msg, LegRecord):
             self.legs.append(msg)
         elif isinstance(msg, EstimateRecord):
             self.estimates.append(msg)
+            self.heading_sigma_deg = msg.heading_sigma_deg
 
     def at(self, t: float) -> tuple[float, float, float] | None:
         """Truth (x, y, heading in degrees) at ``t``, interpolated."""
@@ -181,11 +188,17 @@ def _quadratic(e: tuple[float, float, float], m: tuple[tuple[float, ...], ...]) 
     return sum(e[r] * inv[r][k] * e[k] for r in range(3) for k in range(3)) / det
 
 
-def config_for(seed: int, hard: bool = True, **sim: Any) -> Any:
+FIELD_PACK_AH = 34.0  # a 6 × 50 m field is ~500 Wh: two packs (the paper's one holds 408 Wh)
+
+
+def config_for(seed: int, hard: bool = True, field: bool = False, **sim: Any) -> Any:
     extra = dict(HARD) if hard else {}
     bias = BIAS_DPS if seed % 2 else -BIAS_DPS
-    data = {"sim": {"seed": seed, "imu_gyro_bias_fixed_dps": bias, **extra, **sim},
-            "estimator": {"prism_latency_s": extra.get("prism_latency_s", 0.0)}}
+    data: dict[str, Any] = {"sim": {"seed": seed, "imu_gyro_bias_fixed_dps": bias, **extra, **sim},
+                            "estimator": {"prism_latency_s": extra.get("prism_latency_s", 0.0)}}
+    if field:
+        data["sim"]["battery_ah"] = FIELD_PACK_AH
+        data["power"] = {"battery_ah": FIELD_PACK_AH}
     return validate_config(data)
 
 
@@ -193,7 +206,7 @@ def nav_run(seed: int, heading_deg: float, length_m: float, rows: int = 1, hard:
     """One run: a row (``rows`` 1) or a field, on the hard sensors; its figures against truth."""
     from idrive.bench.simulate import simulate
 
-    cfg = config_for(seed, hard)
+    cfg = config_for(seed, hard, field=rows > 1)
     step: dict[str, Any] = ({"maneuver": "row", "length_m": length_m} if rows == 1 else
                             {"maneuver": "field", "rows": rows, "length_m": length_m, "first_turn": "left"})
     mission = parse_mission({"name": f"nav-{rows}x{length_m:g}m-{heading_deg:g}deg",
@@ -218,11 +231,13 @@ def nav_run(seed: int, heading_deg: float, length_m: float, rows: int = 1, hard:
         fig["daemon_max_m"] = mine.get("cross_track_max_m")
     f = sup.pose.filter
     herr = [abs(h) for _, h in log.heading_err]
+    herr_all = [abs(h) for _, h in log.heading_err_all]
     return {"seed": seed, "heading_deg": heading_deg, "length_m": length_m, "rows": figures,
             "final_state": result["final_state"], "faults": [x["cause"] for x in result["faults"]],
             "gated": f.gated, "dropped": f.invalid + f.missing, "resets": f.resets, "used": f.used,
             "final_heading_error_deg": log.heading_err[-1][1] if log.heading_err else None,
             "max_heading_error_deg": max(herr) if herr else None,
+            "max_heading_error_from_start_deg": max(herr_all) if herr_all else None,
             "nees": log.nees(), "simulated_s": result["duration_s"], "wall_s": round(wall, 1),
             "bias_dps": cfg.sim.imu_gyro_bias_fixed_dps, "bias_estimate_dps": f.bias_dps}
 
@@ -237,8 +252,8 @@ def bench_nav(seeds: int = 5, headings: tuple[float, ...] = (0.0, 37.0, 90.0), l
     jobs = jobs or max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 1)
     work: list[tuple[int, float, float, int, bool]] = [(s, h, length_m, 1, True)
                                                        for h in headings for s in range(1, seeds + 1)]
-    if field_rows:
-        work.append((1, 90.0, field_length_m, field_rows, True))
+    if field_rows:  # the longest run first, so the pool is not left waiting for it at the end
+        work.insert(0, (1, 90.0, field_length_m, field_rows, True))
     w0 = time.perf_counter()
     runs: list[dict[str, Any]] = []
     with ProcessPoolExecutor(max_workers=jobs) as pool:
@@ -295,5 +310,38 @@ def table_lines(runs: list[dict[str, Any]], header: bool = True) -> list[str]:
                 f"| {hd} | {r['gated'] if first else ''} | {r['dropped'] if first else ''} "
                 f"| {_cm(row.get('daemon_rms_m'))} / {_cm(row.get('daemon_max_m'))} | {ne if first else ''} |")
         if r["final_state"] != "IDLE" or r["faults"]:
-            lines.append(f"|   | {r['final_state']}: {', '.join(sorted(set(r['faults'])))} |")
+            counts = Counter(r["faults"])
+            lines.append(f"|   | {r['final_state']}; failsafe records: "
+                         f"{', '.join(f'{c} ×{n}' for c, n in sorted(counts.items()))} |")
     return lines
+
+
+QUICK = {"seeds": 1, "headings": (0.0, 90.0), "length_m": 4.0, "field_rows": 2, "field_length_m": 3.0}
+
+
+def main(args: Any) -> int:
+    """``idrive bench nav``: the table on stdout (``--json``: one object, the table on stderr)."""
+    import json
+    import sys
+
+    kw: dict[str, Any] = dict(QUICK) if args.quick else {}
+    if args.seeds is not None:
+        kw["seeds"] = args.seeds
+    if args.length_m is not None:
+        kw["length_m"] = args.length_m
+    out = (lambda s: print(s, file=sys.stderr)) if args.json else print
+    from idrive.bench.figures import machine
+
+    m = machine()
+    out(f"machine: {m['nproc']} CPUs ({m['cpu']}), Python {m['python']}, load {m['loadavg_1m_at_start']}")
+    res = bench_nav(jobs=args.jobs, out=out, **kw)
+    res["machine"] = m
+    s = res["summary"]
+    out(f"worst of {s['rows']} rows against the truth: cross-track RMS {_cm(s['truth_rms_m_max'])} cm, "
+        f"max {_cm(s['truth_max_m_max'])} cm; row end {_cm(s['end_error_m_max'])} cm; the daemon's own "
+        f"figures within {_cm(s['daemon_vs_truth_m_max'])} cm of the truth's; field: worst row max "
+        f"{_cm(s.get('field_row_max_m_max'))} cm, final heading error {s.get('field_final_heading_error_deg')}°; "
+        f"{res['wall_s']} s wall on {res['jobs']} jobs")
+    if args.json:
+        print(json.dumps(res, sort_keys=True, default=str))
+    return 0
