@@ -42,3 +42,38 @@ def test_bench_quick_json_has_every_figure() -> None:
         assert gga["ratio"] > 0  # ours / the best measured baseline
     # progress went to stderr, one line per figure
     assert "simulation (one-cycle" in p.stderr and "peak RSS" in p.stderr
+
+
+def test_bench_nav_table_summary_and_cli(monkeypatch: Any, capsys: Any) -> None:
+    """``idrive bench nav``: its table and worst-case summary from the runs' figures, and the CLI
+    routing (the runs themselves are minutes: the bench's, not a test's; ``tests/test_pose_sim.py``
+    runs one short row through ``nav_run``)."""
+    import pytest
+
+    from idrive.bench import nav
+    from idrive.cli import main
+
+    assert nav.chi2_quantile(0.025, 30) == pytest.approx(16.791, rel=0.005)  # scipy.stats.chi2.ppf
+    assert nav.chi2_quantile(0.975, 30) == pytest.approx(46.979, rel=0.005)
+    assert nav.chi2_quantile(0.975, 300) == pytest.approx(349.87, rel=0.002)
+    row = {"row": 0, "length_m": 100.0, "truth_rms_m": 0.006, "truth_max_m": 0.031, "end_error_m": -0.004,
+           "end_heading_error_deg": 0.1, "max_heading_error_deg": 0.4, "daemon_rms_m": 0.0062, "daemon_max_m": 0.033}
+    run = {"seed": 1, "heading_deg": 37.0, "length_m": 100.0, "rows": [row], "final_state": "IDLE",
+           "faults": ["stale_prism", "stale_prism"], "gated": 404, "dropped": 3250, "final_heading_error_deg": 0.1,
+           "nees": {"mean": 2.9, "in_band": 0.97}}
+    lines = nav.table_lines([run])
+    assert lines[0].startswith("| run | seed | heading |") and "|   0.60 |   3.10 |  -0.40 |" in lines[2]
+    assert "404 | 3250" in lines[2] and "2.90 (97 %)" in lines[2] and "stale_prism ×2" in lines[3]
+    s = nav.summarise([run])
+    assert s["truth_max_m_max"] == 0.031 and s["end_error_m_max"] == 0.004
+    assert s["daemon_vs_truth_m_max"] == pytest.approx(0.002) and s["all_idle"]
+    seen: dict[str, Any] = {}
+
+    def fake(**kw: Any) -> dict[str, Any]:
+        seen.update(kw)
+        return {"runs": [run], "wall_s": 1.0, "jobs": kw["jobs"], "summary": s}
+
+    monkeypatch.setattr(nav, "bench_nav", fake)
+    assert main(["bench", "nav", "--quick", "--jobs", "1", "--seeds", "2"]) == 0
+    assert seen["seeds"] == 2 and seen["jobs"] == 1 and seen["length_m"] == nav.QUICK["length_m"]
+    assert "worst of 1 rows against the truth" in capsys.readouterr().out

@@ -87,9 +87,12 @@ def test_lease_expiry_pauses_motion_and_heartbeat_keeps_it(tmp_path: Path) -> No
         st = await c.call("status")
         await c.close()
         return {"kept": kept, "paused_after": paused_after, "state": st["state"], "speed": st["slide_speed_mps"],
-                "lease_expired": st["rpc"]["lease_expired"]}
+                "lease_expired": st["rpc"]["lease_expired"], "estimator": st["estimator"]}
 
     out = run_in_process(sim_cfg(), sock, scenario)
+    est = out["estimator"]  # the pose estimator's figures are in the status too
+    assert est["initialised"] and est["fixes_used"] > 50 and est["fixes_gated"] == 0 and est["fixes_dropped"] == 0
+    assert 0.0 < est["drift_sigma_m"] < 0.01 and est["heading_sigma_deg"] > 0.0
     assert out["kept"] == "RUNNING"
     assert 2.0 <= out["paused_after"] <= 2.0 + 2.0 / 8 + 0.15  # lease_s plus one watch period and a tick
     assert out["state"] == "PAUSED" and out["speed"] == 0.0 and out["lease_expired"] == 1

@@ -49,7 +49,8 @@ INDEPENDENT_S = 60.0
 
 
 def chi2_quantile(p: float, dof: float) -> float:
-    """Wilson–Hilferty: good to a few parts in a thousand for dof ≥ 3 (no SciPy needed)."""
+    """Wilson–Hilferty: good to a few parts in a thousand for dof ≥ 15 (the independent-epochs
+    band has 3 × their number; no SciPy needed). The per-epoch band of χ²(3) is ``CHI2_3_95``."""
     z = _norm_quantile(p)
     a = 2.0 / (9.0 * dof)
     return dof * (1.0 - a + z * math.sqrt(a)) ** 3

@@ -46,10 +46,7 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 from hal.config import RobotGeometry
-
-N = 5
-IX, IY, IPSI, IB, IK = range(N)
-Matrix = list[list[float]]
+from idrive.control.motion import FREE, IB, IK, IPSI, IX, IY, MOVING, STILL, Chunk, Matrix, Motion, N, Sample, propagate
 
 
 @dataclass(frozen=True, slots=True)
@@ -84,17 +81,6 @@ class FilterParams:
     chunk_s: float = 0.2  # held samples are folded into the covariance this much at a time
 
 
-class Sample(NamedTuple):
-    t: float
-    rate: float  # rad/s, as measured
-    speed: float  # slide m/s (0 when it stands)
-    slide_m: float  # slide position (0 = back)
-    roll: float  # rad
-    pitch: float
-    mode: int  # 0 stands, 1 slide moving, 2 no slide telemetry (free)
-    stroke_start: bool
-
-
 class FixResult(NamedTuple):
     """What one prism epoch did to the filter."""
 
@@ -103,9 +89,6 @@ class FixResult(NamedTuple):
     outcome: str  # used | gated | invalid | early (no heading yet) | init | reset
     d2: float  # Mahalanobis distance squared of the innovation (nan when not computed)
     innovation_m: float  # its horizontal length
-
-
-STILL, MOVING, FREE = 0, 1, 2
 
 
 def _zeros() -> Matrix:
@@ -118,21 +101,16 @@ class PoseFilter:
     def __init__(self, geometry: RobotGeometry, params: FilterParams | None = None) -> None:
         self.geo = geometry
         self.mount = geometry.prism
-        self.spike_x0 = geometry.spike_x(0.0)
-        self.spike_y = geometry.spike_lateral_m
         self.p = params or FilterParams()
         pr = self.p
-        self.q_gyro = math.radians(pr.gyro_noise_dps_rthz) ** 2  # rad²/s
-        self.q_bias = math.radians(pr.gyro_bias_walk_dps_rts) ** 2  # (rad/s)²/s
+        self.motion = Motion(geometry, gyro_noise_dps_rthz=pr.gyro_noise_dps_rthz,
+                             bias_walk_dps_rts=pr.gyro_bias_walk_dps_rts, still_m_per_rts=pr.still_m_per_rts,
+                             lateral_m_per_rtm=pr.lateral_m_per_rtm, pivot_m_per_rtrad=pr.pivot_m_per_rtrad,
+                             free_mps=pr.free_mps, free_turn_radius_m=pr.free_turn_radius_m,
+                             k_walk_slip=pr.k_walk_slip, k_walk_grip=pr.k_walk_grip, grip_travel_m=pr.grip_travel_m)
+        self.q_gyro = self.motion.q_gyro
         self.r_zero_floor = math.radians(pr.zero_rate_floor_dps) ** 2
         self.lever_var = math.radians(pr.lever_heading_sigma_deg) ** 2
-        # the squared noise figures the prediction adds up at every sample
-        self.q_still = pr.still_m_per_rts ** 2
-        self.q_lat = pr.lateral_m_per_rtm ** 2
-        self.q_pivot = pr.pivot_m_per_rtrad ** 2
-        self.q_free = pr.free_mps ** 2
-        self.q_free_turn = pr.free_turn_radius_m ** 2
-        self.k_walk_slip, self.k_walk_grip, self.grip_travel = pr.k_walk_slip, pr.k_walk_grip, pr.grip_travel_m
         self.zero_max = math.radians(pr.zero_rate_max_dps)
         # the filter at time t_f
         self.s = [math.nan, math.nan, 0.0, 0.0, 0.0]
@@ -162,7 +140,6 @@ class PoseFilter:
         self._r_at_fix = 0.0
         self._drift = math.inf
         self._intervals: deque[float] = deque(maxlen=21)
-        self._gated_fixes: list[tuple[float, float, float]] = []
         self._early: tuple[float, float, float] | None = None  # a fix before the first IMU sample
 
     # ---- inputs ----------------------------------------------------------------------------------
@@ -197,7 +174,7 @@ class PoseFilter:
         self.roll, self.pitch = roll, pitch
         self._buf.append(sample)
         start = self.head_t if math.isfinite(self.head_t) else t
-        self._step_mean(self.head, sample, t - start)
+        self.motion.step_mean(self.head, sample, t - start)
         self.head_t = t
         self.head_rate = 0.0 if mode == STILL else rate_z - self.head[IB]
         limit = t - self.p.prism_latency_s - self.p.hold_s
@@ -246,16 +223,14 @@ class PoseFilter:
         if d2 > self.p.gate_chi2:
             self.gated += 1
             self.consecutive_gated += 1
-            self._gated_fixes.append((t_meas, x, y))
             if self.consecutive_gated >= self.p.reset_after_gated:
-                self._reset(x, y, r)
+                self._reset(x, y, r_fix)
                 return FixResult(t, t_meas, "reset", d2, math.hypot(*nu))
             return FixResult(t, t_meas, "gated", d2, math.hypot(*nu))
         update()
         self._mark_fix(r_fix)
         self.used += 1
         self.consecutive_gated = 0
-        self._gated_fixes.clear()
         self._refresh_head()
         return FixResult(t, t_meas, "used", d2, math.hypot(*nu))
 
@@ -377,7 +352,6 @@ class PoseFilter:
             self.P[IPSI][IPSI] = floor
         self._init_position(x, y, r)
         self._mark_fix(r)
-        self._gated_fixes.clear()
         self._refresh_head()
 
     def _mark_fix(self, r: float) -> None:
@@ -397,30 +371,6 @@ class PoseFilter:
         self._last_fix_t = t if last is None else max(t, last)
 
     # ---- prediction ------------------------------------------------------------------------------
-    def _step_mean(self, s: list[float], smp: Sample, dt: float) -> None:
-        """Carry a mean through one sample's interval (the head and the filter share this)."""
-        if smp.stroke_start:
-            s[IK] = 0.0
-        if dt <= 0.0:
-            return
-        if smp.mode == STILL:
-            return
-        dpsi = (smp.rate - s[IB]) * dt
-        if smp.mode == MOVING:
-            pm = s[IPSI] + 0.5 * dpsi
-            c, sn = math.cos(pm), math.sin(pm)
-            d = -s[IK] * smp.speed * dt
-            bx, by = self._pivot(smp, dpsi)
-            s[IX] += d * c + dpsi * (sn * bx + c * by)
-            s[IY] += d * sn + dpsi * (-c * bx + sn * by)
-        s[IPSI] += dpsi
-
-    def _pivot(self, smp: Sample, dpsi: float) -> tuple[float, float]:
-        """Body coordinates of the spike the frame turns about: a contraction (slide going back)
-        turning left pulls on the right spike, an expansion turning left pushes on the left one."""
-        side = 1.0 if (dpsi > 0.0) == (smp.speed > 0.0) else -1.0
-        return self.spike_x0 + smp.slide_m, side * self.spike_y
-
     def _advance(self, t_to: float) -> None:
         """Fold the held samples up to ``t_to`` into the filter: mean and covariance."""
         assert self.t_f is not None
@@ -428,7 +378,7 @@ class PoseFilter:
             return
         pr = self.p
         s = self.s
-        acc = _Chunk()
+        acc = Chunk(self._travel)
         t_cur = self.t_f
         while self._buf and t_cur < t_to:
             smp = self._buf[0]
@@ -437,51 +387,28 @@ class PoseFilter:
             if smp.stroke_start and t_cur < smp.t:
                 # a new stroke: fold what came before, then k starts again (slipping or gripping?)
                 self._fold(acc)
-                acc = _Chunk()
+                acc = Chunk(0.0)
                 s[IK] = 0.0
                 for m in range(N):
                     self.P[IK][m] = self.P[m][IK] = 0.0
                 self.P[IK][IK] = pr.k_sigma0 ** 2
-                self._travel = 0.0
                 smp = smp._replace(stroke_start=False)
                 self._buf[0] = smp
             if dt > 0.0:
-                acc.add(self, smp, dt)
+                acc.add(self.motion, s, smp, dt)
             t_cur = end
             if end >= smp.t:
                 self._buf.popleft()
         self._fold(acc)
         self.t_f = t_cur
 
-    def _fold(self, acc: _Chunk) -> None:
+    def _fold(self, acc: Chunk) -> None:
         """P ← F P Fᵀ + Q for the chunk (F is the identity plus the couplings the motion made),
         then the zero-rate update of the bias from the samples in which the frame stood."""
+        self._travel = acc.travel
         if acc.empty:
             return
-        P = self.P
-        # F = I + E, E nonzero in rows x, y (columns ψ, b, k) and at (ψ, b) only: F P Fᵀ by rows, then columns
-        ax, bx_, kx = acc.fxpsi, acc.fxb, acc.fxk
-        ay, by_, ky = acc.fypsi, acc.fyb, acc.fyk
-        mt = -acc.t_moving
-        rp, rb, rk = P[IPSI], P[IB], P[IK]
-        FP = [[P[IX][j] + ax * rp[j] + bx_ * rb[j] + kx * rk[j] for j in range(N)],
-              [P[IY][j] + ay * rp[j] + by_ * rb[j] + ky * rk[j] for j in range(N)],
-              [rp[j] + mt * rb[j] for j in range(N)],
-              list(rb), list(rk)]
-        newP = []
-        for row in FP:
-            rpi, rbi, rki = row[IPSI], row[IB], row[IK]
-            newP.append([row[IX] + ax * rpi + bx_ * rbi + kx * rki,
-                         row[IY] + ay * rpi + by_ * rbi + ky * rki,
-                         rpi + mt * rbi, rbi, rki])
-        newP[IX][IX] += acc.qxx
-        newP[IY][IY] += acc.qyy
-        newP[IX][IY] += acc.qxy
-        newP[IY][IX] += acc.qxy
-        newP[IPSI][IPSI] += acc.q_psi
-        newP[IB][IB] += acc.q_bias
-        newP[IK][IK] += acc.q_k
-        self.P = newP
+        self.P = propagate(self.P, acc)
         self._cap_k()
         if acc.n_still:
             # ω = b + noise while the frame stands: a scalar measurement of b
@@ -563,76 +490,9 @@ class PoseFilter:
         h = list(self.s)
         t_cur = self.t_f if self.t_f is not None else self.head_t
         for smp in self._buf:
-            self._step_mean(h, smp, smp.t - t_cur)
+            self.motion.step_mean(h, smp, smp.t - t_cur)
             t_cur = smp.t
         self.head = h
         if self._buf:
             last = self._buf[-1]
             self.head_rate = 0.0 if last.mode == STILL else last.rate - h[IB]
-
-
-class _Chunk:
-    """Running sums over a chunk of samples: the Jacobian's couplings and the process noise."""
-
-    __slots__ = ("empty", "fxb", "fxk", "fxpsi", "fyb", "fyk", "fypsi", "n_still", "q_bias", "q_k", "q_psi",
-                 "qxx", "qxy", "qyy", "sum_still", "t_moving", "t_still")
-
-    def __init__(self) -> None:
-        self.empty = True
-        self.t_moving = self.fxpsi = self.fypsi = self.fxb = self.fyb = self.fxk = self.fyk = 0.0
-        self.q_psi = self.q_bias = self.q_k = self.qxx = self.qyy = self.qxy = 0.0
-        self.n_still = 0
-        self.sum_still = self.t_still = 0.0
-
-    def add(self, f: PoseFilter, smp: Sample, dt: float) -> None:
-        """Step the filter's mean through one sample and add its share of F and Q (a hot path:
-        50 times a second; the squared noise figures are the filter's, precomputed)."""
-        self.empty = False
-        s = f.s
-        self.q_bias += f.q_bias * dt
-        mode = smp.mode
-        if mode == STILL:
-            self.n_still += 1
-            self.sum_still += smp.rate
-            self.t_still += dt
-            q = f.q_still * dt
-            self.qxx += q
-            self.qyy += q
-            return
-        dpsi = (smp.rate - s[IB]) * dt
-        pm = s[IPSI] + 0.5 * dpsi
-        c, sn = math.cos(pm), math.sin(pm)
-        tau = self.t_moving + 0.5 * dt  # ∂ψm/∂b = −tau
-        self.q_psi += f.q_gyro * dt
-        if mode == MOVING:
-            speed = smp.speed
-            sdt = speed * dt
-            travel = sdt if sdt >= 0.0 else -sdt
-            d = -s[IK] * sdt
-            # the pivot: a contraction turning left pulls on the right spike (see PoseFilter._pivot)
-            bx = f.spike_x0 + smp.slide_m
-            by = f.spike_y if (dpsi > 0.0) == (speed > 0.0) else -f.spike_y
-            rx, ry = sn * bx + c * by, -c * bx + sn * by  # J·(p − pivot) per radian
-            dx, dy = d * c + dpsi * rx, d * sn + dpsi * ry
-            # couplings to the chunk's start (ψ0 and b move every later step; k scales the axial part)
-            self.fxpsi -= dy
-            self.fypsi += dx
-            self.fxb += dy * tau - dt * rx
-            self.fyb -= dx * tau + dt * ry
-            self.fxk -= sdt * c
-            self.fyk -= sdt * sn
-            self.q_k += (f.k_walk_slip if f._travel < f.grip_travel else f.k_walk_grip) * travel
-            f._travel += travel
-            lat = f.q_lat * travel
-            piv = f.q_pivot * (dpsi if dpsi >= 0.0 else -dpsi)
-            s[IX] += dx
-            s[IY] += dy
-            self.qxx += lat * sn * sn + piv
-            self.qyy += lat * c * c + piv
-            self.qxy -= lat * sn * c
-        else:  # FREE: the frame may have moved any way, and turned about anything near
-            q = f.q_free * dt + f.q_free_turn * abs(dpsi)
-            self.qxx += q
-            self.qyy += q
-        s[IPSI] += dpsi
-        self.t_moving += dt

@@ -161,7 +161,17 @@ def status_of(srv: Surface) -> dict[str, Any]:
         "power_w": st.power_w, "energy_wh": st.energy_wh,
         "rpc": srv.summary(), "bus_dropped": sup.bus.dropped,
         "power": power_of(sup.power), "failsafe": st.failsafe,
+        "estimator": estimator_of(sup, st.t),
     }
+
+
+def estimator_of(sup: Any, t: float) -> dict[str, Any]:
+    """The pose estimator: how sure it is, what it thinks of the gyro, what the prism gave it."""
+    f = sup.pose.filter
+    return {"initialised": f.initialised, "position_sigma_m": _finite(f.position_sigma_m),
+            "drift_sigma_m": _finite(f.drift_sigma_m), "heading_sigma_deg": _finite(f.heading_sigma_deg),
+            "gyro_bias_dps": f.bias_dps, "fixes_used": f.used, "fixes_gated": f.gated,
+            "fixes_dropped": sup.pose.dropped(t), "resets": f.resets}
 
 
 # ---- the methods ----------------------------------------------------------------------------------
