@@ -125,6 +125,10 @@ def cmd_decode(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
+    if getattr(args, "what", "all") == "nav":
+        from idrive.bench.nav import main as nav_main
+
+        return nav_main(args)
     from idrive.bench.figures import main as bench_main
 
     return bench_main(args)
@@ -174,13 +178,19 @@ def build_parser() -> argparse.ArgumentParser:
     dc.add_argument("--stats", action="store_true", help="print counts and throughput instead")
     dc.set_defaults(fn=cmd_decode)
 
-    b = sub.add_parser("bench", help="print performance figures")
-    b.add_argument("what", nargs="?", default="all", choices=["all", "abuse"],
-                   help="all: every figure; abuse: hostile clients against idrive run on the real drivers")
+    b = sub.add_parser("bench", help="print performance figures (nav: the pose and rows against the truth)")
+    b.add_argument("what", nargs="?", default="all", choices=["all", "abuse", "nav"],
+                   help="all: every performance figure; abuse: hostile clients against idrive run on the real "
+                        "drivers; nav: the estimator and row benchmark (minutes)")
     b.add_argument("--json", action="store_true")
     b.add_argument("--quick", action="store_true")
     b.add_argument("--seconds", type=number(gt=0, le=3600), default=None,
                    help="abuse: seconds per attack (default 10, quick 3)")
+    b.add_argument("--seeds", type=number(integer=True, ge=1, le=100), default=None,
+                   help="nav: seeds per heading (default 5)")
+    b.add_argument("--length-m", type=number(gt=0, le=10_000), default=None, help="nav: row length (default 100)")
+    b.add_argument("--jobs", type=number(integer=True, ge=1, le=64), default=None,
+                   help="nav: runs in parallel (default: the CPUs)")
     b.set_defaults(fn=cmd_bench)
     for name in PLUGINS:
         try:
