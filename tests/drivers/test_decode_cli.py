@@ -73,7 +73,8 @@ def test_la25_attribution_from_options_and_from_a_config(tmp_path: Path, capsys:
     assert [o["type"] for o in run("--config", str(ROOT / "configs" / "tablet.toml"))] == [
         o["type"] for o in _decode(_capture())]
     moved = tmp_path / "moved.toml"
-    moved.write_text('[devices.spike_left]\nbackend = "la25"\nsettings.address = 0x30\n')
+    moved.write_text('[devices]\nsimulate_missing = true\n\n'
+                     '[devices.spike_left]\nbackend = "la25"\nsettings.address = 0x30\n')
     by_config = run("--config", str(moved))
     assert by_config[1]["device"] == "spike_left" and by_config[0]["type"] == "unattributed"
     stats = run("--stats")
@@ -99,7 +100,7 @@ def test_attribution_options_are_for_la25_only(tmp_path: Path, capsys: pytest.Ca
     assert main(["decode", "gsof", str(cap), "--address", "0x20"]) == Exit.USAGE
     assert "are for la25, not gsof" in capsys.readouterr().err
     no_la25 = tmp_path / "sim.toml"
-    no_la25.write_text("")
+    no_la25.write_text("[sim]\nseed = 1\n")  # all simulated: no la25 device
     assert main(["decode", "la25", str(cap), "--config", str(no_la25)]) == Exit.USAGE
     assert "no device with backend = \"la25\"" in capsys.readouterr().err
 
