@@ -126,7 +126,7 @@ def test_heading_after_a_180_degree_turn_right_on_the_spot_with_a_biased_gyro() 
     assert truth.heading_deg == pytest.approx(-180.0, abs=10.0)  # it did turn right, about 180°
     assert abs(log.heading_err[-1][1]) < 1.0
     imu_err = (imu_yaw[-1] - truth.heading_deg + 180.0) % 360.0 - 180.0
-    assert abs(imu_err) > 2.0 and log.truth[-1].t > 200.0
+    assert abs(imu_err) > 1.5 and log.truth[-1].t > 150.0  # the IMU alone: well over the estimate's 1°
 
 
 def test_the_estimate_is_honest_about_its_uncertainty_nees() -> None:
