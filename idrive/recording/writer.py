@@ -70,6 +70,7 @@ class Owner(Protocol):
     retention: Retention | None
     dropped: int
     failed: str | None
+    state: str
     files: list[Path]
     _q: queue.SimpleQueue[Any]
     _current: Path | None
@@ -196,6 +197,7 @@ class _FileWriter:
                 self.finish()
             except OSError as exc:
                 self.fault(exc)
+                rec.dropped += len(self.held)  # no next file to write them to
         self.seal_pending()
 
     # ---- one file --------------------------------------------------------------------------------
@@ -223,7 +225,7 @@ class _FileWriter:
         if rec.mission_json is not None:
             w.add_attachment(unix_ns, unix_ns, "mission.json", "application/json", rec.mission_json.encode())
         self.stream.flush()
-        if self.index == 0:
+        if rec.state == "idle":  # the first file: recording has begun
             rec._state("recording", "", self.path, 0)
 
     def channel(self, topic: str, schema: TypeCodec | str) -> int:
