@@ -173,6 +173,7 @@ def status_of(srv: Surface) -> dict[str, Any]:
         "power_w": st.power_w, "energy_wh": st.energy_wh,
         "rpc": srv.summary(), "bus_dropped": sup.bus.dropped,
         "power": power_of(sup.power), "failsafe": st.failsafe,
+        "recorder": st.recorder, "recorder_reason": st.recorder_reason,
         "reason_counts": dict(sup.fsm.reason_counts),
         "control": {"threaded": srv.port.threaded,
                     "tick_late_max_ms": round(1e3 * sup.tick_late_max, 3),
