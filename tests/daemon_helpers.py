@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import os
 import subprocess
@@ -63,7 +64,9 @@ async def connect(sock: Path) -> Client:
 
 async def raw_call(sock: Path, line: bytes) -> list[Any]:
     """One raw line in, every reply line out (until the server closes or 1 s of silence)."""
-    reader, writer = await asyncio.open_unix_connection(str(sock))
+    # the daemon's own line limit (rpc.max_line_bytes) is larger than asyncio's 64 KiB default,
+    # and a batch of status replies comes back as one line
+    reader, writer = await asyncio.open_unix_connection(str(sock), limit=1 << 22)
     writer.write(line)
     await writer.drain()
     out = []
@@ -76,7 +79,10 @@ async def raw_call(sock: Path, line: bytes) -> list[Any]:
             out.append(json.loads(got))
     except TimeoutError:
         pass
-    writer.close()
+    finally:
+        writer.close()
+        with contextlib.suppress(Exception):
+            await writer.wait_closed()
     return out
 
 

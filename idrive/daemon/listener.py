@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import os
 import socket
 import struct
 from collections.abc import Callable
@@ -75,15 +76,28 @@ class Listener:
         self.refused = 0
         self.refused_at_once = 0
 
-    def start(self) -> None:
+    def start(self, mode: int = 0o660) -> None:
+        """Bind under a private name, set the mode, listen, then rename into place.
+
+        The path appears only once it accepts, with its final mode: a client (or a unit's
+        ``ExecStartPost`` waiting for the file) never meets a socket that refuses connections or is
+        briefly open to the umask's default.
+        """
         self._loop = asyncio.get_running_loop()
         s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        staging = self.path.with_name(f".{self.path.name}.{os.getpid()}")
         try:
-            s.bind(str(self.path))
+            with contextlib.suppress(FileNotFoundError):
+                staging.unlink()
+            s.bind(str(staging))
+            os.chmod(staging, mode)
             s.listen(self.backlog)
             s.setblocking(False)
+            os.replace(staging, self.path)
         except OSError:
             s.close()
+            with contextlib.suppress(OSError):
+                staging.unlink()
             raise
         self._sock = s
         self._loop.add_reader(s.fileno(), self._on_ready)

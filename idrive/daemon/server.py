@@ -110,8 +110,7 @@ class RpcServer:
         self.check_path()
         self._listener = Listener(self.path, self._admit, self._serve_socket, self._serve_refused,
                                   self._refusal)
-        self._listener.start()
-        os.chmod(self.path, self.cfg.socket_mode)
+        self._listener.start(self.cfg.socket_mode)
         self.listening.set()
         log.info("rpc_listening", socket=str(self.path), mode=oct(self.cfg.socket_mode))
 
