@@ -15,8 +15,11 @@ $(STAMP): pyproject.toml
 run: $(STAMP)
 	$(BIN)/idrive demo
 
+# two workers: CI and the tablet-class bench machines have two cores; a file with costly module
+# fixtures keeps its tests on one worker (pytest.mark.xdist_group, --dist loadgroup)
+JOBS ?= 2
 test: $(STAMP)
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n $(JOBS) --dist loadgroup
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -24,6 +24,9 @@ from idrive.review.calibrate import OTHER_SIDE, PARAMS, StrokeData, calibrate_al
 from idrive.review.calibrate_straight import TOOL_RAISED
 from sim_backends.soil import PRESETS
 
+# its module fixtures are costly: under xdist every test of the file runs on one worker
+pytestmark = pytest.mark.xdist_group("test_calibrate")
+
 NOMINAL = RobotGeometry()  # where the fits start from
 TRUE = {"y1_m": NOMINAL.y1_m * 1.3, "y2_m": NOMINAL.y2_m * 0.7, "z1_m": NOMINAL.z1_m * 1.3, "z2_m": NOMINAL.z2_m * 0.7}
 # per soil: the factors planted on its preset (directions that keep the spikes slipping)

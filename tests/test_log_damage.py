@@ -27,6 +27,9 @@ from idrive.review.logs import check, recover
 from idrive.review.replay import replay
 from idrive.vtime import run_virtual
 
+# its module fixtures are costly: under xdist every test of the file runs on one worker
+pytestmark = pytest.mark.xdist_group("test_log_damage")
+
 
 @pytest.fixture(scope="module")
 def run_log(tmp_path_factory: pytest.TempPathFactory) -> Path:

@@ -19,6 +19,9 @@ from idrive.errors import Exit
 from idrive.review.logs import check, export_csv, info, recover
 from idrive.review.replay import replay
 
+# its module fixtures are costly: under xdist every test of the file runs on one worker
+pytestmark = pytest.mark.xdist_group("test_logreview")
+
 
 @pytest.fixture(scope="module")
 def demo_log(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Any]]:

@@ -22,6 +22,9 @@ from idrive.control.supervisor import MissionFinished, Supervisor
 from idrive.errors import InputError
 from tests.conftest import mission
 
+# its module fixtures are costly: under xdist every test of the file runs on one worker
+pytestmark = pytest.mark.xdist_group("test_nav")
+
 SEEDS = (3, 5)
 ROW_M = 12.0
 MARGIN_M = 0.10  # 0.75 m rows, 0.55 m robot: 0.1 m a side

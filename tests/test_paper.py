@@ -16,6 +16,9 @@ from idrive.config import load_config
 from idrive.control.mission import Mission, TurnStep, parse_mission
 from tests.conftest import mission
 
+# its module fixtures are costly: under xdist every test of the file runs on one worker
+pytestmark = pytest.mark.xdist_group("test_paper")
+
 
 @functools.cache
 def run(name: str, seed: int = 1) -> dict[str, Any]:

@@ -14,6 +14,9 @@ from idrive.bench.simulate import simulate
 from idrive.config import ROOT, load_config
 from idrive.control.mission import load_mission
 
+# its module fixtures are costly: under xdist every test of the file runs on one worker
+pytestmark = pytest.mark.xdist_group("test_recorder")
+
 EXPECTED_HZ = {
     "/imu/imu": 50.0, "/slide/telemetry": 20.0, "/spike_left/state": 10.0, "/spike_right/state": 10.0,
     "/tool/state": 10.0, "/position/fix": 5.0, "/power": 20.0, "/pose": 50.0, "/tf": 10.0,

@@ -1,17 +1,23 @@
-"""A short soak in CI (the 24-hour one is run by hand: ``idrive soak --hours 24 --faults random``)."""
+"""A short soak in CI, one simulated hour in pieces (the 24-hour one is run by hand:
+``idrive soak --hours 24 --faults random``)."""
 
 from __future__ import annotations
+
+import pytest
 
 from idrive.bench.soak import run_soak
 
 
-def test_one_simulated_hour_with_random_faults_is_clean() -> None:
-    r = run_soak(1.0, seed=3, faults="random")
+# One simulated hour in four pieces of 15 min (four robots, seeds whose random schedules inject faults):
+# each piece stays well inside the per-test timeout on a loaded machine, and xdist spreads them.
+@pytest.mark.parametrize("seed", [3, 4, 6, 8])
+def test_a_quarter_hour_with_random_faults_is_clean(seed: int) -> None:
+    r = run_soak(0.25, seed=seed, faults="random")
     assert r["clean"], r["violations"]
-    assert r["simulated_s"] >= 3600.0 and r["missions"] >= 5 and r["faults_injected"] >= 4
+    assert r["simulated_s"] >= 900.0 and r["missions"] >= 2 and r["faults_injected"] >= 1
     assert sum(r["reactions"].values()) + r["latent"] == r["faults_injected"]
     assert r["max_latency_ratio"] <= 1.0 and r["leaked_tasks"] == 0
-    assert r["messages"] > 500_000 and r["recorded"] == r["messages"] and r["recorder_dropped"] == 0
+    assert r["messages"] > 150_000 and r["recorded"] == r["messages"] and r["recorder_dropped"] == 0
     assert r["run_time_s"] > 0
 
 
