@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 from pathlib import Path
 from typing import Any
 
@@ -17,7 +18,6 @@ from idrive.control._state import Event, Go, Phase
 from idrive.control.mission import load_mission
 from idrive.errors import Exit
 from idrive.review.logs import check, export_csv, info, recover
-from idrive.review.replay import replay
 
 # its module fixtures are costly: under xdist every test of the file runs on one worker
 pytestmark = pytest.mark.xdist_group("test_logreview")
@@ -31,21 +31,32 @@ def demo_log(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, 
     return path, simulate(cfg, mission, log_path=str(path))
 
 
-def test_replay_of_a_simulated_run_has_zero_differences(demo_log: tuple[Path, dict[str, Any]]) -> None:
-    res = replay(demo_log[0])["fsm"]
+def replay_cli(path: Path, capsys: pytest.CaptureFixture[str]) -> tuple[int, dict[str, Any]]:
+    """``idrive log replay --json``: its exit code and its report (one replay, the costly part)."""
+    capsys.readouterr()
+    code = main(["log", "replay", "--json", str(path)])
+    return code, json.loads(capsys.readouterr().out)
+
+
+def test_replay_of_a_simulated_run_has_zero_differences(demo_log: tuple[Path, dict[str, Any]],
+                                                        capsys: pytest.CaptureFixture[str]) -> None:
+    code, out = replay_cli(demo_log[0], capsys)
+    res = out["fsm"]
     assert res["recorded_decisions"] > 300 and res["inputs"] > 50
     assert res["differences"] == 0 and res["replayed_decisions"] == res["recorded_decisions"]
-    assert main(["log", "replay", str(demo_log[0])]) == 0
+    assert code == 0
 
 
-def test_a_changed_fsm_is_reported(demo_log: tuple[Path, dict[str, Any]], monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_changed_fsm_is_reported(demo_log: tuple[Path, dict[str, Any]], monkeypatch: pytest.MonkeyPatch,
+                                   capsys: pytest.CaptureFixture[str]) -> None:
     # the changed code: a cycle's end finishes the step instead of starting the next cycle
     monkeypatch.setitem(_state.SEQUENCE, (Phase.CYCLE_END, Event.NEXT_CYCLE), Go(Phase.STEP_END, "end_step"))
-    res = replay(demo_log[0])["fsm"]
+    code, out = replay_cli(demo_log[0], capsys)
+    res = out["fsm"]
     assert res["differences"] > 0
     first = res["blocks"][0]
     assert first["recorded"][0]["to_state"] == "set_contract" and first["replayed"][0]["to_state"] == "step_end"
-    assert main(["log", "replay", str(demo_log[0])]) == Exit.CHECK
+    assert code == Exit.CHECK
 
 
 def test_info_gives_simulates_figures(demo_log: tuple[Path, dict[str, Any]]) -> None:
