@@ -41,7 +41,7 @@ class Soil:
     extraction_n: float = 150.0  # LA25 force to pull it out (sleeve friction, adhesion, suction)
     press_n: float = 0.0  # weight a set spike takes off the castors (concrete: the actuators lift the robot)
     tool_penetration_n: float = 350.0  # LA25 force to push the tool in
-    hardness_gain: float = 0.15  # relative holding change per unit of hardness above the slide's middle
+    hardness_gain: float = 0.4  # relative holding change per unit of hardness above the slide's middle
     hardness_wavelength_m: float = 10.0  # size of the patches of harder soil
     holding_jitter: float = 0.03  # relative spread of a spike's holding each time it is set
     slip_event_p: float = 0.03  # chance per grip (tool lowered) that a stone or root gives way

@@ -20,7 +20,7 @@ from idrive.bench.simulate import simulate
 from idrive.cli import main
 from idrive.config import DEFAULT_CONFIG, load_config, validate_config
 from idrive.control.mission import Mission, StraightStep, TurnStep
-from idrive.review.calibrate import OTHER_SIDE, PARAMS, StrokeData, calibrate_all, calibrate_files, fit, predicted
+from idrive.review.calibrate import OTHER_SIDE, PARAMS, Calibration, StrokeData, calibrate_runs, fit, predicted, read
 from idrive.review.calibrate_straight import TOOL_RAISED
 from sim_backends.soil import PRESETS
 
@@ -67,9 +67,20 @@ def logs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     return {Path(p).stem: Path(p) for p in paths}
 
 
+@pytest.fixture(scope="module")
+def runs(logs: dict[str, Path]) -> dict[str, list[tuple[str, float, object]]]:
+    """Each recording read once (decoding MCAP is the slow part); the fits below run on these."""
+    return {name: read([str(p)])[2][0] for name, p in logs.items()}
+
+
+def calibrate(runs: dict[str, list[tuple[str, float, object]]], *names: str) -> Calibration:
+    return calibrate_runs(NOMINAL, [runs[n] for n in names])
+
+
 # ---- turning ---------------------------------------------------------------------------------------
-def test_turns_to_both_sides_give_all_four_shifts_back_within_5_percent(logs: dict[str, Path]) -> None:
-    f = calibrate_files([str(logs["turn-left"]), str(logs["turn-right"])], geo=NOMINAL)
+def test_turns_to_both_sides_give_all_four_shifts_back_within_5_percent(runs: dict[str, list]) -> None:
+    f = calibrate(runs, "turn-left", "turn-right").turn
+    assert f is not None
     assert f.warnings == [] and f.sides == (-1, 1)
     assert f.used == 12 and f.strokes == 16  # the first cycle of each turn: castors swivelling, left out
     for k, v in TRUE.items():
@@ -82,8 +93,9 @@ def test_turns_to_both_sides_give_all_four_shifts_back_within_5_percent(logs: di
     assert snippet["z2_m"] == pytest.approx(TRUE["z2_m"], rel=0.05)
 
 
-def test_turns_to_one_side_say_so_and_hold_the_lateral_shifts(logs: dict[str, Path]) -> None:
-    f = calibrate_files([str(logs["turn-left"])], geo=NOMINAL)
+def test_turns_to_one_side_say_so_and_hold_the_lateral_shifts(runs: dict[str, list]) -> None:
+    f = calibrate(runs, "turn-left").turn
+    assert f is not None
     assert len(f.warnings) == 2 and f.warnings[0].endswith(f"not identifiable from turns to one side only "
                                                            f"(scaling A's distance from the spike leaves every "
                                                            f"heading curve the same): {OTHER_SIDE}")
@@ -144,6 +156,7 @@ def test_cli_prints_values_intervals_and_snippets(logs: dict[str, Path], tmp_pat
                                                   capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "robot.toml"
     files = [str(logs["turn-left"]), str(logs["turn-right"]), str(logs["loam-lowered"]), str(logs["loam-raised"])]
+    # the command line, from the files: the same fits
     assert main(["calibrate", *files, "--config", str(DEFAULT_CONFIG), "--out", str(out)]) == 0
     text = capsys.readouterr().out
     assert "95 %" in text and "residual" in text and "[robot]" in text and "[sim.soil]" in text
@@ -155,8 +168,8 @@ def test_cli_prints_values_intervals_and_snippets(logs: dict[str, Path], tmp_pat
 
 # ---- slip and draft --------------------------------------------------------------------------------
 @pytest.mark.parametrize("soil", sorted(SOIL_PLANT))
-def test_slip_and_draft_come_back_within_5_percent(logs: dict[str, Path], soil: str) -> None:
-    cal = calibrate_all([str(logs[f"{soil}-lowered"]), str(logs[f"{soil}-raised"])], geo=NOMINAL)
+def test_slip_and_draft_come_back_within_5_percent(runs: dict[str, list], soil: str) -> None:
+    cal = calibrate(runs, f"{soil}-lowered", f"{soil}-raised")
     s = cal.straight
     assert s is not None and s.warnings == [] and s.strokes == 6
     for k, v in soil_truth(soil).items():
@@ -167,8 +180,8 @@ def test_slip_and_draft_come_back_within_5_percent(logs: dict[str, Path], soil: 
 
 
 @pytest.mark.parametrize("soil", sorted(SOIL_PLANT))
-def test_lowered_runs_alone_cannot_split_draft_from_rolling(logs: dict[str, Path], soil: str) -> None:
-    cal = calibrate_all([str(logs[f"{soil}-lowered"])], geo=NOMINAL)
+def test_lowered_runs_alone_cannot_split_draft_from_rolling(runs: dict[str, list], soil: str) -> None:
+    cal = calibrate(runs, f"{soil}-lowered")
     s = cal.straight
     assert s is not None
     assert not s.estimates["rolling_resistance"].fitted and not s.estimates["draft_n_per_cm"].fitted
@@ -179,8 +192,8 @@ def test_lowered_runs_alone_cannot_split_draft_from_rolling(logs: dict[str, Path
     assert "draft_n_per_cm" not in tomllib.loads(s.toml())["sim"]["soil"]
 
 
-def test_raised_runs_alone_cannot_tell_the_holding(logs: dict[str, Path]) -> None:
-    cal = calibrate_all([str(logs["loam-raised"])], geo=NOMINAL)
+def test_raised_runs_alone_cannot_tell_the_holding(runs: dict[str, list]) -> None:
+    cal = calibrate(runs, "loam-raised")
     s = cal.straight
     assert s is not None and s.estimates["rolling_resistance"].within(soil_truth("loam")["rolling_resistance"], 0.05)
     assert not s.estimates["holding_n"].fitted and "the spikes did not slip" in s.estimates["holding_n"].note

@@ -164,6 +164,7 @@ def extract(messages: list[tuple[str, float, Any]], geo: RobotGeometry | None = 
     heading = [(m.t, unwrap.update(m.yaw_deg)) for _topic, _t, m in messages if isinstance(m, ImuSample)]
     strokes = sorted((m for _topic, _t, m in messages if isinstance(m, StrokeRecord)), key=lambda s: s.t_start)
     st_t = [s[0] for s in slide]
+    ht = [h[0] for h in heading]
 
     def slide_at(t: float) -> float | None:
         """The slide position at an IMU sample's time (the slide moves smoothly; the IMU is faster)."""
@@ -185,7 +186,8 @@ def extract(messages: list[tuple[str, float, Any]], geo: RobotGeometry | None = 
             turned, turn_sign = 0.0, sign
         before = turned
         turned += abs(st.heading_change_deg)
-        samples = [(u, h, t) for t, h in heading if st.t_start <= t <= st.t and (u := slide_at(t)) is not None]
+        i0, i1 = bisect.bisect_left(ht, st.t_start), bisect.bisect_right(ht, st.t)
+        samples = [(u, h, t) for t, h in heading[i0:i1] if (u := slide_at(t)) is not None]
         if len(samples) < MIN_SAMPLES:
             continue
         h0 = samples[0][1]
@@ -306,19 +308,20 @@ TOPICS = {"/slide/telemetry", "/imu/imu", "/stroke", "/pose", "/tool/state"}
 def read(paths: list[str], geo: RobotGeometry | None = None) -> tuple[RobotGeometry, dict[str, Any],
                                                                       list[list[tuple[str, float, Any]]]]:
     """The geometry (the first file's config unless given), that config, and each file's messages."""
-    from idrive.review.logs import iter_messages, scan
+    from idrive.review.logs import read_messages
 
     runs = []
     config: dict[str, Any] = {}
     for path in paths:
-        cfg = scan(path).attachment_json("config.json")
+        rec, messages = read_messages(path, TOPICS)
+        cfg = rec.attachment_json("config.json")
         if not cfg:
             raise InputError(path, ["no config.json attachment: not an idrive recording"])
         if not config:
             config = cfg
         if geo is None:
             geo = RobotGeometry.model_validate(cfg["robot"])
-        runs.append(list(iter_messages(path, TOPICS)))
+        runs.append(messages)
     assert geo is not None
     return geo, config, runs
 
@@ -345,6 +348,12 @@ def calibrate_all(paths: list[str], fit_params: tuple[str, ...] = PARAMS, geo: R
     """Whatever the recordings can tell: the turning model from their turns, slip and draft from their
     straight runs. An ``InputError`` only if they hold neither."""
     geo, _config, runs = read(paths, geo)
+    return calibrate_runs(geo, runs, fit_params, soil)
+
+
+def calibrate_runs(geo: RobotGeometry, runs: list[list[tuple[str, float, Any]]], fit_params: tuple[str, ...] = PARAMS,
+                   soil: calibrate_straight.HeldSoil | None = None) -> Calibration:
+    """``calibrate_all`` on recordings already read (each run: its (topic, t, message) list)."""
     turns: list[StrokeData] = []
     straight: list[calibrate_straight.StraightStroke] = []
     returns: list[float] = []

@@ -21,6 +21,7 @@ one with it lowered; holding needs strokes in which the spikes slipped.
 
 from __future__ import annotations
 
+import bisect
 import math
 import statistics
 from dataclasses import dataclass, field
@@ -29,6 +30,7 @@ from typing import Any
 from hal.config import RobotGeometry
 from hal.messages import ActuatorState, SlideTelemetry
 from idrive.control.records import PoseRecord, StrokeRecord
+from idrive.review.logs import pose_from_foxglove
 
 MIN_TURN_DEG = 2.0
 MIN_TRAVEL_M = 0.5  # shorter contractions (a retried or a corrected stroke) are left out
@@ -101,14 +103,10 @@ def _pose(t: float, m: Any) -> PoseRecord | None:
     if isinstance(m, PoseRecord):
         return m if m.valid else None
     try:
-        pos, q = m["pose"]["position"], m["pose"]["orientation"]
-        yaw = math.degrees(math.atan2(2 * (q["w"] * q["z"] + q["x"] * q["y"]), 1 - 2 * (q["y"] ** 2 + q["z"] ** 2)))
-        x, y = float(pos["x"]), float(pos["y"])
+        q = pose_from_foxglove(m, t)
     except (KeyError, TypeError, ValueError):
         return None
-    if not (math.isfinite(x) and math.isfinite(y)):
-        return None
-    return PoseRecord(t, x, y, float(pos.get("z", 0.0)), yaw, 0.0, 0.0)
+    return q if math.isfinite(q.x_m) and math.isfinite(q.y_m) else None
 
 
 def _interval(values: list[float]) -> tuple[float, float, float]:
@@ -129,10 +127,16 @@ def extract(messages: list[tuple[str, float, Any]], geo: RobotGeometry) -> tuple
     mid = (p.tool_raised_mm + p.tool_lowered_mm) / 2
     out: list[StraightStroke] = []
     returns: list[float] = []
+    slide_t = [m.t for m in slide]
+    pose_t = [q.t for q in poses]
+
+    def window(ts: list[float], items: list[Any], t0: float, t1: float) -> list[Any]:
+        return items[bisect.bisect_left(ts, t0):bisect.bisect_right(ts, t1)]
+
     for st in strokes:
         if abs(st.heading_change_deg) >= MIN_TURN_DEG:
             continue
-        samples = [m for m in slide if st.t_start <= m.t <= st.t]
+        samples = window(slide_t, slide, st.t_start, st.t)
         if len(samples) < 20:
             continue
         top = max(abs(m.speed_mps) for m in samples)
@@ -145,8 +149,8 @@ def extract(messages: list[tuple[str, float, Any]], geo: RobotGeometry) -> tuple
             continue
         # the frame is pulled once the spikes bite: the second half of the stroke, at full speed
         late = [m for m in running if m.position_m <= st.slide_start_m - 0.5 * travel] or running
-        before = [q for q in poses if st.t_start - STILL_S[1] <= q.t <= st.t_start - STILL_S[0]]
-        after = [q for q in poses if st.t + STILL_S[0] <= q.t <= st.t + STILL_S[1]]
+        before = window(pose_t, poses, st.t_start - STILL_S[1], st.t_start - STILL_S[0])
+        after = window(pose_t, poses, st.t + STILL_S[0], st.t + STILL_S[1])
         if len(before) < 3 or len(after) < 3:
             continue
         x0, y0 = statistics.fmean(q.x_m for q in before), statistics.fmean(q.y_m for q in before)

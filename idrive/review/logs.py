@@ -149,6 +149,11 @@ def pose_from_foxglove(d: dict[str, Any], t: float) -> PoseRecord:
 
 def iter_messages(path: str | Path, topics: set[str] | None = None) -> Iterator[tuple[str, float, Any]]:
     """(topic, clock seconds, decoded message) in file order (= bus order); stops at damage."""
+    yield from read_messages(path, topics)[1]
+
+
+def read_messages(path: str | Path, topics: set[str] | None = None) -> tuple[Recording, list[tuple[str, float, Any]]]:
+    """One pass: the recording (attachments, metadata) and its (topic, clock seconds, message) list."""
     out: list[tuple[str, float, Any]] = []
     dec = Decoder()
     epoch = [0.0]
@@ -159,8 +164,7 @@ def iter_messages(path: str | Path, topics: set[str] | None = None) -> Iterator[
         if topics is None or ch.topic in topics:
             out.append((ch.topic, m.log_time / 1e9 - epoch[0], dec(ch, m.data)))
 
-    scan(path, on)
-    yield from out
+    return scan(path, on), out
 
 
 # ---- check and recover -------------------------------------------------------------------------
