@@ -323,14 +323,76 @@ def test_a_front_that_hogs_its_loop_does_not_stop_the_control_ticks(tmp_path: Pa
         t1 = time.perf_counter()
         stop = await c.call("estop", {"reason": "threaded"})
         estop_s = time.perf_counter() - t1
+        timing = await c.call("control.timing")
         await c.close()
         d.request_stop("test over")
         code = await task
         return {"threaded": st["control"]["threaded"], "ticks": ticks, "stop": stop, "code": code,
-                "estop_s": estop_s}
+                "estop_s": estop_s, "timing": timing}
 
     out = asyncio.run(main())
     assert out["threaded"] is True and out["code"] == 0
     assert out["ticks"] >= 5  # 10 Hz: ~10 ticks in that second on a quiet machine; none if they shared a loop
     assert out["stop"]["state"] == "ESTOP"
     assert out["estop_s"] < 2.0
+    timing = out["timing"]  # the lateness is measured, and the collector's pauses beside it
+    assert timing["ticks"] >= out["ticks"] and 0.0 <= timing["tick_late_max_ms"] < 1000.0
+    assert timing["by_second"] and all(late >= 0.0 for _sec, late in timing["by_second"])
+    assert timing["gc"]["frozen_objects"] > 10_000  # start-up's objects out of every full collection
+    assert len(timing["gc"]["collections"]) == 3 and timing["gc"]["total_pause_ms"] >= 0.0
+
+
+def _full_queue(path: Path) -> tuple[socket.socket, list[socket.socket]]:
+    """A listener that accepts nothing, its accept queue filled by blocked-out connects."""
+    srv = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    srv.bind(str(path))
+    srv.listen(0)
+    fillers = []
+    while True:  # a backlog of 0 still takes one or two on Linux
+        s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        s.setblocking(False)
+        try:
+            s.connect(str(path))
+        except BlockingIOError:
+            s.close()
+            return srv, fillers
+        fillers.append(s)
+
+
+def test_ctl_waits_for_a_full_accept_queue_and_gets_a_real_connection(tmp_path: Path) -> None:
+    """asyncio takes a unix connect's EAGAIN for "in progress" and returns a stream never connected;
+    the client connects by hand, then waits in the kernel's queue (as a flooder's connect does)."""
+    path = tmp_path / "q.sock"
+    srv, fillers = _full_queue(path)
+
+    async def scenario() -> tuple[float, int | None]:
+        loop = asyncio.get_running_loop()
+        loop.call_later(0.3, lambda: srv.accept()[0].close())  # room for one, 0.3 s later
+        t0 = time.monotonic()
+        c = await Client.connect(path, patience_s=5.0)
+        waited = time.monotonic() - t0
+        from idrive.daemon.ctl import server_uid
+
+        uid = server_uid(c.writer)
+        await c.close()
+        return waited, uid
+
+    try:
+        waited, uid = asyncio.run(scenario())
+    finally:
+        for s in (*fillers, srv):
+            s.close()
+    assert 0.2 <= waited < 4.0
+    assert uid == os.getuid()  # a connected stream: the listener's credentials, not "uid -1"
+
+
+def test_ctl_gives_up_on_a_queue_that_stays_full_with_a_clear_message(tmp_path: Path) -> None:
+    path = tmp_path / "q.sock"
+    srv, fillers = _full_queue(path)
+    try:
+        with pytest.raises(CtlError) as info:
+            asyncio.run(Client.connect(path, patience_s=0.3))
+    finally:
+        for s in (*fillers, srv):
+            s.close()
+    assert "accept queue stayed full for 0.3 s" in str(info.value)

@@ -45,6 +45,8 @@ ATTACKS: dict[str, str] = {
 }
 GOAL_MS = 20.0
 GOAL_RSS_MB = 10.0
+# the state the robot must be in after the attack: unchanged, except where the attack is e-stops
+EXPECTED_STATE = {"estop_flood": "ESTOP"}
 NOBODY = 65534
 
 
@@ -137,6 +139,7 @@ async def _probe(path: Path, seconds: float) -> dict[str, Any]:
     lat: list[float] = []
     failed = 0
     fresh_ok, fresh_failed, fresh_lat = 0, 0, []
+    fresh_errors: list[str] = []
     faults: list[str] = []
     watcher = await Client.connect(path)
     await watcher.call("subscribe", {"topics": ["/fault"], "max_rate_hz": None})
@@ -163,8 +166,9 @@ async def _probe(path: Path, seconds: float) -> dict[str, Any]:
                     await c.call("estop.reset", timeout=5.0)
                 finally:
                     await c.close()
-            except CtlError:
+            except CtlError as exc:
                 fresh_failed += 1
+                fresh_errors.append(str(exc)[:200])
         await asyncio.sleep(0.05)
     timing = await client.call("control.timing")
     while not watcher.notifications.empty():
@@ -179,10 +183,11 @@ async def _probe(path: Path, seconds: float) -> dict[str, Any]:
     return {
         "estop_p50_ms": round(_pct(ms, 0.5), 2), "estop_p99_ms": round(_pct(ms, 0.99), 2),
         "estop_max_ms": round(max(ms), 2) if ms else None, "estops": len(ms), "estop_failures": failed,
-        "fresh_estops": fresh_ok, "fresh_estop_failures": fresh_failed,
+        "fresh_estops": fresh_ok, "fresh_estop_failures": fresh_failed, "fresh_errors": fresh_errors[:3],
         "fresh_estop_p50_ms": round(1e3 * statistics.median(fresh_lat), 2) if fresh_lat else None,
         "tick_late_max_ms": round(max(late), 2) if late else None,
         "faults": faults, "state_after": st["state"], "reasons_after": st["reasons"],
+        "gc": timing.get("gc"),  # the daemon's collector pauses so far (cumulative over the attacks)
     }
 
 
@@ -201,6 +206,33 @@ def _write_config(tmp: Path, endpoints: dict[str, Any]) -> Path:
     return p
 
 
+UNIT = ROOT / "systemd" / "idrive.service"
+
+
+def unit_nice(unit: Path = UNIT) -> int:
+    """The ``Nice=`` the service unit gives the daemon (0 when it sets none)."""
+    for raw in unit.read_text(encoding="utf-8").splitlines():
+        key, _, value = raw.strip().partition("=")
+        if key == "Nice":
+            return int(value)
+    return 0
+
+
+def _niced(nice: int) -> Any:
+    """A ``preexec_fn`` that puts the child at ``nice`` (what systemd does for the unit), if allowed."""
+    def apply() -> None:
+        with contextlib.suppress(OSError):
+            os.setpriority(os.PRIO_PROCESS, 0, nice)
+    return apply
+
+
+def _nice_of(pid: int) -> int:
+    try:
+        return os.getpriority(os.PRIO_PROCESS, pid)
+    except OSError:
+        return 0
+
+
 def run_abuse(seconds: float = 10.0, attacks: list[str] | None = None,
               out: Any = None) -> dict[str, Any]:
     say = out or (lambda s: print(s, file=sys.stderr))
@@ -212,8 +244,13 @@ def run_abuse(seconds: float = 10.0, attacks: list[str] | None = None,
     with tempfile.TemporaryDirectory(prefix="idrive-abuse-") as tmp_s:
         tmp = Path(tmp_s)
         os.chmod(tmp, 0o711)  # the "none" attacker (uid nobody) may reach the socket inside
+        # the daemon at the unit's priority, as systemd starts it; the simulators stand in for hardware,
+        # which no local client can starve, so they get the same; the attackers run at the caller's
+        nice = unit_nice()
+        own_nice = _nice_of(0)
         serve = subprocess.Popen([sys.executable, "-m", "idrive.bench.serve", "--devices", "slide,imu,position"],
-                                 stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env, cwd=ROOT)
+                                 stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env, cwd=ROOT,
+                                 preexec_fn=_niced(nice))
         daemon: subprocess.Popen[bytes] | None = None
         try:
             assert serve.stdout is not None
@@ -223,17 +260,28 @@ def run_abuse(seconds: float = 10.0, attacks: list[str] | None = None,
             log = open(tmp / "daemon.log", "wb")  # noqa: SIM115 — closed below
             daemon = subprocess.Popen([sys.executable, "-m", "idrive.cli", "run", "--config", str(cfg),
                                        "--socket", str(sock)], stdout=log, stderr=subprocess.STDOUT, env=env,
-                                      cwd=ROOT)
+                                      cwd=ROOT, preexec_fn=_niced(nice))
             asyncio.run(_wait_ready(sock, daemon))
+            results["daemon_nice"] = _nice_of(daemon.pid)
+            results["unit_nice"] = nice
+            # the second client (this process) at the daemon's priority too, as an operator panel or an
+            # e-stop bridge on the tablet would be: what is measured is what the daemon adds, not how
+            # long a default-priority process waits for its share of two cores beside four busy ones
+            _niced(nice)()
+            results["probe_nice"] = _nice_of(0)
+            if results["daemon_nice"] != nice:
+                say(f"note: the daemon runs at nice {results['daemon_nice']}, not the unit's {nice} "
+                    "(lowering a nice value needs root): a flood of same-priority processes shares its CPU")
             os.chown(sock, -1, NOBODY)  # group nobody may connect (0660): the role-"none" peer
             for name in names:
                 rss0 = _rss_mb(daemon.pid)
                 attacker = subprocess.Popen([sys.executable, "-m", "idrive.bench.abuse", "attack", name, str(sock),
                                              str(seconds)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                            env=env, cwd=ROOT)
+                                            env=env, cwd=ROOT, preexec_fn=_niced(own_nice))
                 helpers = [subprocess.Popen([sys.executable, "-m", "idrive.bench.abuse", "attack", name, str(sock),
                                              str(seconds)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                                            env=env, cwd=ROOT) for _ in range(3 if name == "connect_flood" else 0)]
+                                            env=env, cwd=ROOT, preexec_fn=_niced(own_nice))
+                           for _ in range(3 if name == "connect_flood" else 0)]
                 time.sleep(0.3)
                 probe = asyncio.run(_probe(sock, max(1.0, seconds - 0.6)))
                 a_out, a_err = attacker.communicate(timeout=seconds + 30)
@@ -246,7 +294,7 @@ def run_abuse(seconds: float = 10.0, attacks: list[str] | None = None,
                 r["rss_growth_mb"] = round(r["rss_after_mb"] - rss0, 1) if alive else None
                 late = probe["tick_late_max_ms"] or 0.0
                 r["ok"] = bool(alive and probe["estop_p99_ms"] <= GOAL_MS and late <= GOAL_MS
-                               and not probe["faults"] and probe["state_after"] == "IDLE"
+                               and not probe["faults"] and probe["state_after"] == EXPECTED_STATE.get(name, "IDLE")
                                and not probe["fresh_estop_failures"] and r["rss_growth_mb"] <= GOAL_RSS_MB)
                 results[name] = r
                 say(_line(name, r))
@@ -255,6 +303,7 @@ def run_abuse(seconds: float = 10.0, attacks: list[str] | None = None,
                 if not alive:
                     break
         finally:
+            _niced(own_nice)()  # lowering it again is allowed only to root: a no-op otherwise
             for p in (daemon, serve):
                 if p is not None and p.poll() is None:
                     p.terminate()

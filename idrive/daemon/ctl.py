@@ -108,6 +108,20 @@ def server_uid(writer: asyncio.StreamWriter) -> int | None:
     return int(uid)
 
 
+def _blocking_connect(path: str, patience_s: float) -> socket.socket:
+    """A blocking connect that waits at most ``patience_s`` for room in the accept queue."""
+    s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    try:
+        sec = max(0.001, patience_s)
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_SNDTIMEO, struct.pack("ll", int(sec), int(sec % 1 * 1e6)))
+        s.connect(path)  # EAGAIN once SO_SNDTIMEO has passed with the queue still full
+    except BaseException:
+        s.close()
+        raise
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_SNDTIMEO, struct.pack("ll", 0, 0))
+    s.setblocking(False)
+    return s
+
 class Client:
     """One connection; requests are answered in order, telemetry notifications are queued."""
 
@@ -127,24 +141,31 @@ class Client:
         A full accept queue (``EAGAIN``: another client is flooding the daemon) is retried for
         ``patience_s``: an e-stop must not fail because someone else is connecting in a loop.
         """
-        deadline = asyncio.get_running_loop().time() + patience_s
-        delay = 0.005
-        while True:
+        try:
+            sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
             try:
-                reader, writer = await asyncio.open_unix_connection(str(path), limit=limit)
-                break
-            except (FileNotFoundError, ConnectionRefusedError) as exc:
-                raise CtlError(0, f"cannot connect to {path}: {exc.strerror} (is `idrive run` running?)",
-                               EXIT_UNREACHABLE) from None
-            except PermissionError:
-                raise CtlError(0, f"cannot connect to {path}: permission denied (are you in the daemon's group?)",
-                               EXIT_UNREACHABLE) from None
+                # by hand, not open_unix_connection(path): asyncio takes a unix connect's EAGAIN (accept
+                # queue full) for "in progress" and hands back a stream that was never connected
+                sock.setblocking(False)
+                sock.connect(str(path))
             except BlockingIOError:
-                if asyncio.get_running_loop().time() > deadline:
-                    raise CtlError(0, f"cannot connect to {path}: the daemon's accept queue stayed full for "
-                                      f"{patience_s:g} s", EXIT_UNREACHABLE) from None
-                await asyncio.sleep(delay)
-                delay = min(0.1, delay * 2)
+                sock.close()
+                # the accept queue is full: wait in the kernel's queue, as a flooder's blocking connect
+                # does, rather than poll and lose every race to it (SO_SNDTIMEO bounds a unix connect)
+                sock = await asyncio.to_thread(_blocking_connect, str(path), patience_s)
+            except BaseException:
+                sock.close()
+                raise
+            reader, writer = await asyncio.open_unix_connection(sock=sock, limit=limit)
+        except (FileNotFoundError, ConnectionRefusedError) as exc:
+            raise CtlError(0, f"cannot connect to {path}: {exc.strerror} (is `idrive run` running?)",
+                           EXIT_UNREACHABLE) from None
+        except PermissionError:
+            raise CtlError(0, f"cannot connect to {path}: permission denied (are you in the daemon's group?)",
+                           EXIT_UNREACHABLE) from None
+        except (BlockingIOError, TimeoutError):
+            raise CtlError(0, f"cannot connect to {path}: the daemon's accept queue stayed full for "
+                              f"{patience_s:g} s", EXIT_UNREACHABLE) from None
         uid = server_uid(writer)
         trusted = trusted_server_uids(trust_uids)
         if uid is not None and uid not in trusted:

@@ -22,7 +22,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 SO_PEERGROUPS = getattr(socket, "SO_PEERGROUPS", 59)  # Linux ≥ 4.13; Python has no constant
-ACCEPT_BATCH = 32
+# accepts per loop iteration: small, so that under a connect flood the loop still turns every
+# millisecond or so and the other clients' requests (an e-stop) wait one short batch, not 32
+ACCEPT_BATCH = 4
 ROOM = 64
 WAIT_S = 0.25
 FIRST_LINE_MAX = 65536
@@ -36,18 +38,26 @@ class Peer:
     groups: tuple[int, ...]
 
 
-def peer_credentials(sock: socket.socket) -> Peer:
-    """(pid, uid, gid, supplementary gids) of the peer at connect time."""
+_UCRED = struct.Struct("3i")
+
+
+def peer_credentials(sock: socket.socket, groups: bool = True) -> Peer:
+    """(pid, uid, gid, supplementary gids) of the peer at connect time.
+
+    ``groups=False`` skips the second call: the gate decides on pid and uid alone, and a refused
+    connection of a flood should cost as little as possible."""
     try:
-        pid, uid, gid = struct.unpack("3i", sock.getsockopt(socket.SOL_SOCKET, socket.SO_PEERCRED,
-                                                            struct.calcsize("3i")))
+        pid, uid, gid = _UCRED.unpack(sock.getsockopt(socket.SOL_SOCKET, socket.SO_PEERCRED, _UCRED.size))
     except OSError:
         return Peer(-1, -1, -1, ())
-    groups: tuple[int, ...] = (gid,)
+    return Peer(pid, uid, gid, peer_groups(sock, gid) if groups else (gid,))
+
+
+def peer_groups(sock: socket.socket, gid: int) -> tuple[int, ...]:
     with contextlib.suppress(OSError):
         raw = sock.getsockopt(socket.SOL_SOCKET, SO_PEERGROUPS, 4 * 256)
-        groups = (gid, *struct.unpack(f"{len(raw) // 4}I", raw))
-    return Peer(pid, uid, gid, groups)
+        return (gid, *struct.unpack(f"{len(raw) // 4}I", raw))
+    return (gid,)
 
 
 @dataclass
@@ -72,6 +82,7 @@ class Listener:
         self._sock: socket.socket | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._room: dict[int, _Waiting] = {}
+        self._refusals: dict[str, bytes] = {}
         self.accepted = 0
         self.refused = 0
         self.refused_at_once = 0
@@ -123,11 +134,11 @@ class Listener:
                 return
             except OSError:  # EMFILE and the like: try again on the next iteration
                 return
-            peer = peer_credentials(conn)
+            peer = peer_credentials(conn, groups=False)
             why = self.admit(peer)
             if not why:
                 self.accepted += 1
-                self.serve(conn, peer)
+                self.serve(conn, Peer(peer.pid, peer.uid, peer.gid, peer_groups(conn, peer.gid)))
                 continue
             self.refused += 1
             conn.setblocking(False)
@@ -139,34 +150,41 @@ class Listener:
 
     # ---- the waiting room: refused connections, read for one line -----------------------------------
     def _wait(self, conn: socket.socket, peer: Peer, why: str) -> None:
+        w = _Waiting(conn, peer, why)
+        if self._read_first(w):  # a flooder has closed already, or the line is there: no room needed
+            return
         assert self._loop is not None
         fd = conn.fileno()
-        w = self._room[fd] = _Waiting(conn, peer, why)
+        self._room[fd] = w
         self._loop.add_reader(fd, self._on_waiting, fd)
         w.timer = self._loop.call_later(WAIT_S, self._expire, fd)
-        self._on_waiting(fd)  # the line may be there already
 
     def _on_waiting(self, fd: int) -> None:
         w = self._room.get(fd)
-        if w is None:
-            return
+        if w is not None:
+            self._read_first(w, registered=True)
+
+    def _read_first(self, w: _Waiting, registered: bool = False) -> bool:
+        """Read what the refused peer sent; True once it is dealt with (served or refused)."""
         try:
             chunk = w.sock.recv(FIRST_LINE_MAX - len(w.buf))
         except (BlockingIOError, InterruptedError):
-            return
+            return False
         except OSError:
             chunk = b""
         w.buf += chunk
         nl = w.buf.find(b"\n")
         if nl < 0 and chunk and len(w.buf) < FIRST_LINE_MAX:
-            return
-        self._forget(fd)
+            return False
+        if registered:
+            self._forget(w.sock.fileno())
         line = bytes(w.buf[: nl + 1 if nl >= 0 else len(w.buf)])
         if b'"estop"' in line:
             w.sock.setblocking(True)
             self.serve_first_line(w.sock, w.peer, line, w.why)
         else:
             self._refuse(w.sock, w.why)
+        return True
 
     def _expire(self, fd: int) -> None:
         w = self._room.get(fd)
@@ -190,7 +208,12 @@ class Listener:
             w.sock.close()
 
     def _refuse(self, conn: socket.socket, why: str) -> None:
+        reply = self._refusals.get(why)
+        if reply is None:  # one JSON encoding per distinct reason, not per refused connection
+            if len(self._refusals) >= 256:
+                self._refusals.clear()
+            reply = self._refusals[why] = self.refusal(why)
         with contextlib.suppress(OSError):
-            conn.send(self.refusal(why), socket.MSG_DONTWAIT)
+            conn.send(reply, socket.MSG_DONTWAIT)
         conn.close()
 

@@ -398,7 +398,11 @@ def _timing(sup: Any) -> dict[str, Any]:
 async def m_control_timing(call: Call, p: NoParams) -> Any:
     """The control tick's lateness: worst overall, and worst in each second of the last ten minutes."""
     srv = _server(call)
-    return await srv.port.call(_timing, srv.sup)
+    out = await srv.port.call(_timing, srv.sup)
+    gcw = srv.extra.get("gcwatch")
+    if gcw is not None:
+        out["gc"] = gcw.report()
+    return out
 
 
 async def m_lease_take(call: Call, p: NoParams) -> Any:

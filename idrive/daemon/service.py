@@ -41,6 +41,7 @@ from hal.clock import Clock
 from idrive.bus import Bus
 from idrive.config import DEVICES, AppConfig, RpcConfig
 from idrive.control.supervisor import MissionFinished, Supervisor
+from idrive.daemon.gcwatch import GcWatch
 from idrive.daemon.methods import build_dispatcher
 from idrive.daemon.port import ControlPort
 from idrive.daemon.sdnotify import Notifier
@@ -132,6 +133,7 @@ class Daemon:
         self.stop_reason = ""
         self.threaded = threaded  # None: a thread of its own unless the loop runs on virtual time
         self.port = ControlPort(self.bus.publish)
+        self.gcwatch = GcWatch()
         self.control_thread: threading.Thread | None = None
         self.front_beat = time.monotonic()
 
@@ -202,6 +204,7 @@ class Daemon:
             if threaded:
                 control.close()
             raise
+        server.extra["gcwatch"] = self.gcwatch
         if self.recorder is not None:
             server.extra["recorder"] = self.recorder
             rec = self.recorder
@@ -300,6 +303,7 @@ class Daemon:
 
         self.port.bind(control)
         sys.setswitchinterval(SWITCH_INTERVAL_S)  # the longest the front can hold the interpreter from a tick
+        self.gcwatch.install(freeze=True)  # a full collection then walks only what came after start-up
         self.control_thread = threading.Thread(target=control_main, name="idrive-control", daemon=True)
         self.control_thread.start()
         rpc, announce, stopper = self._front_tasks()
@@ -328,6 +332,7 @@ class Daemon:
                 with contextlib.suppress(RuntimeError):
                     control.call_soon_threadsafe(control_stop.set)  # the supervisor's safe stop runs there
                 await asyncio.wrap_future(done)
+            self.gcwatch.uninstall()
             self.control_thread.join(10.0)
         return code
 
