@@ -7,7 +7,7 @@ does reaches the control loop except through this port:
 - ``call(fn, ...)``: run ``fn`` on the control loop and await its result (a state change, a
   consistent status snapshot). One ``call_soon_threadsafe`` each way: the control loop runs it
   at its next iteration, whatever the front is busy with (the GIL hands the control thread the
-  interpreter at least every ``sys.getswitchinterval()``, 5 ms).
+  interpreter at least every ``sys.getswitchinterval()``, which the daemon sets to 1 ms).
 - ``post(fn, ...)``: the same, without waiting (the e-stop's first hop).
 - ``publish(topic, msg)``: the front's records (RPC requests, replies, clients) for the bus. A
   bounded queue drained by one coalesced callback, at most ``DRAIN_BATCH`` records per control
