@@ -129,9 +129,11 @@ def test_heading_after_a_180_degree_turn_right_on_the_spot_with_a_biased_gyro() 
     assert abs(imu_err) > 1.5 and log.truth[-1].t > 150.0  # the IMU alone: well over the estimate's 1°
 
 
-@pytest.mark.xfail(strict=True, reason="since the force model (issue 17) the per-minute mean NEES is 1.55 against a "
-                   "band top of 1.23: the estimator's motion noise no longer covers the new soil's slip; "
-                   "retune estimator.lateral_m_per_rtm / grip_travel_m (issue 14 left open)")
+@pytest.mark.xfail(strict=True, reason="since the force model (issue 17) the filter is under-confident: the mean "
+                   "NEES of epochs a minute apart is 1.12 against a band of 1.55-4.92 (chi-square(3): 3). Each "
+                   "epoch passes (94 % in band, 0.4 % above), and so does the mean over every epoch (1.77). The "
+                   "motion noise (lateral_m_per_rtm, grip_travel_m, pivot, gyro) moves it by at most 0.15 (swept "
+                   "0-0.01 m/sqrt(m), 0-1.5 m), so the doubt comes from elsewhere (issue 14 left open)")
 def test_the_estimate_is_honest_about_its_uncertainty_nees() -> None:
     """A 6 m row (~8 simulated minutes, 2500 prism epochs) with the bench's hard sensors (0.01 °/s bias with a walk,
     rate noise, 5 s dropouts every minute, 1 % outliers, 0.1 s latency): the NEES of (x, y,
