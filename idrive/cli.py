@@ -134,14 +134,25 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return bench_main(args)
 
 
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("idrive")
+    except PackageNotFoundError:  # run from a source tree that was never installed
+        return "unknown (not installed)"
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="idrive", description="Interlock-drive robot daemon and tools")
+    p.add_argument("--version", action="version", version=f"idrive {_version()}",
+                   help="print the installed version and exit")
     sub = p.add_subparsers(dest="command", required=True)
 
     cfg = sub.add_parser("config", help="configuration tools")
     cfg_sub = cfg.add_subparsers(dest="config_command", required=True)
     chk = cfg_sub.add_parser("check", help="validate a config file: prints ok, or every error (exit 2)")
-    chk.add_argument("file")
+    chk.add_argument("file", help="the TOML config to check")
     chk.add_argument("--strict", action="store_true",
                      help="also open the serial ports, CAN channels, TCP endpoints, socket directory and log_dir "
                           "it names, here and now; exit 4 naming each one missing")
@@ -151,12 +162,13 @@ def build_parser() -> argparse.ArgumentParser:
     sch.set_defaults(fn=cmd_config_schema)
 
     f = sub.add_parser("fsm", help="print the state tables")
-    f.add_argument("--format", choices=["markdown", "mermaid", "both"], default="both")
+    f.add_argument("--format", choices=["markdown", "mermaid", "both"], default="both",
+                   help="markdown tables, a mermaid diagram, or both (default)")
     f.set_defaults(fn=cmd_fsm)
 
     s = sub.add_parser("simulate", help="run a mission on the simulated robot, as fast as possible")
-    s.add_argument("mission")
-    s.add_argument("--config", default=None)
+    s.add_argument("mission", help="a mission file (configs/missions/*.toml)")
+    s.add_argument("--config", default=None, help="the config file (default: the built-in simulated robot)")
     s.add_argument("--seed", type=seed(), default=None, help="the simulated world's seed (0 .. 2^63-1)")
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.add_argument("--log", type=writable_file, default=None, metavar="FILE.mcap", help="record every message to MCAP")
@@ -166,8 +178,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(fn=cmd_simulate)
 
     d = sub.add_parser("demo", help="watch the simulated robot drive demo.toml")
-    d.add_argument("--mission", default=str(ROOT / "configs" / "missions" / "demo.toml"))
-    d.add_argument("--config", default=None)
+    d.add_argument("--mission", default=str(ROOT / "configs" / "missions" / "demo.toml"),
+                   help="the mission file to drive (default: configs/missions/demo.toml)")
+    d.add_argument("--config", default=None, help="the config file (default: the built-in simulated robot)")
     d.add_argument("--seed", type=seed(), default=None, help="the simulated world's seed (0 .. 2^63-1)")
     d.add_argument("--speed", type=number(gt=0, le=1e5), default=60.0, help="simulated seconds per wall second, > 0")
     d.set_defaults(fn=cmd_demo)
@@ -182,8 +195,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("what", nargs="?", default="all", choices=["all", "abuse", "nav"],
                    help="all: every performance figure; abuse: hostile clients against idrive run on the real "
                         "drivers; nav: the estimator and row benchmark (minutes)")
-    b.add_argument("--json", action="store_true")
-    b.add_argument("--quick", action="store_true")
+    b.add_argument("--json", action="store_true", help="print one JSON object")
+    b.add_argument("--quick", action="store_true", help="shorter runs: rougher figures, for a smoke test")
     b.add_argument("--seconds", type=number(gt=0, le=3600), default=None,
                    help="abuse: seconds per attack (default 10, quick 3)")
     b.add_argument("--seeds", type=number(integer=True, ge=1, le=100), default=None,

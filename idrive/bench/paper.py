@@ -22,6 +22,7 @@ from typing import Any
 from hal.messages import SlideTelemetry
 from idrive.bench.simulate import simulate
 from idrive.bus import Bus
+from idrive.cliargs import seed
 from idrive.config import AppConfig, load_config
 from idrive.control.mission import Mission, StraightStep, TurnStep
 from idrive.control.records import TOPIC_POWER, TOPIC_STROKE, PowerRecord, StrokeRecord
@@ -186,6 +187,6 @@ def cmd_paper(args: argparse.Namespace) -> int:
 
 def add_commands(sub: Any) -> None:
     p = sub.add_parser("paper", help="the paper's figures next to the simulator's, and energy per soil")
-    p.add_argument("--seed", type=int, default=1)
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--seed", type=seed(), default=1, help="the simulated world's seed (0 .. 2^63-1)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(fn=cmd_paper)

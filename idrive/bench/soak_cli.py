@@ -29,7 +29,7 @@ def add_commands(sub: Any) -> None:
     s.add_argument("--hours", type=number(gt=0, le=10_000), default=1.0, help="simulated hours, > 0")
     s.add_argument("--seed", type=seed(), default=1, help="0 .. 2^63-1")
     s.add_argument("--faults", choices=["random", "none"], default="none", help="inject random faults")
-    s.add_argument("--config", default=None)
+    s.add_argument("--config", default=None, help="the config file (default: the built-in simulated robot)")
     s.add_argument("--jobs", type=number(integer=True, ge=1, le=256), default=1,
                    help="split the hours over this many processes (robots), 1 .. 256")
     s.add_argument("--no-record", action="store_true", help="do not record to MCAP (skips that invariant)")

@@ -203,7 +203,7 @@ def add_commands(sub: Any) -> None:
 
     def file_cmd(name: str, fn: Any, help: str) -> argparse.ArgumentParser:
         p = ls.add_parser(name, help=help)
-        p.add_argument("file")
+        p.add_argument("file", help="an MCAP recording")
         p.add_argument("--json", action="store_true", help="print one JSON object")
         p.set_defaults(fn=fn)
         return p
@@ -213,21 +213,21 @@ def add_commands(sub: Any) -> None:
     file_cmd("replay", cmd_replay, "re-run the FSM and codecs on the recorded inputs; report differences "
                                    "(exit 4 if any, 6 if the file is partial)")
     p = file_cmd("plot", cmd_plot, "PNG figures like the paper's figs. 6-9 (needs matplotlib)")
-    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--out", required=True, metavar="DIR", help="where the PNG files go (created if missing)")
     p = file_cmd("export", cmd_export, "one topic as CSV")
-    p.add_argument("--topic", required=True)
+    p.add_argument("--topic", required=True, help="the topic to export, e.g. /slide/telemetry (log info lists them)")
     p.add_argument("--csv", action="store_true", help="CSV (the only format, for now)")
     p.add_argument("--out", default=None, metavar="FILE", help="default: stdout")
     r = ls.add_parser("recover", help="copy every readable record of a damaged or truncated file into a new, "
                                       "indexed one (exit 6 if anything could not be copied)")
-    r.add_argument("input")
+    r.add_argument("input", help="the damaged or truncated MCAP recording (only read)")
     r.add_argument("output", help="a new file: never the input (refused); an existing one only with --force")
     r.add_argument("--force", action="store_true", help="replace OUTPUT if it exists")
-    r.add_argument("--json", action="store_true")
+    r.add_argument("--json", action="store_true", help="print one JSON object")
     r.set_defaults(fn=cmd_recover)
 
     c = sub.add_parser("calibrate", help="fit the turning model to recorded turns, slip and draft to straight runs")
-    c.add_argument("files", nargs="+", metavar="FILE")
+    c.add_argument("files", nargs="+", metavar="FILE", help="MCAP recordings of turns and/or straight runs")
     c.add_argument("--fit", type=fit_params, default=None,
                    help="the shifts to fit, of y1, y2, z1, z2 (default all; the rest are held)")
     c.add_argument("--depth-exponent", type=number(ge=0, le=3), default=2.0,
@@ -235,5 +235,5 @@ def add_commands(sub: Any) -> None:
     c.add_argument("--config", default=None, help="start from this config's robot (default: the recording's)")
     c.add_argument("--out", type=writable_file, default=None, metavar="FILE.toml",
                    help="also write the [robot] snippet here")
-    c.add_argument("--json", action="store_true")
+    c.add_argument("--json", action="store_true", help="print one JSON object")
     c.set_defaults(fn=cmd_calibrate)
