@@ -325,13 +325,19 @@ def test_a_front_that_hogs_its_loop_does_not_stop_the_control_ticks(tmp_path: Pa
         estop_s = time.perf_counter() - t1
         timing = await c.call("control.timing")
         await c.close()
+        t2 = time.monotonic()
         d.request_stop("test over")
         code = await task
+        assert d.control_thread is not None
         return {"threaded": st["control"]["threaded"], "ticks": ticks, "stop": stop, "code": code,
-                "estop_s": estop_s, "timing": timing}
+                "estop_s": estop_s, "timing": timing, "stop_s": time.monotonic() - t2,
+                "control_alive": d.control_thread.is_alive()}
 
     out = asyncio.run(main())
     assert out["threaded"] is True and out["code"] == 0
+    # a stop reaches the control loop and ends it (the group's cancel once cancelled the hand-off
+    # instead: the control loop ran on, its safe stop never asked for, until a 10 s join gave up)
+    assert not out["control_alive"] and out["stop_s"] < 5.0
     assert out["ticks"] >= 5  # 10 Hz: ~10 ticks in that second on a quiet machine; none if they shared a loop
     assert out["stop"]["state"] == "ESTOP"
     assert out["estop_s"] < 2.0

@@ -316,7 +316,10 @@ class Daemon:
 
                 async def watch_control() -> None:
                     nonlocal code
-                    code = await asyncio.wrap_future(done)
+                    # shielded: the group cancelling this task (SIGTERM, the front failing) must not
+                    # cancel ``done`` itself, or the finally below would take the control loop for
+                    # ended and never ask it for its safe stop
+                    code = await asyncio.shield(asyncio.wrap_future(done))
                     log.info("control_loop_ended", code=code, state=sup.state.value)
                     raise MissionFinished
 
@@ -331,7 +334,7 @@ class Daemon:
             if not done.done():
                 with contextlib.suppress(RuntimeError):
                     control.call_soon_threadsafe(control_stop.set)  # the supervisor's safe stop runs there
-                await asyncio.wrap_future(done)
+                await asyncio.shield(asyncio.wrap_future(done))
             self.gcwatch.uninstall()
             self.control_thread.join(10.0)
         return code
