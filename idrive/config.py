@@ -7,12 +7,13 @@ are validated by the backend's own model (looked up by name in the HAL registry)
 
 from __future__ import annotations
 
+import ipaddress
 import math
 import os
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator, model_validator
 
 from hal.config import ACTUATOR_MAX_A, MOTOR_MAX_A, RobotGeometry, SimConfig
 from hal.errors import BackendNotFound
@@ -273,6 +274,46 @@ class RpcConfig(_Strict):
         return self.default_role
 
 
+def is_loopback(host: str) -> bool:
+    """``localhost`` or a loopback address (127.0.0.0/8, ::1): reachable from this machine only."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False  # a name: it may resolve to any interface
+
+
+class LiveConfig(_Strict):
+    """``[live]``: the Foxglove WebSocket live view (``idrive.daemon.live``).
+
+    Off by default, and on loopback only unless ``allow_remote`` says otherwise: the live view is
+    read-only, but it shows where the robot is and what it does to anyone who can connect, and a field
+    engineer should not put the control daemon's port on the farm's network by accident."""
+
+    enabled: bool = Field(False, description="serve the live view (ws://host:port, subprotocol foxglove.websocket.v1)")
+    allow_remote: bool = Field(False, description="allow a host other than loopback (anyone on that network "
+                                                  "can watch the robot)")
+    host: str = Field("127.0.0.1", min_length=1, max_length=253,
+                      description="address to listen on; loopback (127.0.0.1, ::1, localhost) unless allow_remote")
+    port: int = Field(8765, ge=1, le=65535, description="TCP port (Foxglove's default is 8765)")
+    max_rate_hz: float = Field(20.0, gt=0, le=1000, description="most messages per second sent per channel "
+                                                                "and client (a display needs no more)")
+    max_clients: int = Field(4, ge=1, le=64, description="clients at once; more are told so and closed")
+    queue: int = Field(256, ge=8, le=100_000, description="messages buffered per client; when full, new ones "
+                                                          "are dropped and counted")
+    max_write_buffer: int = Field(1 << 20, ge=4096, le=64 << 20, description="bytes unsent to a client past "
+                                                                            "which its messages are dropped")
+
+    @field_validator("host")
+    @classmethod
+    def _loopback_unless_allowed(cls, v: str, info: ValidationInfo) -> str:
+        if not is_loopback(v) and not info.data.get("allow_remote", False):
+            raise ValueError(f"{v!r} is not a loopback address: the live view would be open to the network; "
+                             "use 127.0.0.1, or set live.allow_remote = true on purpose")
+        return v
+
+
 FaultAction = Literal["warn", "pause", "safe_stop"]
 
 
@@ -320,6 +361,7 @@ class AppConfig(_Strict):
     daemon: DaemonConfig = DaemonConfig()
     rpc: RpcConfig = RpcConfig()
     recorder: RecorderConfig = RecorderConfig()
+    live: LiveConfig = LiveConfig()
 
     @model_validator(mode="after")
     def _fits_the_robot(self) -> AppConfig:

@@ -42,6 +42,7 @@ from idrive.bus import Bus
 from idrive.config import DEVICES, AppConfig, RpcConfig
 from idrive.control.supervisor import MissionFinished, Supervisor
 from idrive.daemon.gcwatch import GcWatch
+from idrive.daemon.live import LiveServer
 from idrive.daemon.methods import build_dispatcher
 from idrive.daemon.port import ControlPort
 from idrive.daemon.sdnotify import Notifier
@@ -128,6 +129,7 @@ class Daemon:
         self.notifier = Notifier(self.env)
         self.sup: Supervisor | None = None
         self.server: RpcServer | None = None
+        self.live: LiveServer | None = None  # the Foxglove live view, when [live] enabled
         self.recorder: Any = None
         self._stop: asyncio.Event | None = None
         self.stop_reason = ""
@@ -205,6 +207,11 @@ class Daemon:
                 control.close()
             raise
         server.extra["gcwatch"] = self.gcwatch
+        if self.cfg.live.enabled:
+            from idrive.recording.recorder import software_version
+
+            self.live = LiveServer(self.bus, self.port, clock, self.cfg.live, software_version())
+            server.extra["live"] = self.live
         if self.recorder is not None:
             server.extra["recorder"] = self.recorder
             rec = self.recorder
@@ -263,8 +270,11 @@ class Daemon:
         rpc, announce, stopper = self._front_tasks()
         code = 0
         try:
-            await self.sup.run(None, until_done=False, extra_tasks=[lambda _s: rpc(), lambda _s: announce(),
-                                                                     lambda _s: stopper()])
+            extra: list[Callable[[Supervisor], Any]] = [lambda _s: rpc(), lambda _s: announce(), lambda _s: stopper()]
+            if self.live is not None:
+                live = self.live
+                extra.append(lambda _s: live.run())
+            await self.sup.run(None, until_done=False, extra_tasks=extra)
         except* Exception as eg:
             for failure in eg.exceptions:
                 log.error("daemon_failed", error=f"{type(failure).__name__}: {failure}")
@@ -313,6 +323,8 @@ class Daemon:
                 tg.create_task(rpc(), name="rpc")
                 tg.create_task(announce(), name="announce")
                 tg.create_task(stopper(), name="stopper")
+                if self.live is not None:
+                    tg.create_task(self.live.run(), name="live")
 
                 async def watch_control() -> None:
                     nonlocal code
