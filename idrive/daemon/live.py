@@ -141,7 +141,7 @@ def status(message: str, level: int = 2) -> str:
     return json.dumps({"op": "status", "level": level, "message": message})
 
 
-@dataclass
+@dataclass(eq=False)  # hashed by identity: kept in a set
 class _Client:
     ws: ServerConnection
     sub: Subscription | None = None
