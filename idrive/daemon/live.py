@@ -48,6 +48,7 @@ from idrive.control.records import (
     TOPIC_STATUS,
     TOPIC_TRANSITION,
     FaultRecord,
+    LogRecord,
     PoseRecord,
     PowerRecord,
     StatusRecord,
@@ -121,6 +122,8 @@ def _tf(m: Any, ns: int) -> bytes | None:
 
 
 def _log(m: Any, ns: int) -> bytes | None:
+    if type(m) is not LogRecord:
+        return None
     return foxglove.log_message(m, ns).model_dump_json().encode()
 
 
