@@ -19,6 +19,7 @@ import jsonschema
 import pytest
 from websockets.asyncio.client import ClientConnection, connect
 
+from idrive.daemon.ctl import Client
 from idrive.daemon.service import Daemon
 from idrive.errors import InputError
 from tests.daemon_helpers import run_in_process, sim_cfg
@@ -82,8 +83,11 @@ def test_a_viewer_gets_pose_and_status_frames_that_match_the_advertised_schemas(
                     assert isinstance(frame, bytes)
                     after.append(struct.unpack_from("<I", frame, 1)[0])
             assert d.live is not None
+            c = await Client.connect(tmp_path / "d.sock")
+            rpc_status = await c.call("status")
+            await c.close()
             return {"info": info, "chans": chans, "subs": subs, "got": got, "after": after,
-                    "stats": d.live.summary()}
+                    "stats": d.live.summary(), "rpc_live": rpc_status["live"]}
         finally:
             await ws.close()
 
@@ -108,6 +112,7 @@ def test_a_viewer_gets_pose_and_status_frames_that_match_the_advertised_schemas(
     assert status["state"] == "IDLE"
     assert set(out["after"][-8:]) == {1}
     assert out["stats"]["sent"] >= 6 and out["stats"]["bad_input"] == 1
+    assert out["rpc_live"]["clients"] == 1 and out["rpc_live"]["sent"] >= out["stats"]["sent"] - 50
 
 
 @pytest.mark.parametrize(("frame", "says"), [

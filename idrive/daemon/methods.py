@@ -193,9 +193,12 @@ def estimator_of(sup: Any, t: float) -> dict[str, Any]:
 
 # ---- the methods ----------------------------------------------------------------------------------
 async def m_status(call: Call, p: NoParams) -> Any:
-    """State, phase, slide (position, speed), spikes, tool, pose, power, RPC counters."""
+    """State, phase, slide (position, speed), spikes, tool, pose, power, RPC and live-view counters."""
     srv = _server(call)
-    return await srv.port.call(status_of, srv)
+    out = await srv.port.call(status_of, srv)
+    live = srv.extra.get("live")  # the front's own state: read here, not on the control loop
+    out["live"] = live.summary() if live is not None else None
+    return out
 
 
 async def m_version(call: Call, p: NoParams) -> Any:
