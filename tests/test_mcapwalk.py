@@ -100,3 +100,19 @@ def test_seal_refuses_a_file_damaged_before_its_end(tmp_path: Path) -> None:
     with pytest.raises(SealError, match="damaged before its end"):
         seal(p)
     assert p.read_bytes() == bytes(data)
+
+
+@pytest.mark.parametrize(("cut", "tail"), [
+    (len(FILE) - 1, b"\n \x1eI\x11\x1a\xcb"),  # found by the property: junk after a whole file
+    (len(FILE), b"\x00" * 5),  # a torn write past the end
+    (len(FILE) - 3, b""),  # cut inside the closing magic
+])
+def test_seal_gives_a_whole_file_its_exact_end(tmp_path: Path, cut: int, tail: bytes) -> None:
+    """A footer is not the end: the mcap reader finds the footer from the file's last bytes, so
+    anything after the closing magic, or a magic cut short, leaves it unreadable."""
+    p = tmp_path / "tail.mcap"
+    p.write_bytes(FILE[:cut] + tail)
+    res = seal(p, fsync=False)
+    assert not res.already and p.read_bytes() == FILE
+    with p.open("rb") as f:
+        assert len(list(make_reader(f).iter_messages())) == 400 == res.messages
