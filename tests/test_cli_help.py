@@ -29,9 +29,9 @@ def undocumented() -> list[str]:
         for action in p._actions:
             if isinstance(action, (argparse._HelpAction, argparse._SubParsersAction)):
                 continue
-            if not (action.help and action.help.strip()) or action.help == argparse.SUPPRESS:
-                if action.help == argparse.SUPPRESS:
-                    continue  # hidden on purpose (a test hook), not forgotten
+            if action.help == argparse.SUPPRESS:
+                continue  # hidden on purpose (a test hook), not forgotten
+            if not (action.help and action.help.strip()):
                 name = "/".join(action.option_strings) or action.dest
                 missing.append(f"idrive {' '.join(path)} {name}".replace("  ", " "))
     return missing

@@ -122,6 +122,7 @@ def _blocking_connect(path: str, patience_s: float) -> socket.socket:
     s.setblocking(False)
     return s
 
+
 class Client:
     """One connection; requests are answered in order, telemetry notifications are queued."""
 

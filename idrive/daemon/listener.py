@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import os
 import socket
 import struct
@@ -138,7 +139,7 @@ class Listener:
             why = self.admit(peer)
             if not why:
                 self.accepted += 1
-                self.serve(conn, Peer(peer.pid, peer.uid, peer.gid, peer_groups(conn, peer.gid)))
+                self.serve(conn, dataclasses.replace(peer, groups=peer_groups(conn, peer.gid)))
                 continue
             self.refused += 1
             conn.setblocking(False)

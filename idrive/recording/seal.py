@@ -115,15 +115,14 @@ def _rebuild(p: Path, buf: mmap.mmap, hints: SealHints | None) -> tuple[bytes | 
     for item in walk:
         rec = item.record
         if isinstance(rec, Footer):
-            # complete only if the closing magic ends the file: a cut inside the magic gets it back,
-            # and bytes after it (a torn write past the end) are cut, or readers seek into them
-            end = item.offset + item.length
+            # the walk yields a footer only with its closing magic after it; complete only if that
+            # magic ends the file: bytes after it (a torn write past the end) are cut, or readers,
+            # which find the footer from the file's last bytes, seek into them
+            end = item.offset + item.length + len(MAGIC)
             n, chunks = sum(counts.values()), len(chunk_indexes)
-            if bytes(buf[end:]) == MAGIC:
+            if end == len(buf):
                 return None, Sealed(p, n, chunks, 0, already=True)
-            if bytes(buf[end:end + len(MAGIC)]) == MAGIC:
-                return b"", Sealed(p, n, chunks, len(buf) - end - len(MAGIC))
-            return MAGIC, Sealed(p, n, chunks, len(buf) - end)
+            return b"", Sealed(p, n, chunks, len(buf) - end)
         if cut_at is not None:
             continue  # in the summary: only a footer after it matters
         if isinstance(rec, DataEnd) or buf[item.offset] in SUMMARY_OPCODES:
