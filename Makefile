@@ -3,6 +3,7 @@ PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
+SYSTEM := $(VENV)/.system
 
 .PHONY: run test lint bench clean
 
@@ -12,13 +13,19 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[test,dev]'
 	touch $(STAMP)
 
+# Debian packages that some tests drive for real (chromium, mosquitto): installed when we are root
+# and apt can reach them; otherwise those tests skip and say why. Never fails the build.
+$(SYSTEM): tools/system-packages | $(STAMP)
+	tools/system-packages
+	touch $(SYSTEM)
+
 run: $(STAMP)
 	$(BIN)/idrive demo
 
 # two workers: CI and the tablet-class bench machines have two cores; a file with costly module
 # fixtures keeps its tests on one worker (pytest.mark.xdist_group, --dist loadgroup)
 JOBS ?= 2
-test: $(STAMP)
+test: $(STAMP) $(SYSTEM)
 	$(BIN)/python -m pytest -n $(JOBS) --dist loadgroup
 
 lint: $(STAMP)
