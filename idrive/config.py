@@ -13,7 +13,16 @@ import os
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    SecretStr,
+    ValidationError,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
 
 from hal.config import ACTUATOR_MAX_A, MOTOR_MAX_A, RobotGeometry, SimConfig
 from hal.errors import BackendNotFound
@@ -314,6 +323,41 @@ class LiveConfig(_Strict):
         return v
 
 
+class OperatorConfig(_Strict):
+    """``[operator]``: the operator page, the touch-screen console served by the daemon (``idrive.daemon.operator``).
+
+    Off by default, and on loopback only unless a token is set: the page starts missions, so a browser
+    elsewhere on the farm's network must prove it may (``?token=`` once; the page keeps it). On
+    loopback a browser's role is its user's, looked up as the unix socket's is (``rpc.uid_roles``,
+    ``gid_roles``); with the token it is at least ``token_role``. Without either, only the e-stop."""
+
+    enabled: bool = Field(False, description="serve the operator page (http://host:port/)")
+    token: SecretStr | None = Field(None, description="a shared secret (≥ 16 characters) that lets a browser "
+                                                      "from the network in; required for a non-loopback host")
+    token_role: Role = Field("operator", description="role of a browser that presents the token")
+    host: str = Field("127.0.0.1", min_length=1, max_length=253,
+                      description="address to listen on; loopback (127.0.0.1, ::1, localhost) unless a token is set")
+    port: int = Field(8766, ge=1, le=65535, description="TCP port of the page and its WebSocket (/rpc)")
+    max_clients: int = Field(4, ge=1, le=64, description="browsers at once; a few more are held to the e-stop")
+    missions_dir: str | None = Field(None, max_length=4096, description="mission files the page (and "
+                                     "mission.list) offers; default: configs/missions of this installation")
+
+    @field_validator("token")
+    @classmethod
+    def _long_enough(cls, v: SecretStr | None) -> SecretStr | None:
+        if v is not None and len(v.get_secret_value()) < 16:
+            raise ValueError("at least 16 characters: a token is all that keeps the farm's network from the robot")
+        return v
+
+    @field_validator("host")
+    @classmethod
+    def _loopback_unless_token(cls, v: str, info: ValidationInfo) -> str:
+        if not is_loopback(v) and info.data.get("token") is None:
+            raise ValueError(f"{v!r} is not a loopback address: the operator page would be open to the network; "
+                             "use 127.0.0.1, or set operator.token (≥ 16 characters) for LAN access")
+        return v
+
+
 FaultAction = Literal["warn", "pause", "safe_stop"]
 
 
@@ -362,6 +406,7 @@ class AppConfig(_Strict):
     rpc: RpcConfig = RpcConfig()
     recorder: RecorderConfig = RecorderConfig()
     live: LiveConfig = LiveConfig()
+    operator: OperatorConfig = OperatorConfig()
 
     @model_validator(mode="after")
     def _fits_the_robot(self) -> AppConfig:

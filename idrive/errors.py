@@ -28,6 +28,9 @@ def _short(value: Any, limit: int = 80) -> str:
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
+SECRET_FIELDS = frozenset({"token"})  # fields whose bad value an error message must not repeat
+
+
 def format_validation_error(exc: ValidationError, prefix: str = "") -> list[str]:
     """pydantic's errors as ``dotted.path: message (got value)`` lines."""
     lines = []
@@ -36,6 +39,8 @@ def format_validation_error(exc: ValidationError, prefix: str = "") -> list[str]
         msg = err["msg"].removeprefix("Value error, ")
         got = err.get("input")
         shown = "" if err["type"] in ("missing", "model_type") or isinstance(got, dict) else f" (got {_short(got)})"
+        if err["loc"] and err["loc"][-1] in SECRET_FIELDS:
+            shown = " (value not shown)"  # a secret is not echoed to a terminal or the journal
         if not loc and err["type"] == "value_error":
             lines.append(msg)  # a check across sections: its message names the fields
         else:

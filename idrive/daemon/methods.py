@@ -20,6 +20,7 @@ from pydantic import Field
 
 from idrive.control._state import Event
 from idrive.control.mission import parse_mission
+from idrive.daemon.missions import field_rows, list_missions, missions_dir
 from idrive.daemon.protocol import INVALID_PARAMS, AppError, Call, Dispatcher, MethodSpec, Params, RpcError
 from idrive.daemon.surface import Session, Surface
 from idrive.errors import InputError
@@ -179,7 +180,26 @@ def status_of(srv: Surface) -> dict[str, Any]:
                     "tick_late_max_ms": round(1e3 * sup.tick_late_max, 3),
                     "front_records_dropped": srv.port.dropped},
         "estimator": estimator_of(sup, st.t),
+        **mission_of(sup.fsm),
     }
+
+
+_ROWS: list[tuple[Any, list[list[float]]]] = []  # the current mission's rows, computed once per mission
+
+
+def mission_of(fsm: Any) -> dict[str, Any]:
+    """Where in its mission the robot is: the step's maneuver and the leg's (a field's row or headland),
+    the row, and the rows to draw (for the operator page's plan view)."""
+    m = fsm.mission
+    if m is None:
+        return {"maneuver": None, "leg": None, "row": None, "steps": 0, "rows": []}
+    if not _ROWS or _ROWS[0][0] is not m:
+        _ROWS[:] = [(m, field_rows(m))]
+    step = m.steps[fsm.step_index] if 0 <= fsm.step_index < len(m.steps) else None
+    leg = fsm.leg
+    return {"maneuver": step.maneuver if step is not None else None,
+            "leg": getattr(leg, "maneuver", None), "row": fsm.nav_row if m.field is not None else None,
+            "steps": len(m.steps), "rows": _ROWS[0][1]}
 
 
 def estimator_of(sup: Any, t: float) -> dict[str, Any]:
@@ -198,6 +218,8 @@ async def m_status(call: Call, p: NoParams) -> Any:
     out = await srv.port.call(status_of, srv)
     live = srv.extra.get("live")  # the front's own state: read here, not on the control loop
     out["live"] = live.summary() if live is not None else None
+    page = srv.extra.get("operator")
+    out["operator"] = page.summary() if page is not None else None
     return out
 
 
@@ -219,6 +241,13 @@ async def m_config_get(call: Call, p: ConfigGetParams) -> Any:
         raise RpcError(INVALID_PARAMS, f"Invalid params: section: no config section {p.section!r} "
                                        f"(have: {', '.join(sorted(data))})")
     return data[p.section]
+
+
+async def m_mission_list(call: Call, p: NoParams) -> Any:
+    """The mission files on offer (operator.missions_dir), each validated, with its steps: start one
+    by sending its steps (and field) to mission.start."""
+    sup = _server(call).sup
+    return await asyncio.to_thread(list_missions, missions_dir(sup.cfg.operator.missions_dir), sup.cfg.robot.stroke_m)
 
 
 async def m_mission_start(call: Call, p: MissionStartParams) -> Any:
@@ -433,6 +462,7 @@ def build_dispatcher(srv: Surface) -> Dispatcher:
         ("estop", m_estop, EstopParams, "none", False),
         ("config.get", m_config_get, ConfigGetParams, M, False),
         ("log.rotate", m_log_rotate, NoParams, M, False),
+        ("mission.list", m_mission_list, NoParams, V, False),
         ("mission.start", m_mission_start, MissionStartParams, OP, True),
         ("mission.pause", m_pause, PauseParams, OP, False),
         ("mission.resume", m_resume, NoParams, OP, True),

@@ -218,19 +218,44 @@ class RpcServer:
         self._tasks.add(task)
         task.add_done_callback(self._tasks.discard)
 
-    async def _serve(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter, peer: Peer) -> None:
+    def open_session(self, peer: Peer, role: str, writer: Any, detail: str = "") -> Session:
+        """A client of this server from now on: its lease, budget and record are the socket's.
+
+        The operator page's WebSocket bridge (``idrive.daemon.operator``) opens its sessions here too,
+        with a ``writer`` that frames lines as WebSocket messages, so that a browser and ``idrive ctl``
+        share one lease table, one budget rule and one record."""
         sid = next(self._ids)
-        pid, uid, gid, groups = peer.pid, peer.uid, peer.gid, peer.groups
         now = self.sup.now()
-        role = self.cfg.role_for(uid, groups, self.own_uid)
-        session = Session(sid, pid, uid, gid, groups, role, writer, now, server=self)
-        self.port.publish(TOPIC_RPC_CLIENT, RpcClientRecord(now, sid, "connected", uid, gid, pid, role))
+        session = Session(sid, peer.pid, peer.uid, peer.gid, peer.groups, role, writer, now, server=self)
+        self.port.publish(TOPIC_RPC_CLIENT, RpcClientRecord(now, sid, "connected", peer.uid, peer.gid, peer.pid,
+                                                            role, detail))
         self.sessions[sid] = session
         if role == "none":
             session.bucket = TokenBucket(self.cfg.none_rate_hz, max(1.0, self.cfg.none_rate_hz))
         else:
             session.bucket = TokenBucket(self.cfg.rate_hz, self.cfg.burst)
-        log.info("rpc_client_connected", client=sid, uid=uid, gid=gid, pid=pid, role=role)
+        log.info("rpc_client_connected", client=sid, uid=peer.uid, gid=peer.gid, pid=peer.pid, role=role,
+                 **({"via": detail} if detail else {}))
+        return session
+
+    async def answer(self, session: Session, line: bytes) -> bytes | None:
+        """One request line from ``session``: the role check before any parsing, then the dispatcher."""
+        if session.role == "none" and b'"estop"' not in line:
+            # the role check before any costly work: no parsing, no record, a canned answer
+            self.stats["forbidden_unparsed"] += 1
+            assert session.bucket is not None
+            session.bucket.charge(time.monotonic())
+            return self._none_reply(session)
+        return await self.dispatcher.handle_line(line, session)
+
+    def close_session(self, session: Session) -> None:
+        self._drop_session(session)
+        log.info("rpc_client_disconnected", client=session.id)
+
+    async def _serve(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter, peer: Peer) -> None:
+        session = self.open_session(peer, self.cfg.role_for(peer.uid, peer.groups, self.own_uid), writer)
+        sid, uid = session.id, peer.uid
+        assert session.bucket is not None
         try:
             while True:
                 try:
@@ -247,16 +272,9 @@ class RpcServer:
                     break
                 if not line.strip():
                     continue
-                estop = b'"estop"' in line
-                if role == "none" and not estop:
-                    # the role check before any costly work: no parsing, no record, a canned answer
-                    self.stats["forbidden_unparsed"] += 1
-                    session.write(self._none_reply(session))
-                    session.bucket.charge(time.monotonic())
-                else:
-                    reply = await self.dispatcher.handle_line(line, session)
-                    if reply is not None:
-                        session.write(reply)
+                reply = await self.answer(session, line)
+                if reply is not None:
+                    session.write(reply)
                 if session.buffered() > self.cfg.max_write_buffer:
                     self.stats["slow_readers_closed"] += 1
                     log.warning("rpc_client_not_reading", client=sid, queued=session.buffered())
@@ -278,14 +296,14 @@ class RpcServer:
             pass  # the client vanished mid-request: nothing to answer
         finally:
             self.gate.closed(uid)
-            self._drop_session(session)
+            self.close_session(session)
             with contextlib.suppress(Exception):
                 writer.close()
                 await writer.wait_closed()
-            log.info("rpc_client_disconnected", client=sid)
 
     def _none_reply(self, s: Session) -> bytes:
-        return dumps(error_obj(AppError.FORBIDDEN, f"this client (uid {s.uid}) has no role: only estop is served"))
+        who = s.why_none or f"this client (uid {s.uid}) has no role"
+        return dumps(error_obj(AppError.FORBIDDEN, f"{who}: only estop is served"))
 
     def _charge(self, session: Any, n: int) -> None:
         bucket = getattr(session, "bucket", None)

@@ -44,6 +44,7 @@ from idrive.control.supervisor import MissionFinished, Supervisor
 from idrive.daemon.gcwatch import GcWatch
 from idrive.daemon.live import LiveServer
 from idrive.daemon.methods import build_dispatcher
+from idrive.daemon.operator import OperatorServer
 from idrive.daemon.port import ControlPort
 from idrive.daemon.sdnotify import Notifier
 from idrive.daemon.server import RpcServer
@@ -130,6 +131,7 @@ class Daemon:
         self.sup: Supervisor | None = None
         self.server: RpcServer | None = None
         self.live: LiveServer | None = None  # the Foxglove live view, when [live] enabled
+        self.operator: OperatorServer | None = None  # the operator page, when [operator] enabled
         self.recorder: Any = None
         self._stop: asyncio.Event | None = None
         self.stop_reason = ""
@@ -212,6 +214,9 @@ class Daemon:
 
             self.live = LiveServer(self.bus, self.port, clock, self.cfg.live, software_version())
             server.extra["live"] = self.live
+        if self.cfg.operator.enabled:
+            self.operator = OperatorServer(server, self.cfg.operator, self.rpc_cfg)
+            server.extra["operator"] = self.operator
         if self.recorder is not None:
             server.extra["recorder"] = self.recorder
             rec = self.recorder
@@ -274,6 +279,9 @@ class Daemon:
             if self.live is not None:
                 live = self.live
                 extra.append(lambda _s: live.run())
+            if self.operator is not None:
+                page = self.operator
+                extra.append(lambda _s: page.run())
             await self.sup.run(None, until_done=False, extra_tasks=extra)
         except* Exception as eg:
             for failure in eg.exceptions:
@@ -325,6 +333,8 @@ class Daemon:
                 tg.create_task(stopper(), name="stopper")
                 if self.live is not None:
                     tg.create_task(self.live.run(), name="live")
+                if self.operator is not None:
+                    tg.create_task(self.operator.run(), name="operator")
 
                 async def watch_control() -> None:
                     nonlocal code

@@ -48,6 +48,7 @@ class Session:
     server: Surface | None = None
     bucket: TokenBucket | None = None  # its request budget (idrive.daemon.budget)
     lease_lost_to: int | None = None  # the client that took this one's lease, until it starts motion again
+    why_none: str = ""  # why a client holds role "none" when its uid is not the reason (a browser without token)
 
     def write(self, data: bytes) -> None:
         if not self.closed and not self.writer.is_closing():
