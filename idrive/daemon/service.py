@@ -3,9 +3,10 @@
 Two loops on real time. The **control loop** runs on a thread of its own (``idrive-control``):
 the supervisor's TaskGroup with the devices, the tick, the failsafe and the recorder's hand-off.
 The **front** runs on the main thread: the JSON-RPC server, the readiness announcement, the
-signal handlers. The front reaches the control loop only through the ``ControlPort``
-(``idrive.daemon.port``), so a client that floods the socket costs the front, never a tick (the
-GIL gives the control thread the interpreter at least every 5 ms). A failure on either side
+signal handlers, and when configured the Foxglove live view and the operator page. The front
+reaches the control loop only through the ``ControlPort`` (``idrive.daemon.port``), so a client
+that floods the socket costs the front, never a tick (the GIL gives the control thread the
+interpreter at least every 5 ms). A failure on either side
 stops both through the supervisor's one safe-stop path.
 
 On virtual time (``--sim-speed``, and the in-process tests) both sides share the one loop and the
