@@ -39,7 +39,9 @@ actuator_speed_mmps = 400.0
 """
 
 
-def _playwright() -> Any:
+@pytest.fixture
+def sync_pw() -> Any:
+    """Playwright's sync entry point, or a skip that says what is missing (before a daemon is started)."""
     try:
         from playwright.sync_api import sync_playwright
     except ImportError:
@@ -88,9 +90,10 @@ def wait_rpc(sock: Path, pred: Any, timeout: float = 20.0) -> dict[str, Any]:
         time.sleep(0.05)
 
 
-def test_operator_page_runs_demo_estops_and_resets(daemon: tuple[DaemonProcess, int]) -> None:
-    sync_playwright = _playwright()
+def test_operator_page_runs_demo_estops_and_resets(sync_pw: Any, daemon: tuple[DaemonProcess, int]) -> None:
     from playwright.sync_api import expect
+
+    sync_playwright = sync_pw
 
     d, port = daemon
     wait_rpc(d.sock, lambda s: s["ready"])
@@ -146,8 +149,11 @@ def test_operator_page_runs_demo_estops_and_resets(daemon: tuple[DaemonProcess, 
             expect(page.locator("#start")).to_be_disabled()
             page.screenshot(path=str(ARTIFACTS / "operator-page-estop.png"))
 
-            # reset: behind a confirmation; cancelling it changes nothing
+            # reset: behind a confirmation; the STOP button is not covered by it; cancelling changes nothing
             page.click("#reset")
+            expect(page.locator("#reset-dialog")).to_be_visible()
+            page.click("#estop", timeout=2_000)  # fails if the dialog (or its veil) covers the button
+            expect(page.locator("#message")).to_contain_text("E-STOP: ESTOP", timeout=2_000)
             page.click("#reset-cancel")
             time.sleep(0.3)
             assert rpc(d.sock, "status")["state"] == "ESTOP"

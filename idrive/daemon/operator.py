@@ -290,7 +290,11 @@ class OperatorServer:
                     break
                 assert session.bucket is not None
                 wait = session.bucket.charge(time.monotonic(), 0)
-                await asyncio.sleep(min(wait, 5.0) if wait > 0 else 0)
+                if wait > 0:  # over rpc.rate_hz: its frames wait in its own socket, nobody else's
+                    self.rpc.stats["throttled"] += 1
+                    await asyncio.sleep(min(wait, 5.0))
+                else:
+                    await asyncio.sleep(0)
         except ConnectionClosed:
             pass
         except Exception as exc:  # one browser's trouble is a line in the log, never the daemon's

@@ -91,7 +91,7 @@ function onSession(s) {
   if (s.role === "none") {
     setConn("limited", "e-stop only — " + s.why);
     $("token-why").textContent = s.why;
-    if (!$("token-dialog").open) $("token-dialog").showModal();
+    if (!$("token-dialog").open) openDialog($("token-dialog"));
   } else {
     setConn("up", `${s.role} · client ${s.client}`);
     start();
@@ -370,7 +370,17 @@ $("start").addEventListener("click", () => {
 $("pause").addEventListener("click", () => command("mission.pause", { reason: "paused on the operator page" }, "paused"));
 $("resume").addEventListener("click", () => command("mission.resume", {}, "resumed"));
 $("abort").addEventListener("click", () => command("mission.abort", {}, "aborted"));
-$("reset").addEventListener("click", () => $("reset-dialog").showModal());
+$("reset").addEventListener("click", () => openDialog($("reset-dialog")));
+// Dialogs are opened non-modal, over a veil that leaves the STOP button uncovered: a modal dialog
+// would make the rest of the page inert, the e-stop with it.
+function openDialog(d) {
+  $("veil").hidden = false;
+  d.show();
+}
+for (const d of document.querySelectorAll("dialog")) {
+  d.addEventListener("close", () => { if (!document.querySelector("dialog[open]")) $("veil").hidden = true; });
+}
+
 $("reset-dialog").addEventListener("close", () => {
   if ($("reset-dialog").returnValue === "reset") command("estop.reset", {}, "e-stop reset: IDLE");
 });
