@@ -383,3 +383,23 @@ def test_the_page_ships_as_package_data() -> None:
     # the page loads nothing from elsewhere (the CSP would block it, and the tablet may be offline)
     for _name, (body, _ctype) in files.items():
         assert b"http://" not in body and b"https://" not in body
+
+
+def test_a_busy_port_costs_the_page_not_the_daemon(tmp_path: Path) -> None:
+    with socket.socket() as squatter:
+        squatter.bind(("127.0.0.1", 0))
+        squatter.listen()
+        port = squatter.getsockname()[1]
+
+        async def scenario(d: Daemon) -> dict[str, Any]:
+            assert d.operator is not None
+            await asyncio.sleep(0.5)
+            c = await Client.connect(tmp_path / "d.sock")
+            try:
+                return {"listening": d.operator.listening.is_set(), "status": await c.call("status")}
+            finally:
+                await c.close()
+
+        out = run_in_process(page_cfg(**{"operator.port": port}), tmp_path / "d.sock", scenario)
+    assert out["listening"] is False
+    assert out["status"]["state"] == "IDLE" and out["status"]["operator"]["port"] is None

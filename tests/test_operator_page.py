@@ -111,6 +111,15 @@ def test_operator_page_runs_demo_estops_and_resets(sync_pw: Any, daemon: tuple[D
             expect(page.locator("#conn")).to_contain_text("maintainer", timeout=10_000)  # our uid: rpc.owner_role
             expect(page.locator("#state")).to_have_text("IDLE", timeout=10_000)
 
+            # the STOP button is whole on the screen, whatever the tablet's size and orientation
+            for w, h in ((1280, 800), (1024, 600), (800, 1280), (600, 900)):
+                page.set_viewport_size({"width": w, "height": h})
+                box = page.locator("#estop").bounding_box()
+                assert box is not None and box["width"] >= 200 and box["height"] >= 120, (w, h, box)
+                assert box["x"] >= 0 and box["y"] >= 0 and box["x"] + box["width"] <= w, (w, h, box)
+                assert box["y"] + box["height"] <= h, (w, h, box)
+            page.set_viewport_size({"width": 1280, "height": 800})
+
             page.click("#missions button[data-file='demo.toml']")
             page.click("#start")
             expect(page.locator("#state")).to_have_text("RUNNING", timeout=5_000)
