@@ -55,6 +55,8 @@ class HeadlandStep(_Step):
 
     maneuver: Literal["headland"]
     side: Literal["left", "right"]
+    rows: int = Field(1, ge=1, le=1000, description="how many rows over the next row lies (a fleet's robot may "
+                      "skip rows others work)")
 
 
 class FieldStep(_Step):

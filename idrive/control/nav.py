@@ -67,16 +67,16 @@ def row_line(f: FieldSpec, row: int, direction: int) -> Line:
     return Line(ox, oy, f.heading_deg if direction > 0 else wrap_deg(f.heading_deg + 180.0))
 
 
-def next_row(row: int, direction: int, side: str) -> int:
+def next_row(row: int, direction: int, side: str, rows: int = 1) -> int:
     """The robot's left is the field's left when it travels along the field's heading."""
-    return row + SIDE_SIGN[side] * direction
+    return row + SIDE_SIGN[side] * direction * rows
 
 
 def expand(step: RowStep | HeadlandStep | FieldStep, row: int, direction: int) -> list[Leg]:
     if isinstance(step, RowStep):
         return [RowLeg(row, direction, step.length_m, step.tool, step.stroke_m)]
     if isinstance(step, HeadlandStep):
-        return headland(step.side, row, direction)
+        return headland(step.side, row, direction, step.rows)
     legs: list[Leg] = []
     side = step.first_turn
     for i in range(step.rows):
@@ -88,8 +88,8 @@ def expand(step: RowStep | HeadlandStep | FieldStep, row: int, direction: int) -
     return legs
 
 
-def headland(side: str, row: int, direction: int) -> list[Leg]:
-    target = next_row(row, direction, side)
+def headland(side: str, row: int, direction: int, rows: int = 1) -> list[Leg]:
+    target = next_row(row, direction, side, rows)
     return [HeadlandTurnLeg(side, 1, row, direction), AdvanceLeg(target, -direction, side),
             HeadlandTurnLeg(side, 2, row, direction)]
 
