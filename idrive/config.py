@@ -28,6 +28,7 @@ from hal.config import ACTUATOR_MAX_A, MOTOR_MAX_A, RobotGeometry, SimConfig
 from hal.errors import BackendNotFound
 from hal.interfaces import Device
 from hal.registry import backend_class, simulator_class
+from idrive.config_fleet import FleetConfig
 from idrive.errors import InputError, format_validation_error, read_toml
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -407,6 +408,7 @@ class AppConfig(_Strict):
     recorder: RecorderConfig = RecorderConfig()
     live: LiveConfig = LiveConfig()
     operator: OperatorConfig = OperatorConfig()
+    fleet: FleetConfig | None = None  # idrive.config_fleet: the robot's seat in a swarm
 
     @model_validator(mode="after")
     def _fits_the_robot(self) -> AppConfig:

@@ -220,6 +220,8 @@ async def m_status(call: Call, p: NoParams) -> Any:
     out["live"] = live.summary() if live is not None else None
     page = srv.extra.get("operator")
     out["operator"] = page.summary() if page is not None else None
+    fleet = srv.extra.get("fleet")  # the fleet client ([fleet]): on the front too
+    out["fleet"] = fleet.summary() if fleet is not None else None
     return out
 
 

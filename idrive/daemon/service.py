@@ -133,6 +133,7 @@ class Daemon:
         self.server: RpcServer | None = None
         self.live: LiveServer | None = None  # the Foxglove live view, when [live] enabled
         self.operator: OperatorServer | None = None  # the operator page, when [operator] enabled
+        self.fleet: Any = None  # idrive.fleet.robot.FleetClient, when [fleet] is set
         self.recorder: Any = None
         self._stop: asyncio.Event | None = None
         self.stop_reason = ""
@@ -218,6 +219,10 @@ class Daemon:
         if self.cfg.operator.enabled:
             self.operator = OperatorServer(server, self.cfg.operator, self.rpc_cfg)
             server.extra["operator"] = self.operator
+        if self.cfg.fleet is not None:  # the robot's seat in a swarm: an MQTT client on the front
+            from idrive.fleet.robot import FleetClient
+
+            self.fleet = server.extra["fleet"] = FleetClient(server, self.cfg.fleet)
         if self.recorder is not None:
             server.extra["recorder"] = self.recorder
             rec = self.recorder
@@ -283,6 +288,9 @@ class Daemon:
             if self.operator is not None:
                 page = self.operator
                 extra.append(lambda _s: page.run())
+            if self.fleet is not None:
+                fleet = self.fleet
+                extra.append(lambda _s: fleet.run())
             await self.sup.run(None, until_done=False, extra_tasks=extra)
         except* Exception as eg:
             for failure in eg.exceptions:
@@ -336,6 +344,8 @@ class Daemon:
                     tg.create_task(self.live.run(), name="live")
                 if self.operator is not None:
                     tg.create_task(self.operator.run(), name="operator")
+                if self.fleet is not None:
+                    tg.create_task(self.fleet.run(), name="fleet")
 
                 async def watch_control() -> None:
                     nonlocal code

@@ -1,0 +1,1 @@
+"""The swarm on one field: the robot side on the daemon's front, the coordinator, and the simulation."""

@@ -1,0 +1,155 @@
+"""``idrive fleet run | simulate | bench``: added to the CLI through ``idrive.cli.PLUGINS``."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+from idrive.cliargs import number
+from idrive.errors import Exit, InputError
+
+
+async def serve_status(coord: Any, path: str) -> None:
+    """The coordinator's progress as JSON-RPC ``status`` on a unix socket (newline-delimited, 0600)."""
+    from idrive.daemon.protocol import Dispatcher, MethodSpec, Params
+
+    class NoParams(Params):
+        pass
+
+    async def status(call: Any, p: NoParams) -> Any:
+        """Rows done, m/h, energy per row, the robots' states, conflicts avoided, reassignments."""
+        return coord.status()
+
+    d = Dispatcher()
+    d.add(MethodSpec("status", NoParams, status, "viewer", False, "the field's progress"))
+
+    async def client(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        try:
+            while line := await reader.readline():
+                reply = await d.handle_line(line)
+                if reply is not None:
+                    writer.write(reply + b"\n")
+                    await writer.drain()
+        except (ValueError, ConnectionError):
+            pass  # a line over the limit, or the client went away
+        finally:
+            writer.close()
+
+    with contextlib.suppress(FileNotFoundError):
+        os.unlink(path)
+    server = await asyncio.start_unix_server(client, path, limit=65536)
+    os.chmod(path, 0o600)
+    try:
+        async with server:
+            await server.serve_forever()
+    finally:
+        with contextlib.suppress(OSError):
+            os.unlink(path)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from idrive.config_fleet import parse_broker
+    from idrive.fleet.coordinator import Coordinator
+    from idrive.fleet.plan import load_field
+
+    plan, settings = load_field(args.field)
+    over = {k: v for k, v in (("broker", args.broker), ("username", args.username),
+                              ("password_file", args.password_file), ("socket", args.socket)) if v is not None}
+    settings = settings.model_copy(update=over)
+    try:
+        parse_broker(settings.broker)
+    except ValueError as exc:
+        raise InputError("--broker", [str(exc)]) from None
+    password = None
+    if settings.password_file:
+        password = Path(settings.password_file).read_text().splitlines()[0]
+    coord = Coordinator(plan, settings, password)
+
+    async def main() -> None:
+        async with asyncio.TaskGroup() as tg:
+            if settings.socket:
+                tg.create_task(serve_status(coord, settings.socket))
+            run = tg.create_task(coord.run())
+            await coord.finished.wait()
+            run.cancel()
+            raise asyncio.CancelledError
+
+    with contextlib.suppress(asyncio.CancelledError):
+        asyncio.run(main())
+    print(json.dumps(coord.status()))
+    return Exit.OK
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from idrive.fleet.broker import available
+    from idrive.fleet.plan import load_field
+    from idrive.fleet.simulate import Fleet
+
+    plan, _ = load_field(args.field)
+    why = available()
+    if why:
+        print(f"error: {why}")
+        return Exit.FAILED
+    with Fleet(plan, args.robots, speed=args.speed) as fleet:
+        try:
+            out = asyncio.run(fleet.run(args.timeout))
+        except TimeoutError:
+            print(f"error: the field was not done in {args.timeout} s of wall time; "
+                  f"{json.dumps(fleet.coordinator.status() if fleet.coordinator else {})}")
+            return Exit.FAILED
+    if args.json:
+        print(json.dumps(out))
+    else:
+        print(f"field {out['field']}: {out['rows_done']}/{out['rows']} rows by {out['robots']} robots in "
+              f"{out['field_time_s']} s (one robot: ~{out['one_robot_estimate_s']} s, ratio "
+              f"{out['ratio_to_one_robot']}), {out['energy_wh']} Wh, {out['wall_s']} s wall")
+        for rid, rows in out["rows_per_robot"].items():
+            print(f"  {rid}: rows {rows}")
+        print(f"  conflicts avoided: {out['conflicts_avoided']}, reassignments: {out['reassignments']}")
+    return Exit.OK
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from idrive.fleet.bench import bench_estop
+
+    out = asyncio.run(bench_estop(args.robots, args.tries))
+    if args.json:
+        print(json.dumps(out))
+    else:
+        print(f"fleet e-stop, publish -> every robot's slide stop command ({out['robots']} robots, "
+              f"{out['tries']} tries, idrive run on real time; a loaded machine: the tail is noisy)")
+        print(f"  slowest robot per try: p50 {out['p50_ms']} ms, p99 {out['p99_ms']} ms, max {out['max_ms']} ms")
+        print(f"  every robot, every try: p50 {out['all_p50_ms']} ms, p99 {out['all_p99_ms']} ms")
+        print(f"  baseline, an MQTT round trip through the broker: p50 {out['rtt_p50_ms']} ms, "
+              f"p99 {out['rtt_p99_ms']} ms (ratio p50 {out['ratio_p50']})")
+    return Exit.OK
+
+
+def add_commands(sub: Any) -> None:
+    f = sub.add_parser("fleet", help="a swarm on one field: coordinator, simulation, e-stop benchmark (MQTT)")
+    fs = f.add_subparsers(dest="fleet_command", required=True)
+    r = fs.add_parser("run", help="the coordinator: share FIELD.toml's rows among the robots online")
+    r.add_argument("field", help="a field file: a mission with one field step, optional [coordinator]")
+    r.add_argument("--broker", default=None, help="mqtt://host:port (default: [coordinator] broker)")
+    r.add_argument("--username", default=None, help="broker login")
+    r.add_argument("--password-file", default=None, help="file holding the broker password")
+    r.add_argument("--socket", default=None, help="serve JSON-RPC status on this unix socket")
+    r.set_defaults(fn=cmd_run)
+    s = fs.add_parser("simulate", help="Mosquitto, the coordinator and N simulated daemons on FIELD.toml")
+    s.add_argument("field", help="a field file (configs/missions/fleet-9.toml)")
+    s.add_argument("--robots", type=number(integer=True, ge=1, le=20), default=3, help="robots (1-20)")
+    s.add_argument("--speed", type=number(gt=0, le=1000), default=50.0,
+                   help="simulated seconds per wall second for every robot (default 50)")
+    s.add_argument("--timeout", type=number(gt=0, le=86400), default=600.0, help="wall seconds to give up after")
+    s.add_argument("--json", action="store_true", help="print one JSON object")
+    s.set_defaults(fn=cmd_simulate)
+    b = fs.add_parser("bench", help="fleet e-stop latency: publish to every robot's slide stop, p50/p99")
+    b.add_argument("--robots", type=number(integer=True, ge=1, le=10), default=3)
+    b.add_argument("--tries", type=number(integer=True, ge=1, le=1000), default=50)
+    b.add_argument("--json", action="store_true", help="print one JSON object")
+    b.set_defaults(fn=cmd_bench)
