@@ -68,7 +68,7 @@ def robot_config(base: dict[str, Any], plan: FieldPlan, rid: str, row: int, brok
                   "start_y_m": round(y, 4), "start_heading_deg": plan.heading_deg}
     cfg["daemon"] = {"socket": str(workdir / f"{rid}.sock")}
     cfg["fleet"] = {"broker": broker.url, "robot_id": rid, "topic_prefix": broker.prefix, "username": rid,
-                    "password_file": broker.password_file(rid), "status_period_s": 2.0, **(fleet or {})}
+                    "password_file": broker.password_file(rid), "status_period_s": 1.0, **(fleet or {})}
     path = workdir / f"{rid}.toml"
     path.write_text(toml_dumps(cfg))
     return path
@@ -101,7 +101,7 @@ class Fleet:
             path = robot_config(base, self.plan, rid, rows[i], self.broker, self.dir, seed=i + 1,
                                 fleet=self.fleet_overrides)
             self.procs[rid] = subprocess.Popen(
-                [sys.executable, "-m", "idrive", "run", "--config", str(path), "--sim-speed", str(self.speed)],
+                [sys.executable, "-m", "idrive.fleet.simrobot", "--config", str(path), "--speed", str(self.speed)],
                 stdout=open(self.dir / f"{rid}.log", "wb"), stderr=subprocess.STDOUT, env=env,  # noqa: SIM115
                 start_new_session=True)
         settings = CoordinatorSettings.model_validate({"broker": self.broker.url, "topic_prefix": self.broker.prefix,
