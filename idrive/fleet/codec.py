@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import math
+import socket
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -28,6 +29,8 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from idrive.errors import format_validation_error
 
+# every client sends at once: an e-stop waits for no ACK of an earlier packet (Nagle)
+NODELAY = ((socket.IPPROTO_TCP, socket.TCP_NODELAY, 1),)
 MAX_PAYLOAD = 64 * 1024  # the longest message of ours; an assignment is ~1 KB
 # the JSON-RPC methods a fleet command may call: motion under the robot's roles, never config or logs
 FLEET_METHODS = ("mission.start", "mission.pause", "mission.resume", "mission.abort", "estop.reset", "status")
@@ -156,11 +159,11 @@ def _model(cls: type[BaseModel], payload: bytes | bytearray | str, what: str) ->
 
 
 def decode_state(payload: bytes | bytearray | str) -> RobotState:
-    return _model(RobotState, payload, "state")  # type: ignore[no-any-return]
+    return _model(RobotState, payload, "state")
 
 
 def decode_event(payload: bytes | bytearray | str) -> RobotEvent:
-    return _model(RobotEvent, payload, "event")  # type: ignore[no-any-return]
+    return _model(RobotEvent, payload, "event")
 
 
 def decode_command(payload: bytes | bytearray | str) -> dict[str, Any]:

@@ -28,7 +28,7 @@ import aiomqtt
 import structlog
 
 from idrive.config_fleet import parse_broker
-from idrive.fleet.codec import FleetMessageError, RobotState, Topics, decode_event, decode_state, dumps
+from idrive.fleet.codec import NODELAY, FleetMessageError, RobotState, Topics, decode_event, decode_state, dumps
 from idrive.fleet.plan import FAR, NEAR, CoordinatorSettings, FieldPlan, cells_for, covered, overlap, split_rows, swept
 
 log = structlog.get_logger("idrive.fleet.coordinator")
@@ -151,7 +151,8 @@ class Coordinator:
             while not self.finished.is_set():
                 try:
                     async with aiomqtt.Client(host, port, username=self.s.username, password=self.password,
-                                              identifier="idrive-coordinator", protocol=aiomqtt.ProtocolVersion.V5,
+                                              identifier="idrive-coordinator", socket_options=NODELAY,
+                                              protocol=aiomqtt.ProtocolVersion.V5,
                                               keepalive=10, timeout=10) as client:
                         self.client = client
                         await client.subscribe(self.topics.all_robots("state"), qos=1)

@@ -36,6 +36,7 @@ from idrive.config_fleet import FleetConfig, parse_broker
 from idrive.control._state import Event, State
 from idrive.daemon.surface import Session
 from idrive.fleet.codec import (
+    NODELAY,
     FleetMessageError,
     RobotState,
     Topics,
@@ -163,7 +164,8 @@ class FleetClient:
             try:
                 async with aiomqtt.Client(
                         self.host, self.tcp_port, username=self.cfg.username, password=self.cfg.password(),
-                        identifier=f"idrive-{self.cfg.robot_id}", protocol=aiomqtt.ProtocolVersion.V5, will=will,
+                        identifier=f"idrive-{self.cfg.robot_id}", protocol=aiomqtt.ProtocolVersion.V5,
+                        socket_options=NODELAY, will=will,
                         keepalive=self.cfg.keepalive_s, timeout=self.cfg.timeout_s * scale,
                         tls_context=tls_context(self.cfg), max_queued_incoming_messages=1000) as client:
                     await client.subscribe(self.topics.cmd(self.cfg.robot_id), qos=1)
