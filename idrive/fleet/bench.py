@@ -63,9 +63,9 @@ async def bench_estop(robots: int = 3, tries: int = 50) -> dict[str, Any]:
             base = tomllib.loads(Path(DEFAULT_CONFIG).read_text())
             for i, rid in enumerate(ids):
                 cfg = robot_config(base, plan, rid, i, broker, work, seed=i + 1)
-                procs.append(subprocess.Popen([sys.executable, "-m", "idrive", "run", "--config", str(cfg)],
-                                              stdout=open(work / f"{rid}.log", "wb"),  # noqa: SIM115
-                                              stderr=subprocess.STDOUT, env={**os.environ}))
+                with open(work / f"{rid}.log", "wb") as out:
+                    procs.append(subprocess.Popen([sys.executable, "-m", "idrive", "run", "--config", str(cfg)],
+                                                  stdout=out, stderr=subprocess.STDOUT, env={**os.environ}))
             return await _measure(broker, ids, tries)
         finally:
             for p in procs:

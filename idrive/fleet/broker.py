@@ -97,8 +97,8 @@ class Broker:
         conf = self.dir / "mosquitto.conf"
         if not conf.exists():
             conf = self._write_config()
-        self.proc = subprocess.Popen([MOSQUITTO, "-c", str(conf)], stdout=subprocess.DEVNULL,
-                                     stderr=open(self.dir / "mosquitto.log", "ab"))  # noqa: SIM115
+        with open(self.dir / "mosquitto.log", "ab") as err:
+            self.proc = subprocess.Popen([MOSQUITTO, "-c", str(conf)], stdout=subprocess.DEVNULL, stderr=err)
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             if self.proc.poll() is not None:

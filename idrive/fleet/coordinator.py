@@ -493,7 +493,7 @@ class Coordinator:
         if r.t_first is None:
             r.t_first = st.t
         self.stats["jobs"] += 1
-        self.note("job", robot=r.id, id=job.id, job=job.kind, row=job.row, edge=job.end, tool=job.tool,
+        self.note("job", robot=r.id, id=job.id, job=job.kind, row=job.row, from_row=r.row, edge=job.end, tool=job.tool,
                   to_along=round(job.to_along, 3), cells=sorted(job.cells))
 
 

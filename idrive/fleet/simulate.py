@@ -100,10 +100,10 @@ class Fleet:
         for i, rid in enumerate(self.ids):
             path = robot_config(base, self.plan, rid, rows[i], self.broker, self.dir, seed=i + 1,
                                 fleet=self.fleet_overrides)
-            self.procs[rid] = subprocess.Popen(
-                [sys.executable, "-m", "idrive.fleet.simrobot", "--config", str(path), "--speed", str(self.speed)],
-                stdout=open(self.dir / f"{rid}.log", "wb"), stderr=subprocess.STDOUT, env=env,  # noqa: SIM115
-                start_new_session=True)
+            with open(self.dir / f"{rid}.log", "wb") as out:  # the child keeps its own descriptor
+                self.procs[rid] = subprocess.Popen(
+                    [sys.executable, "-m", "idrive.fleet.simrobot", "--config", str(path), "--speed", str(self.speed)],
+                    stdout=out, stderr=subprocess.STDOUT, env=env, start_new_session=True)
         settings = CoordinatorSettings.model_validate({"broker": self.broker.url, "topic_prefix": self.broker.prefix,
                                                        "username": COORDINATOR_USER, **self.settings_overrides})
         self.coordinator = Coordinator(self.plan, settings, self.broker.passwords[COORDINATOR_USER],
