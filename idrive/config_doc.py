@@ -177,6 +177,8 @@ def markdown() -> str:
            "(`backend = \"sim\"` for a part simulated on purpose), or set `devices.simulate_missing = true`;",
            "a device left out is otherwise refused, never silently simulated. An empty file is refused."]
     for key, prop in schema["properties"].items():
+        if "anyOf" in prop:  # an optional section ([fleet]): absent unless given
+            prop = next((x for x in prop["anyOf"] if "$ref" in x), prop)
         model = _resolve(schema, prop)
         if key == "devices":
             _devices(schema, model, out)

@@ -53,7 +53,8 @@ def _private_file(path: str, what: str) -> str:
 
 
 class FleetConfig(BaseModel):
-    """``[fleet]``: where the broker is, who this robot is, and what it does when the broker is gone."""
+    """Optional: without it the daemon knows only itself. Where the broker is, who this robot is, and what
+    it does when the broker is gone (``idrive.fleet.robot``)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
 

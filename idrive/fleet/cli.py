@@ -149,7 +149,9 @@ def add_commands(sub: Any) -> None:
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.set_defaults(fn=cmd_simulate)
     b = fs.add_parser("bench", help="fleet e-stop latency: publish to every robot's slide stop, p50/p99")
-    b.add_argument("--robots", type=number(integer=True, ge=1, le=10), default=3)
-    b.add_argument("--tries", type=number(integer=True, ge=1, le=1000), default=50)
+    b.add_argument("--robots", type=number(integer=True, ge=1, le=10), default=3,
+                   help="daemons on real time, each its own process (1-10, default 3)")
+    b.add_argument("--tries", type=number(integer=True, ge=1, le=1000), default=50,
+                   help="e-stops published, each reset before the next (default 50)")
     b.add_argument("--json", action="store_true", help="print one JSON object")
     b.set_defaults(fn=cmd_bench)

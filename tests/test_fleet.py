@@ -1,0 +1,215 @@
+"""The fleet without a broker: its config section, its messages (Hypothesis: nothing from the network
+raises anything but a FleetMessageError, and an e-stop always decodes), the field's geometry and
+missions, and the coordinator's sharing rules on a picture of the field it is handed."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from idrive.config import validate_config
+from idrive.control.mission import parse_mission
+from idrive.errors import InputError
+from idrive.fleet.codec import (
+    FLEET_METHODS,
+    FleetMessageError,
+    RobotState,
+    Topics,
+    decode_command,
+    decode_estop,
+    decode_event,
+    decode_state,
+    dumps,
+    offline_state,
+)
+from idrive.fleet.coordinator import Coordinator, _parts
+from idrive.fleet.plan import CoordinatorSettings, FieldPlan, cells_for, covered, load_field, overlap, split_rows
+
+PLAN = FieldPlan("t", (0.0, 0.0), 90.0, 0.75, 9, 2.5)
+
+
+def fleet_cfg(tmp_path: Path, **kw: Any) -> dict[str, Any]:
+    return {"fleet": {"broker": "mqtt://127.0.0.1:1883", "robot_id": "r1", **kw}}
+
+
+def errors_of(data: dict[str, Any]) -> str:
+    with pytest.raises(InputError) as exc:
+        validate_config(data)
+    return "\n".join(exc.value.errors)
+
+
+def test_fleet_section_is_optional_and_validated(tmp_path: Path) -> None:
+    assert validate_config({}).fleet is None
+    pw = tmp_path / "pw"
+    pw.write_text("secret\n")
+    pw.chmod(0o600)
+    cfg = validate_config(fleet_cfg(tmp_path, username="r1", password_file=str(pw))).fleet
+    assert cfg is not None and cfg.password() == "secret" and cfg.on_broker_loss == "finish_stroke"
+    assert cfg.lease_s == 60.0
+
+
+@pytest.mark.parametrize(("over", "expect"), [
+    ({"broker": "http://x"}, "fleet.broker: 'http://x': the scheme must be mqtt:// or mqtts://"),
+    ({"broker": "mqtt://h:99999"}, "the port must be a number from 1 to 65535"),
+    ({"broker": "mqtt://user:pw@h"}, "credentials go in username and password_file"),
+    ({"robot_id": "a/b"}, "fleet.robot_id: 'a/b': only letters, digits"),
+    ({"topic_prefix": "farm/#"}, "fleet.topic_prefix"),
+    ({"username": "r1"}, "username and password_file go together"),
+    ({"status_period_s": "1"}, "fleet.status_period_s: Input should be a valid number"),
+    ({"lease_s": math.nan}, "fleet.lease_s"),
+    ({"lease_s": 0.1}, "fleet.lease_s: Input should be greater than or equal to 0.5"),
+    ({"on_broker_loss": "drive_on"}, "fleet.on_broker_loss"),
+    ({"role": "maintainer"}, "fleet.role"),
+    ({"colour": "red"}, "fleet.colour: Extra inputs are not permitted"),
+    ({"ca_file": "/etc/hostname"}, "need an mqtts:// broker"),
+])
+def test_fleet_section_errors_name_the_field(tmp_path: Path, over: dict[str, Any], expect: str) -> None:
+    assert expect in errors_of(fleet_cfg(tmp_path, **over))
+
+
+def test_fleet_secrets_must_be_private(tmp_path: Path) -> None:
+    pw = tmp_path / "pw"
+    pw.write_text("secret\n")
+    pw.chmod(0o644)
+    assert "readable by every user" in errors_of(fleet_cfg(tmp_path, username="r1", password_file=str(pw)))
+    assert "No such file" in errors_of(fleet_cfg(tmp_path, username="r1", password_file=str(tmp_path / "no")))
+    pw.chmod(0o600)
+    remote = fleet_cfg(tmp_path, broker="mqtt://farm.example:1883", username="r1", password_file=str(pw))
+    assert "in clear: use mqtts://" in errors_of(remote)
+
+
+# ---- messages ---------------------------------------------------------------------------------------
+@given(st.binary(max_size=300) | st.text(max_size=300).map(str.encode))
+def test_network_bytes_never_raise_anything_else(payload: bytes) -> None:
+    for decode in (decode_command, decode_state, decode_event):
+        try:
+            decode(payload)
+        except FleetMessageError as exc:
+            assert str(exc).split(":")[0] in ("cmd", "state", "event", "cmd.method", "cmd.id", "cmd.params")
+    reason, seq = decode_estop(payload)  # an e-stop always lands
+    assert 0 < len(reason) <= 300 and (seq is None or seq >= 0)
+
+
+scalars = st.none() | st.booleans() | st.integers() | st.floats(allow_nan=False) | st.text(max_size=20)
+json_values = st.recursive(scalars,
+                           lambda c: st.lists(c, max_size=4) | st.dictionaries(st.text(max_size=8), c, max_size=4),
+                           max_leaves=20)
+
+
+@given(st.dictionaries(st.sampled_from(["jsonrpc", "id", "method", "params", "x"]), json_values, max_size=5))
+def test_commands_are_fleet_methods_or_refused(msg: dict[str, Any]) -> None:
+    try:
+        out = decode_command(dumps(msg))
+    except FleetMessageError:
+        return
+    assert out["method"] in FLEET_METHODS and isinstance(out["params"], dict) and set(out) == {
+        "jsonrpc", "id", "method", "params"}
+
+
+@given(st.builds(RobotState, robot=st.from_regex(r"[a-z0-9]{1,10}", fullmatch=True), online=st.booleans(),
+                 seq=st.integers(0, 10**9), x_m=st.none() | st.floats(-1e4, 1e4), state=st.sampled_from(
+                     ["IDLE", "RUNNING", "PAUSED"]), reasons=st.lists(st.text(max_size=20), max_size=3)))
+def test_state_round_trip(state: RobotState) -> None:
+    assert decode_state(dumps(state)) == state
+
+
+def test_big_and_odd_messages() -> None:
+    with pytest.raises(FleetMessageError, match="over the 65536"):
+        decode_state(b" " * 70_000)
+    with pytest.raises(FleetMessageError, match=r"cmd\.method: 'config\.get' is not a fleet method"):
+        decode_command(b'{"method": "config.get", "id": 1}')
+    assert decode_estop(b"\xff\xfe")[0].startswith("fleet e-stop")
+    assert decode_estop(b'{"reason": "person in row 4", "seq": 7}') == ("person in row 4", 7)
+    assert decode_state(offline_state("r9")).online is False
+    t = Topics("farm/fleet")
+    assert t.robot_of(t.state("r1")) == ("r1", "state") and t.robot_of("farm/fleet/estop") is None
+    assert dumps({"x": math.nan}) == b'{"x":null}'
+
+
+# ---- the field and its missions ------------------------------------------------------------------
+def test_row_and_headland_missions_are_missions_the_robot_takes() -> None:
+    m = PLAN.row_mission("a", 4, -1, 1.0, "raised")
+    parsed = parse_mission(m, 1.12)
+    assert parsed.steps[0].maneuver == "field" and parsed.steps[0].tool.value == "raised"
+    # driven far to near: the frame's origin is row 4's far end, looking back, stopping 1.0 m from the near edge
+    x, y = PLAN.point(4, 2.5)
+    assert m["field"]["origin"] == [round(x, 4), round(y, 4)] and m["field"]["heading_deg"] == -90.0
+    assert m["steps"][0]["length_m"] == 1.5
+    h = PLAN.headland_mission("b", 2, 1, 5)
+    assert parse_mission(h, 1.12).steps[0].rows == 3 and h["steps"][0]["side"] == "left"
+    h = PLAN.headland_mission("c", 5, -1, 4)  # looking back along the field, its left is the field's right
+    assert h["steps"][0] == {"maneuver": "headland", "side": "left", "rows": 1}
+    row, along = PLAN.locate(*PLAN.point(7, 1.25))
+    assert abs(row - 7) < 1e-9 and abs(along - 1.25) < 1e-9
+
+
+def test_field_file(tmp_path: Path) -> None:
+    plan, settings = load_field(Path(__file__).parent.parent / "configs" / "missions" / "fleet-9.toml")
+    assert plan.rows == 9 and settings.margin_rows == 1
+    bad = tmp_path / "f.toml"
+    bad.write_text('[field]\n[[steps]]\nmaneuver = "field"\nrows = 3\nlength_m = 2.0\n'
+                   '[coordinator]\nmargin_rows = -1\n')
+    with pytest.raises(InputError, match=r"coordinator\.margin_rows"):
+        load_field(bad)
+
+
+def test_sharing_rules() -> None:
+    assert split_rows(9, {"a": 0, "b": 3, "c": 6}) == {"a": [0, 1, 2], "b": [3, 4, 5], "c": [6, 7, 8]}
+    assert split_rows(4, {"a": 0, "b": 3}) == {"a": [0, 1], "b": [2, 3]}
+    assert cells_for(3, 4, 1) == {2, 3, 4, 5}
+    assert covered([(0, 1.2), (1.21, 2.5)], 2.5, 0.05) and not covered([(0, 1.0), (1.2, 2.5)], 2.5, 0.05)
+    assert math.isclose(overlap([(0, 1.3), (1.2, 2.5)]), 0.1)
+    # a row half worked by another robot: over its part with the tool raised, then work the rest
+    assert _parts([(0.0, 1.1)], 2.5, 1) == [(1.1, "raised"), (2.5, None)]
+    assert _parts([(0.0, 1.1)], 2.5, -1) == [(1.1, None), (0.0, "raised")]
+    assert _parts([], 2.5, 1) == [(2.5, None)]
+
+
+def _state(rid: str, row: int, along: float, heading: float, state: str = "IDLE", t: float = 0.0,
+           assignment: str | None = None) -> RobotState:
+    x, y = PLAN.point(row, along)
+    return RobotState(robot=rid, online=True, state=state, x_m=x, y_m=y, heading_deg=heading, t=t,
+                      energy_wh=0.0, assignment=assignment)
+
+
+def test_coordinator_holds_a_turn_until_its_cells_are_free() -> None:
+    c = Coordinator(PLAN, CoordinatorSettings(), expected=2)
+    c.on_state("r1", _state("r1", 0, -0.2, 90.0))
+    c.on_state("r2", _state("r2", 3, -0.2, 90.0))
+    jobs = dict(c.plan_step())
+    assert set(jobs) == {"r1", "r2"} and jobs["r1"]["method"] == "mission.start"
+    assert c.robots["r1"].block == [0, 1, 2] and c.robots["r2"].block == [3, 4, 5, 6, 7, 8]  # r2 keeps its row
+    for rid, row in (("r1", 0), ("r2", 3)):  # both rows done, both robots at the far edge at once
+        job = c.robots[rid].job
+        assert job is not None and job.kind == "row" and job.row == row
+        c.on_state(rid, _state(rid, row, 2.6, 90.0, t=100.0))
+        c.on_event(rid, {"kind": "mission_end", "assignment": job.id, "outcome": "done", "t": 100.0,
+                         "x_m": c.robots[rid].state.x_m, "y_m": c.robots[rid].state.y_m, "energy_wh": 1.0})
+    jobs = dict(c.plan_step())
+    assert list(jobs) == ["r1"]  # r1 turns 0 -> 1 holding cells -1..2; r2's 3 -> 4 needs 2..5: it waits
+    assert jobs["r1"]["params"]["steps"][0]["maneuver"] == "headland"
+    assert c.stats["conflicts_avoided"] == 1 and "headland cells [2]" in (c.robots["r2"].waiting or "")
+    j = c.robots["r1"].job
+    assert j is not None
+    c.on_event("r1", {"kind": "mission_end", "assignment": j.id, "outcome": "done", "t": 300.0})
+    jobs = dict(c.plan_step())
+    assert jobs["r2"]["params"]["steps"][0]["maneuver"] == "headland"
+    assert jobs["r1"]["params"]["steps"][0]["maneuver"] == "field"  # r1 into row 1 while r2 turns
+
+
+def test_coordinator_hands_on_the_rows_of_a_robot_gone_offline() -> None:
+    c = Coordinator(PLAN, CoordinatorSettings(), expected=2)
+    c.on_state("r1", _state("r1", 0, -0.2, 90.0))
+    c.on_state("r2", _state("r2", 4, -0.2, 90.0))
+    c.plan_step()
+    c.on_state("r2", _state("r2", 4, 1.0, 90.0, state="RUNNING", assignment=c.robots["r2"].job.id))  # type: ignore
+    c.on_state("r2", decode_state(offline_state("r2")))
+    assert c.stats["offline"] == 1 and c.robots["r2"].out == "offline (last will)"
+    book = c.rows[4]
+    assert len(book.spans) == 1 and book.spans[0][:2] == ("r2", 0.0) and abs(book.spans[0][2] - 1.0) < 1e-6
+    assert book.orphan and c.stats["reassignments"] == 5  # rows 4 (the rest of it) to 8
