@@ -298,3 +298,13 @@ def test_only_the_fleet_credentials_may_assign_or_estop(tmp_path: Path) -> None:
     assert before["state"] == "IDLE" and before["mission"] is None
     assert before["fleet"]["commands"] == 0 and before["fleet"]["estops"] == 0, before["fleet"]
     assert res["after"]["r1"]["state"] == "ESTOP"
+
+
+def test_fleet_estop_reaches_every_robot_on_real_time() -> None:
+    """``idrive fleet bench`` in small: every robot acknowledges every e-stop (the figures are the bench's)."""
+    from idrive.fleet.bench import bench_estop
+
+    out = asyncio.run(bench_estop(robots=2, tries=3))
+    print(json.dumps(out))
+    assert out["tries"] == 3 and out["robots"] == 2
+    assert 0 < out["all_p50_ms"] <= out["max_ms"]  # each of the 6 acknowledgements came, after its publish

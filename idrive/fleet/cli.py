@@ -6,7 +6,9 @@ import argparse
 import asyncio
 import contextlib
 import json
+import logging
 import os
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -52,6 +54,13 @@ async def serve_status(coord: Any, path: str) -> None:
             os.unlink(path)
 
 
+def _logs(level: int) -> None:
+    """structlog JSON lines on stderr: stdout holds the command's result."""
+    from idrive.daemon.service import configure_logging
+
+    configure_logging(sys.stderr, level=level)
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from idrive.config_fleet import parse_broker
     from idrive.fleet.coordinator import Coordinator
@@ -69,6 +78,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     if settings.password_file:
         password = Path(settings.password_file).read_text().splitlines()[0]
     coord = Coordinator(plan, settings, password)
+    _logs(logging.INFO)
 
     async def main() -> None:
         async with asyncio.TaskGroup() as tg:
@@ -95,6 +105,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if why:
         print(f"error: {why}")
         return Exit.FAILED
+    _logs(logging.WARNING)
     with Fleet(plan, args.robots, speed=args.speed) as fleet:
         try:
             out = asyncio.run(fleet.run(args.timeout))
