@@ -104,7 +104,7 @@ class RobotState(BaseModel):
     energy_wh: float | None = None
     reasons: list[str] = Field(default_factory=list, max_length=20)
     broker_lost: int = Field(0, ge=0, description="times the broker was lost since start")
-    policy: str | None = Field(None, max_length=300, description="the last broker-loss action taken")
+    policy: str | None = Field(None, max_length=300, description="'pause' while paused by the broker-loss policy")
 
 
 class RobotEvent(BaseModel):

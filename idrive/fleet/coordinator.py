@@ -73,6 +73,7 @@ class Robot:
     waiting: str | None = None
     t_first: float | None = None
     t_last: float | None = None
+    resumed: tuple[str, int] | None = None  # (job, loss count) a resume was sent for
 
 
 @dataclass
@@ -108,6 +109,7 @@ class Coordinator:
         self.finished = asyncio.Event()
         self.t_done: float | None = None
         self._dirty = asyncio.Event()
+        self._tasks: set[asyncio.Task[None]] = set()
         # jobs' durations on the robots' clocks: (seconds) per kind; rows with whether they were whole
         self.durations: dict[str, list[Any]] = {"row": [], "headland": [], "row_whole": []}
 
@@ -225,14 +227,20 @@ class Coordinator:
             if r.out is None and r.placed:
                 r.out = "came back after its rows were handed on: needs an operator"
             if st.state in ("RUNNING", "PAUSED") and self.client is not None:
-                asyncio.get_running_loop().create_task(self._quiet_send(rid, "mission.abort"))
+                self._spawn(self._quiet_send(rid, "mission.abort"))
         elif st.online and st.state in ("FAULT", "ESTOP") and r.out is None and r.placed:
             self.note("robot_stopped", robot=rid, state=st.state, reasons=st.reasons[:3])
             self._lose(r, st.state)
         elif st.online and st.state == "PAUSED" and r.job is not None and st.assignment == r.job.id \
-                and st.policy is not None and self.client is not None:
+                and st.policy == "pause" and self.client is not None and r.resumed != (r.job.id, st.broker_lost):
             # it paused on its own when the broker went away (its local policy): the broker is back
-            asyncio.get_running_loop().create_task(self._quiet_send(rid, "mission.resume"))
+            r.resumed = (r.job.id, st.broker_lost)
+            self._spawn(self._quiet_send(rid, "mission.resume"))
+
+    def _spawn(self, coro: Any) -> None:
+        task = asyncio.get_running_loop().create_task(coro)
+        self._tasks.add(task)
+        task.add_done_callback(self._tasks.discard)
 
     async def _quiet_send(self, rid: str, method: str) -> None:
         with contextlib.suppress(aiomqtt.MqttError):

@@ -132,6 +132,7 @@ class FleetClient:
         self._ran = False
         self._last_step = -1
         self.events: deque[dict[str, Any]] = deque(maxlen=EVENTS_MAX)
+        self.policy_paused = False  # paused by the broker-loss policy, and not resumed since
         self._wake = asyncio.Event()
         self.stats = {"commands": 0, "refused": 0, "bad_messages": 0, "estops": 0, "published": 0}
 
@@ -178,6 +179,9 @@ class FleetClient:
                 self._broker_lost(str(eg.exceptions[0])[:200])
             except* OSError as eg:
                 self._broker_lost(str(eg.exceptions[0])[:200])
+            except* Exception as eg:  # a bug of ours must not take the daemon down: said, and tried again
+                log.error("fleet_client_failed", error=f"{type(eg.exceptions[0]).__name__}: {eg.exceptions[0]}"[:300])
+                self._broker_lost("client error")
             await asyncio.sleep(self.cfg.reconnect_s * scale)
 
     def _joined(self) -> None:
@@ -201,13 +205,18 @@ class FleetClient:
     async def _guard(self) -> None:
         """Always on, connected or not: the state read, the assignment followed, the policy applied."""
         while True:
-            self.snap = await self.port.call(snapshot, self.sup)
-            self._track(self.snap)
-            if self.connected:
-                self.session.last_seen = self.sup.now()  # the fleet holds its lease while the broker answers
-            elif self.loss is not None:
-                await self._policy(self.snap)
-            self._wake.set()
+            try:
+                self.snap = await self.port.call(snapshot, self.sup)
+                if self.policy_paused and self.snap["state"] != State.PAUSED:
+                    self.policy_paused = False  # resumed (or stopped) since: no longer the policy's pause
+                self._track(self.snap)
+                if self.connected:
+                    self.session.last_seen = self.sup.now()  # the fleet holds its lease while the broker answers
+                elif self.loss is not None:
+                    await self._policy(self.snap)
+                self._wake.set()
+            except Exception as exc:  # said, and the next look tried: the daemon goes on
+                log.error("fleet_guard_failed", error=f"{type(exc).__name__}: {exc}"[:300])
             await asyncio.sleep(POLL_S)
 
     async def _policy(self, snap: dict[str, Any]) -> None:
@@ -234,6 +243,7 @@ class FleetClient:
             await self.port.call(estop_now, self.sup, reason)
         else:
             await self.port.call(pause_now, self.sup, reason)
+            self.policy_paused = True
         loss.update(action="estop" if policy == "estop" else "pause", action_t=now, action_phase=snap["phase"],
                     after_contact_s=round(now - last, 3), why_now=why)
         log.warning("fleet_policy", action=loss["action"], why=why, after_contact_s=loss["after_contact_s"])
@@ -262,10 +272,9 @@ class FleetClient:
     def state_msg(self) -> RobotState:
         s = self.snap
         self.seq += 1
-        loss = self.loss or self.last_loss
         return RobotState.model_validate(finite({
             "robot": self.cfg.robot_id, "online": True, "seq": self.seq, "assignment": self.assignment,
-            "broker_lost": self.lost, "policy": loss.get("action") if loss else None,
+            "broker_lost": self.lost, "policy": "pause" if self.policy_paused else None,
             **{k: s.get(k) for k in ("t", "state", "phase", "step", "cycle", "strokes", "mission", "x_m", "y_m",
                                      "heading_deg", "energy_wh")}, "reasons": s.get("reasons", [])}))
 
