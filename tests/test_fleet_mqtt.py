@@ -308,3 +308,38 @@ def test_fleet_estop_reaches_every_robot_on_real_time() -> None:
     print(json.dumps(out))
     assert out["tries"] == 3 and out["robots"] == 2
     assert 0 < out["all_p50_ms"] <= out["max_ms"]  # each of the 6 acknowledgements came, after its publish
+
+
+def test_coordinator_resumes_a_robot_its_policy_paused_once_the_broker_is_back(tmp_path: Path) -> None:
+    plan = FieldPlan("two", (0.0, 0.0), 90.0, 0.75, 2, ROW_M)
+    fleet = Fleet(plan, 1, speed=100.0, workdir=tmp_path)
+
+    async def scenario() -> dict[str, Any]:
+        coord = fleet.coordinator
+        assert coord is not None
+        task = asyncio.create_task(coord.run())
+        try:
+            async with asyncio.timeout(120):
+                while True:
+                    r = coord.robots.get("r1")
+                    if r is not None and r.job is not None and r.job.kind == "row" and \
+                            r.state.phase in CONTRACTION | EXPANSION:
+                        break
+                    await asyncio.sleep(0.01)
+            fleet.broker.kill()
+            await asyncio.sleep(1.0)  # 100 robot seconds: the stroke under way ends, the robot pauses
+            fleet.broker.start()
+            await asyncio.wait_for(coord.finished.wait(), 120)
+            return coord.status()
+        finally:
+            task.cancel()
+            with contextlib.suppress(BaseException):
+                await task
+
+    with fleet:
+        st = asyncio.run(scenario())
+    log = fleet.coordinator.log  # type: ignore[union-attr]
+    assert st["rows_done"] == 2 and st["reassignments"] == 0
+    assert [e["method"] for e in log if e["what"] == "sent"] == ["mission.resume"]
+    assert any(e["what"] == "policy" and e["detail"].startswith("pause: stroke finished") for e in log), log
+    assert [len(st["spans"][i]) for i in (0, 1)] == [1, 1]  # the paused row was finished, not driven again
