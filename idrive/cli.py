@@ -126,6 +126,10 @@ def cmd_decode(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
+    if getattr(args, "what", "all") == "fleet":
+        from idrive.fleet.cli import cmd_bench as fleet_bench
+
+        return fleet_bench(args)
     if getattr(args, "what", "all") == "nav":
         from idrive.bench.nav import main as nav_main
 
@@ -193,9 +197,10 @@ def build_parser() -> argparse.ArgumentParser:
     dc.set_defaults(fn=cmd_decode)
 
     b = sub.add_parser("bench", help="print performance figures (nav: the pose and rows against the truth)")
-    b.add_argument("what", nargs="?", default="all", choices=["all", "abuse", "nav"],
+    b.add_argument("what", nargs="?", default="all", choices=["all", "abuse", "nav", "fleet"],
                    help="all: every performance figure; abuse: hostile clients against idrive run on the real "
-                        "drivers; nav: the estimator and row benchmark (minutes)")
+                        "drivers; nav: the estimator and row benchmark (minutes); fleet: the fleet e-stop over MQTT "
+                        "(idrive fleet bench)")
     b.add_argument("--json", action="store_true", help="print one JSON object")
     b.add_argument("--quick", action="store_true", help="shorter runs: rougher figures, for a smoke test")
     b.add_argument("--seconds", type=number(gt=0, le=3600), default=None,

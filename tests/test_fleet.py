@@ -213,3 +213,48 @@ def test_coordinator_hands_on_the_rows_of_a_robot_gone_offline() -> None:
     book = c.rows[4]
     assert len(book.spans) == 1 and book.spans[0][:2] == ("r2", 0.0) and abs(book.spans[0][2] - 1.0) < 1e-6
     assert book.orphan and c.stats["reassignments"] == 5  # rows 4 (the rest of it) to 8
+
+
+async def test_coordinator_status_over_jsonrpc(tmp_path: Path) -> None:
+    import asyncio
+    import contextlib
+    import json
+    import os
+    import stat
+
+    from idrive.fleet.cli import serve_status
+
+    c = Coordinator(PLAN, CoordinatorSettings(), expected=1)
+    path = str(tmp_path / "c.sock")
+    task = asyncio.create_task(serve_status(c, path))
+    try:
+        for _ in range(500):
+            if os.path.exists(path):
+                break
+            await asyncio.sleep(0.01)
+        r, w = await asyncio.open_unix_connection(path)
+        w.write(b'{"jsonrpc":"2.0","id":1,"method":"status"}\n{"jsonrpc":"2.0","id":2,"method":"mission.start"}\n')
+        await w.drain()
+        status, other = json.loads(await r.readline()), json.loads(await r.readline())
+        w.close()
+        assert stat.S_IMODE(os.stat(path).st_mode) == 0o600
+    finally:
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
+    res = status["result"]
+    assert res["rows"] == 9 and res["rows_done"] == 0 and res["robots"] == {} and res["finished"] is False
+    assert set(res["energy_per_row_wh"]) == {str(i) for i in range(9)} and "m_per_h" in res
+    assert other["error"]["code"] == -32601
+
+
+def test_fleet_verbs_refuse_bad_input(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from idrive.cli import main
+
+    field = str(Path(__file__).parent.parent / "configs" / "missions" / "fleet-9.toml")
+    assert main(["fleet", "run", str(tmp_path / "none.toml")]) == 2
+    assert main(["fleet", "run", field, "--broker", "http://x"]) == 2
+    assert "--broker: 'http://x': the scheme must be mqtt://" in capsys.readouterr().err
+    assert main(["fleet", "simulate", field, "--robots", "0"]) == 2
+    assert main(["fleet", "run", str(Path(__file__).parent.parent / "configs" / "missions" / "demo.toml")]) == 2
+    assert "a field file has exactly one step" in capsys.readouterr().err

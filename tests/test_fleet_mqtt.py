@@ -262,7 +262,7 @@ def test_broker_loss_each_robot_applies_its_policy_and_rejoins(tmp_path: Path) -
 
 
 def test_only_the_fleet_credentials_may_assign_or_estop(tmp_path: Path) -> None:
-    robots = Robots(tmp_path, {"r1": {}}, speed=10.0)
+    robots = Robots(tmp_path, {"r1": {}, "r2": {"role": "viewer"}}, speed=10.0)
 
     async def scenario() -> dict[str, Any]:
         refused = []
@@ -273,7 +273,27 @@ def test_only_the_fleet_credentials_may_assign_or_estop(tmp_path: Path) -> None:
             refused.append(str(exc.value))
         async with robots.client() as c:
             await c.subscribe(robots.topics.all_robots("state"), qos=1)
-            await robots.states(c, lambda s: s.get("r1", {}).get("online") and s["r1"]["state"] == "IDLE", 90)
+            await c.subscribe(robots.topics.all_robots("reply"), qos=1)
+            await robots.states(c, lambda s: _all(s, ["r1", "r2"], lambda x: x.get("online")
+                                                  and x["state"] == "IDLE"), 90)
+            # the coordinator's own commands go through the robot's JSON-RPC validation and roles
+            bad = robots.plan.row_mission("bad", 0, 1, 5.0)
+            bad["steps"][0]["stroke_m"] = 3.0
+            good = robots.plan.row_mission("ok", 1, 1, 5.0)
+            await c.publish(robots.topics.cmd("r1"), dumps({"jsonrpc": "2.0", "id": "v", "method": "mission.start",
+                                                            "params": bad}), qos=1)
+            await c.publish(robots.topics.cmd("r2"), dumps({"jsonrpc": "2.0", "id": "w", "method": "mission.start",
+                                                            "params": good}), qos=1)
+            await c.publish(robots.topics.cmd("r1"), dumps({"jsonrpc": "2.0", "id": "x", "method": "config.get"}),
+                            qos=1)
+            replies: dict[str, Any] = {}
+            async with asyncio.timeout(30):
+                async for msg in c.messages:
+                    if msg.topic.value.endswith("/reply"):
+                        r = json.loads(msg.payload)  # type: ignore[arg-type]
+                        replies[r["id"] or "null"] = r["error"]
+                        if len(replies) == 3:
+                            break
         mission = robots.plan.row_mission("sneak", 0, 1, 5.0)
         for user in (VIEWER_USER, "intruder"):  # logged in, but the ACL gives them no say over r1
             async with robots.client(user) as c:
@@ -286,7 +306,7 @@ def test_only_the_fleet_credentials_may_assign_or_estop(tmp_path: Path) -> None:
             await c.subscribe(robots.topics.all_robots("state"), qos=1)
             await c.publish(robots.topics.estop, dumps({"reason": "fleet stop"}), qos=1)
             after = await robots.states(c, lambda s: s.get("r1", {}).get("state") == "ESTOP", 30)
-        return {"refused": refused, "before": before, "after": after}
+        return {"refused": refused, "before": before, "after": after, "replies": replies}
 
     try:
         robots.start()
@@ -294,9 +314,14 @@ def test_only_the_fleet_credentials_may_assign_or_estop(tmp_path: Path) -> None:
     finally:
         robots.close()
     assert len(res["refused"]) == 2
+    rep = res["replies"]
+    assert rep["v"]["code"] == -32602 and "steps.0.stroke_m: 3.0 m is longer than the robot's stroke" in \
+        rep["v"]["message"], rep
+    assert rep["w"]["code"] == -32001 and "mission.start needs the operator role" in rep["w"]["message"], rep
+    assert rep["null"]["code"] == -32600 and "config.get' is not a fleet method" in rep["null"]["message"], rep
     before = res["before"]
     assert before["state"] == "IDLE" and before["mission"] is None
-    assert before["fleet"]["commands"] == 0 and before["fleet"]["estops"] == 0, before["fleet"]
+    assert before["fleet"]["commands"] == 2 and before["fleet"]["estops"] == 0, before["fleet"]  # ours only
     assert res["after"]["r1"]["state"] == "ESTOP"
 
 

@@ -35,7 +35,7 @@ async def serve_status(coord: Any, path: str) -> None:
             while line := await reader.readline():
                 reply = await d.handle_line(line)
                 if reply is not None:
-                    writer.write(reply + b"\n")
+                    writer.write(reply.rstrip(b"\n") + b"\n")
                     await writer.drain()
         except (ValueError, ConnectionError):
             pass  # a line over the limit, or the client went away
@@ -128,7 +128,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 def cmd_bench(args: argparse.Namespace) -> int:
     from idrive.fleet.bench import bench_estop
 
-    out = asyncio.run(bench_estop(args.robots, args.tries))
+    robots = getattr(args, "robots", None) or 3  # also reached as ``idrive bench fleet``
+    tries = getattr(args, "tries", None) or (10 if getattr(args, "quick", False) else 50)
+    out = asyncio.run(bench_estop(robots, tries))
     if args.json:
         print(json.dumps(out))
     else:
