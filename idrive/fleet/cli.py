@@ -96,17 +96,23 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
+    from idrive.config_fleet import parse_broker
     from idrive.fleet.broker import available
     from idrive.fleet.plan import load_field
     from idrive.fleet.simulate import Fleet
 
     plan, _ = load_field(args.field)
+    if args.broker is not None:
+        try:
+            parse_broker(args.broker)
+        except ValueError as exc:
+            raise InputError("--broker", [str(exc)]) from None
     why = available()
-    if why:
-        print(f"error: {why}")
+    if why and args.broker is None:
+        print(f"error: {why}", file=sys.stderr)
         return Exit.FAILED
     _logs(logging.WARNING)
-    with Fleet(plan, args.robots, speed=args.speed) as fleet:
+    with Fleet(plan, args.robots, speed=args.speed, broker=args.broker) as fleet:
         try:
             out = asyncio.run(fleet.run(args.timeout))
         except TimeoutError:
@@ -158,6 +164,8 @@ def add_commands(sub: Any) -> None:
     s.add_argument("--robots", type=number(integer=True, ge=1, le=20), default=3, help="robots (1-20)")
     s.add_argument("--speed", type=number(gt=0, le=1000), default=50.0,
                    help="simulated seconds per wall second for every robot (default 50)")
+    s.add_argument("--broker", default=None, help="use this running broker (mqtt://host:port, anonymous) instead "
+                                                  "of starting Mosquitto")
     s.add_argument("--timeout", type=number(gt=0, le=86400), default=600.0, help="wall seconds to give up after")
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.set_defaults(fn=cmd_simulate)

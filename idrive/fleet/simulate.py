@@ -1,9 +1,10 @@
 """``idrive fleet simulate FIELD.toml --robots N``: a broker, the coordinator and N simulated daemons.
 
-Each robot is ``idrive run`` in a process of its own on the simulated robot, at a fixed speed-up of
-real time (``--speed``), with a ``[fleet]`` section and its own broker credentials; the robots stand
-at the near ends of rows spread over the field. Mosquitto runs on loopback with a generated config
-(``idrive.fleet.broker``); the coordinator runs in this process. The summary: rows per robot,
+Each robot is ``idrive run``'s daemon in a process of its own on the simulated robot, at a fixed
+speed-up of real time (``--speed``, ``idrive.fleet.simrobot``), with a ``[fleet]`` section and its
+own broker credentials; the robots stand at the near ends of rows spread over the field. Mosquitto
+runs on loopback with a generated config (``idrive.fleet.broker``), or a broker given is used
+(``--broker``, anonymous); the coordinator runs in this process. The summary: rows per robot,
 conflicts avoided, reassignments, the field's time and energy, and one robot's time for the same
 field estimated from the jobs' measured durations (every row once, a one-row headland between each).
 """
@@ -24,6 +25,7 @@ from statistics import mean
 from typing import Any
 
 from idrive.config import DEFAULT_CONFIG
+from idrive.config_fleet import parse_broker
 from idrive.fleet.broker import COORDINATOR_USER, Broker
 from idrive.fleet.coordinator import Coordinator
 from idrive.fleet.plan import CoordinatorSettings, FieldPlan
@@ -60,15 +62,35 @@ def start_rows(rows: int, n: int) -> list[int]:
     return [round(i * rows / n) for i in range(n)]
 
 
-def robot_config(base: dict[str, Any], plan: FieldPlan, rid: str, row: int, broker: Broker, workdir: Path,
+class GivenBroker:
+    """A broker that is already running (``--broker``): no credentials of ours, nothing to start or end."""
+
+    def __init__(self, url: str, prefix: str = "idrive/fleet") -> None:
+        parse_broker(url)
+        self.url, self.prefix = url, prefix
+        self.passwords: dict[str, str] = {}
+
+    def password_file(self, user: str) -> None:
+        return None
+
+    def start(self) -> GivenBroker:
+        return self
+
+    def close(self) -> None:
+        pass
+
+
+def robot_config(base: dict[str, Any], plan: FieldPlan, rid: str, row: int, broker: Broker | GivenBroker,
+                 workdir: Path,
                  seed: int, fleet: dict[str, Any] | None = None) -> Path:
     x, y = plan.point(row, 0.0)
     cfg = {**base}
     cfg["sim"] = {**base.get("sim", {}), **SIM_LIGHT, "seed": seed, "start_x_m": round(x, 4),
                   "start_y_m": round(y, 4), "start_heading_deg": plan.heading_deg}
     cfg["daemon"] = {"socket": str(workdir / f"{rid}.sock")}
-    cfg["fleet"] = {"broker": broker.url, "robot_id": rid, "topic_prefix": broker.prefix, "username": rid,
-                    "password_file": broker.password_file(rid), "status_period_s": 1.0, **(fleet or {})}
+    login = {"username": rid, "password_file": broker.password_file(rid)} if broker.passwords else {}
+    cfg["fleet"] = {"broker": broker.url, "robot_id": rid, "topic_prefix": broker.prefix, **login,
+                    "status_period_s": 1.0, **(fleet or {})}
     path = workdir / f"{rid}.toml"
     path.write_text(toml_dumps(cfg))
     return path
@@ -78,14 +100,16 @@ class Fleet:
     """Processes of one simulated fleet; every one of them ended by ``close`` (also on failure)."""
 
     def __init__(self, plan: FieldPlan, robots: int, speed: float = 50.0, workdir: str | Path | None = None,
-                 fleet: dict[str, Any] | None = None, settings: dict[str, Any] | None = None) -> None:
+                 fleet: dict[str, Any] | None = None, settings: dict[str, Any] | None = None,
+                 broker: str | None = None) -> None:
         self.plan = plan
         self.n = robots
         self.speed = speed
         self._tmp = None if workdir is not None else tempfile.TemporaryDirectory(prefix="idrive-fleet-")
         self.dir = Path(workdir if workdir is not None else self._tmp.name)  # type: ignore[union-attr]
         self.ids = [f"r{i + 1}" for i in range(robots)]
-        self.broker = Broker(self.ids, workdir=self.dir / "broker")
+        self.broker: Broker | GivenBroker = GivenBroker(broker) if broker else Broker(self.ids,
+                                                                                      workdir=self.dir / "broker")
         self.procs: dict[str, subprocess.Popen[bytes]] = {}
         self.fleet_overrides = fleet
         self.settings_overrides = settings or {}
@@ -104,9 +128,10 @@ class Fleet:
                 self.procs[rid] = subprocess.Popen(
                     [sys.executable, "-m", "idrive.fleet.simrobot", "--config", str(path), "--speed", str(self.speed)],
                     stdout=out, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+        login = {"username": COORDINATOR_USER} if self.broker.passwords else {}
         settings = CoordinatorSettings.model_validate({"broker": self.broker.url, "topic_prefix": self.broker.prefix,
-                                                       "username": COORDINATOR_USER, **self.settings_overrides})
-        self.coordinator = Coordinator(self.plan, settings, self.broker.passwords[COORDINATOR_USER],
+                                                       **login, **self.settings_overrides})
+        self.coordinator = Coordinator(self.plan, settings, self.broker.passwords.get(COORDINATOR_USER),
                                        expected=self.n)
         return self
 
