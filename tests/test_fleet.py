@@ -258,3 +258,24 @@ def test_fleet_verbs_refuse_bad_input(tmp_path: Path, capsys: pytest.CaptureFixt
     assert main(["fleet", "simulate", field, "--robots", "0"]) == 2
     assert main(["fleet", "run", str(Path(__file__).parent.parent / "configs" / "missions" / "demo.toml")]) == 2
     assert "a field file has exactly one step" in capsys.readouterr().err
+
+
+def test_coordinator_hands_on_the_rows_of_a_robot_that_faults() -> None:
+    c = Coordinator(PLAN, CoordinatorSettings(), expected=2)
+    c.on_state("r1", _state("r1", 0, -0.2, 90.0))
+    c.on_state("r2", _state("r2", 5, -0.2, 90.0))
+    c.plan_step()
+    job = c.robots["r2"].job
+    assert job is not None
+    c.on_state("r2", _state("r2", 5, 0.8, 90.0, state="FAULT", assignment=job.id))
+    assert c.robots["r2"].out == "FAULT" and c.robots["r2"].job is None
+    assert [i for i, b in c.rows.items() if b.orphan] == [4, 5, 6, 7, 8]  # r2's block
+    assert c.rows[5].spans == [("r2", 0.0, pytest.approx(0.8))]
+    # r1, done with its own block (0-3) at row 3's far end, takes the nearest of them next
+    for i in range(4):
+        c.rows[i].spans.append(("r1", 0.0, 2.5))
+    c.robots["r1"].job = None
+    c.robots["r1"].row, c.robots["r1"].end, c.robots["r1"].facing_in, c.robots["r1"].travel = 3, 1, False, 1
+    jobs = dict(c.plan_step())
+    assert jobs["r1"]["params"]["steps"][0] == {"maneuver": "headland", "side": "left", "rows": 1}
+    assert c.rows[4].claimed == "r1"

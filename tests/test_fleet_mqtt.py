@@ -300,7 +300,13 @@ def test_only_the_fleet_credentials_may_assign_or_estop(tmp_path: Path) -> None:
                 await c.publish(robots.topics.cmd("r1"), dumps({"jsonrpc": "2.0", "id": "x", "method": "mission.start",
                                                                 "params": mission}), qos=1)
                 await c.publish(robots.topics.estop, dumps({"reason": "prank"}), qos=1)
-        await asyncio.sleep(2.0)
+        async with robots.client() as c:  # a round trip behind them: the broker has long refused both
+            await c.subscribe(robots.topics.reply("r1"), qos=1)
+            await c.publish(robots.topics.cmd("r1"), dumps({"jsonrpc": "2.0", "id": "ping", "method": "status"}), qos=1)
+            async with asyncio.timeout(30):
+                async for msg in c.messages:
+                    if json.loads(msg.payload).get("id") == "ping":  # type: ignore[arg-type]
+                        break
         before = await robots.rpc("r1")
         async with robots.client() as c:  # the coordinator's credentials: the same e-stop lands
             await c.subscribe(robots.topics.all_robots("state"), qos=1)
@@ -321,7 +327,7 @@ def test_only_the_fleet_credentials_may_assign_or_estop(tmp_path: Path) -> None:
     assert rep["null"]["code"] == -32600 and "config.get' is not a fleet method" in rep["null"]["message"], rep
     before = res["before"]
     assert before["state"] == "IDLE" and before["mission"] is None
-    assert before["fleet"]["commands"] == 2 and before["fleet"]["estops"] == 0, before["fleet"]  # ours only
+    assert before["fleet"]["commands"] == 3 and before["fleet"]["estops"] == 0, before["fleet"]  # ours only
     assert res["after"]["r1"]["state"] == "ESTOP"
 
 
