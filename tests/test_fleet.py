@@ -149,7 +149,7 @@ def test_row_and_headland_missions_are_missions_the_robot_takes() -> None:
 
 
 def test_field_file(tmp_path: Path) -> None:
-    plan, settings = load_field(Path(__file__).parent.parent / "configs" / "missions" / "fleet-9.toml")
+    plan, settings = load_field(Path(__file__).parent.parent / "configs" / "fields" / "fleet-9.toml")
     assert plan.rows == 9 and settings.margin_rows == 1
     bad = tmp_path / "f.toml"
     bad.write_text('[field]\n[[steps]]\nmaneuver = "field"\nrows = 3\nlength_m = 2.0\n'
@@ -251,7 +251,7 @@ async def test_coordinator_status_over_jsonrpc(tmp_path: Path) -> None:
 def test_fleet_verbs_refuse_bad_input(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from idrive.cli import main
 
-    field = str(Path(__file__).parent.parent / "configs" / "missions" / "fleet-9.toml")
+    field = str(Path(__file__).parent.parent / "configs" / "fields" / "fleet-9.toml")
     assert main(["fleet", "run", str(tmp_path / "none.toml")]) == 2
     assert main(["fleet", "run", field, "--broker", "http://x"]) == 2
     assert "--broker: 'http://x': the scheme must be mqtt://" in capsys.readouterr().err

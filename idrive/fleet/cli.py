@@ -160,7 +160,7 @@ def add_commands(sub: Any) -> None:
     r.add_argument("--socket", default=None, help="serve JSON-RPC status on this unix socket")
     r.set_defaults(fn=cmd_run)
     s = fs.add_parser("simulate", help="Mosquitto, the coordinator and N simulated daemons on FIELD.toml")
-    s.add_argument("field", help="a field file (configs/missions/fleet-9.toml)")
+    s.add_argument("field", help="a field file (configs/fields/fleet-9.toml)")
     s.add_argument("--robots", type=number(integer=True, ge=1, le=20), default=3, help="robots (1-20)")
     s.add_argument("--speed", type=number(gt=0, le=1000), default=50.0,
                    help="simulated seconds per wall second for every robot (default 50)")
