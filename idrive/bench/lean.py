@@ -1,0 +1,218 @@
+"""``idrive bench``'s figures for the daemon on real drivers (issue 15): CPU, recording size, recorder cost.
+
+The set-up is the tablet's, with the hardware replaced by its protocol simulators in a process of
+their own (``python -m idrive.bench.serve``: the Roboteq, the VN-100 and the Trimble on ptys, as the
+abuse bench has them). ``idrive run`` runs as its own process on the real drivers, at full rates —
+IMU 200 Hz, prism 20 Hz, Roboteq telemetry 50 Hz, the three LA25s' feedback at 20 Hz — with
+recording on (``daemon.log_dir``). The LA25s' virtual CAN bus cannot leave a process (python-can's
+``virtual`` interface; this machine has no ``vcan``), so their simulator runs inside the daemon's
+process and its CPU is counted in the daemon's: the figure is pessimistic by that much.
+
+- ``bench_daemon``: the daemon's CPU in % of one core (every thread's run time from
+  ``/proc/PID/task/*/schedstat``) while idle and while a mission drives; the recording's MB per
+  field hour over the mission's part, and its messages per second by topic.
+- ``bench_recorder_mix``: the recorder against a bare ``mcap.writer.Writer`` on the message mix of
+  that recording (the daemon's own messages, read back into their types), in the same run.
+
+Goals (issue 15): ≤ 1 % of a core idle, ≤ 2 % in a mission; ≤ 20 MB per field hour; recorder
+≤ 1.3× the bare writer. Absolute CPU figures on a shared machine are noisy; the load is printed.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+from idrive.config import ROOT
+
+RATES = {"imu_hz": 200.0, "prism_hz": 20.0, "roboteq_hz": 50.0, "actuator_hz": 20.0}
+GOAL_IDLE_PCT = 1.0
+GOAL_MISSION_PCT = 2.0
+GOAL_MB_PER_H = 20.0
+GOAL_RECORDER_RATIO = 1.3
+MISSION = [{"maneuver": "straight", "cycles": 3}]
+
+
+def _sim_section() -> list[str]:
+    return ["[sim]", "seed = 1", f"imu_rate_hz = {RATES['imu_hz']}", f"prism_rate_hz = {RATES['prism_hz']}",
+            f"slide_rate_hz = {RATES['roboteq_hz']}", f"actuator_rate_hz = {RATES['actuator_hz']}", ""]
+
+
+def _daemon_config(tmp: Path, endpoints: dict[str, Any], telemetry: str | None) -> Path:
+    lines = ["[daemon]", f"log_dir = {json.dumps(str(tmp / 'logs'))}", "", *_sim_section()]
+    extra = {
+        "slide": {"telemetry_hz": RATES["roboteq_hz"], **({"telemetry": telemetry} if telemetry else {})},
+        "imu": {"rate_hz": RATES["imu_hz"], "baud": 921600},
+        "position": {"rate_hz": RATES["prism_hz"]},
+    }
+    for name, backend in (("slide", "roboteq"), ("imu", "vn100"), ("position", "trimble")):
+        lines += [f"[devices.{name}]", f'backend = "{backend}"']
+        settings = {**endpoints[name], **extra[name]}
+        if name == "imu":
+            settings.pop("baud", None)
+            settings["baud"] = 921600
+        for k, v in settings.items():
+            lines.append(f"settings.{k} = {json.dumps(v)}")
+        lines.append("")
+    for name in ("spike_left", "spike_right", "tool"):
+        lines += [f"[devices.{name}]", 'backend = "la25"', 'simulator = "la25"', 'settings.interface = "virtual"', ""]
+    p = tmp / "daemon.toml"
+    p.write_text("\n".join(lines), encoding="utf-8")
+    return p
+
+
+def _cpu_s(pid: int) -> float:
+    """Run time of every thread of ``pid`` so far, in seconds (schedstat: ns, finer than utime's ticks)."""
+    total = 0
+    for task in os.listdir(f"/proc/{pid}/task"):
+        with contextlib.suppress(OSError, ValueError, IndexError):
+            with open(f"/proc/{pid}/task/{task}/schedstat", encoding="ascii") as f:
+                total += int(f.read().split()[0])
+    return total / 1e9
+
+
+async def _measure(pid: int, seconds: float, client: Any) -> float:
+    """% of one core over ``seconds``, calling ``status`` twice a second (an operator panel; keeps a lease)."""
+    c0, w0 = _cpu_s(pid), time.monotonic()
+    end = w0 + seconds
+    while time.monotonic() < end:
+        await client.call("status")
+        await asyncio.sleep(0.5)
+    return 100.0 * (_cpu_s(pid) - c0) / (time.monotonic() - w0)
+
+
+def _recording_bytes(log_dir: Path) -> int:
+    return sum(p.stat().st_size for p in log_dir.glob("*.mcap"))
+
+
+async def _drive(sock: Path, pid: int, log_dir: Path, idle_s: float, mission_s: float,
+                 warmup_s: float) -> dict[str, Any]:
+    from idrive.daemon.ctl import Client
+
+    client = await Client.connect(sock)
+    try:
+        await asyncio.sleep(warmup_s)
+        idle = await _measure(pid, idle_s, client)
+        await client.call("mission.start", {"name": "bench", "steps": MISSION})
+        await asyncio.sleep(1.0)
+        b0, t0 = _recording_bytes(log_dir), time.monotonic()
+        mission = await _measure(pid, mission_s, client)
+        b1, t1 = _recording_bytes(log_dir), time.monotonic()
+        st = await client.call("status")
+        with contextlib.suppress(Exception):
+            await client.call("mission.abort")
+    finally:
+        await client.close()
+    return {"idle_pct": round(idle, 2), "mission_pct": round(mission, 2), "state_in_mission": st.get("state"),
+            "mission_bytes": b1 - b0, "mission_wall_s": round(t1 - t0, 3)}
+
+
+def bench_daemon(idle_s: float = 20.0, mission_s: float = 20.0, warmup_s: float = 5.0,
+                 telemetry: str | None = None, keep: Path | None = None) -> dict[str, Any]:
+    """The daemon's CPU idle and in a mission, and its recording's size, on real drivers at full rates."""
+    from idrive.bench.abuse import _wait_ready
+
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    out: dict[str, Any] = {"rates": RATES, "set_up": (
+        "idrive run (own process) on the Roboteq, VN-100 and Trimble drivers against their protocol simulators "
+        "in another process (python -m idrive.bench.serve); the LA25 drivers on the in-process virtual CAN with "
+        "their simulator in the daemon's process (counted in its CPU); recording on"),
+        "goal_idle_pct": GOAL_IDLE_PCT, "goal_mission_pct": GOAL_MISSION_PCT, "goal_mb_per_field_hour": GOAL_MB_PER_H,
+        "loadavg_1m_at_start": os.getloadavg()[0]}
+    with tempfile.TemporaryDirectory(prefix="idrive-lean-") as tmp_s:
+        tmp = Path(tmp_s)
+        serve_cfg = tmp / "serve.toml"
+        serve_cfg.write_text("\n".join(_sim_section()), encoding="utf-8")
+        serve = subprocess.Popen([sys.executable, "-m", "idrive.bench.serve", "--config", str(serve_cfg),
+                                  "--devices", "slide,imu,position"], stdout=subprocess.PIPE,
+                                 stderr=subprocess.DEVNULL, text=True, env=env, cwd=ROOT)
+        daemon: subprocess.Popen[bytes] | None = None
+        try:
+            assert serve.stdout is not None
+            endpoints = json.loads(serve.stdout.readline())
+            cfg = _daemon_config(tmp, endpoints, telemetry)
+            sock = tmp / "idrive.sock"
+            log = open(tmp / "daemon.log", "wb")  # noqa: SIM115 — closed with the process
+            daemon = subprocess.Popen([sys.executable, "-m", "idrive.cli", "run", "--config", str(cfg),
+                                       "--socket", str(sock)], stdout=log, stderr=subprocess.STDOUT, env=env, cwd=ROOT)
+            asyncio.run(_wait_ready(sock, daemon))
+            out["daemon_pid"] = daemon.pid
+            out.update(asyncio.run(_drive(sock, daemon.pid, tmp / "logs", idle_s, mission_s, warmup_s)))
+        finally:
+            for p in (daemon, serve):
+                if p is not None and p.poll() is None:
+                    p.terminate()
+                    try:
+                        p.wait(15)
+                    except subprocess.TimeoutExpired:
+                        p.kill()
+                        p.wait()
+        files = sorted((tmp / "logs").glob("*.mcap"))
+        out["mb_per_field_hour"] = round(out["mission_bytes"] / 1e6 / (out["mission_wall_s"] / 3600.0), 1)
+        if files:
+            out.update(_topics(files[-1]))
+            if keep is not None:
+                keep.write_bytes(files[-1].read_bytes())
+    out["idle_ok"] = out["idle_pct"] <= GOAL_IDLE_PCT
+    out["mission_ok"] = out["mission_pct"] <= GOAL_MISSION_PCT
+    out["size_ok"] = out["mb_per_field_hour"] <= GOAL_MB_PER_H
+    return out
+
+
+def _topics(path: Path) -> dict[str, Any]:
+    """Messages per second and compressed-share estimate by topic (uncompressed bytes), and the encodings."""
+    from mcap.reader import make_reader
+
+    counts: Counter[str] = Counter()
+    raw_bytes: Counter[str] = Counter()
+    encodings: dict[str, str] = {}
+    t0 = t1 = None
+    with open(path, "rb") as f:
+        r = make_reader(f)
+        for _schema, channel, msg in r.iter_messages(log_time_order=False):
+            counts[channel.topic] += 1
+            raw_bytes[channel.topic] += len(msg.data)
+            encodings[channel.topic] = channel.message_encoding
+            t0 = msg.log_time if t0 is None else min(t0, msg.log_time)
+            t1 = msg.log_time if t1 is None else max(t1, msg.log_time)
+        summary = r.get_summary()
+    span = max(1e-9, ((t1 or 0) - (t0 or 0)) / 1e9)
+    top = sorted(counts, key=lambda k: -raw_bytes[k])[:8]
+    compression = sorted({ci.compression for ci in summary.chunk_indexes}) if summary is not None else []
+    return {"recorded_s": round(span, 1), "msg_per_s": round(sum(counts.values()) / span, 1),
+            "topics_msg_per_s": {k: round(counts[k] / span, 1) for k in top},
+            "topics_kb_per_s_uncompressed": {k: round(raw_bytes[k] / span / 1e3, 2) for k in top},
+            "message_encodings": sorted(set(encodings.values())), "chunk_compression": compression}
+
+
+def _line(name: str, f: dict[str, Any]) -> str:
+    if "error" in f:
+        return f"{name}: FAILED {f['error']}"
+    return (f"daemon on real drivers (IMU {RATES['imu_hz']:.0f} Hz, prism {RATES['prism_hz']:.0f} Hz, Roboteq "
+            f"{RATES['roboteq_hz']:.0f} Hz, CAN 3 x {RATES['actuator_hz']:.0f} Hz, recording on): CPU idle "
+            f"{f['idle_pct']} % of a core (goal <= {GOAL_IDLE_PCT}), in a mission {f['mission_pct']} % (goal <= "
+            f"{GOAL_MISSION_PCT}); recording {f['mb_per_field_hour']} MB per field hour (goal <= {GOAL_MB_PER_H}), "
+            f"{f.get('msg_per_s')} messages/s; load at start {f['loadavg_1m_at_start']:.2f}")
+
+
+if __name__ == "__main__":
+    import argparse
+
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--idle", type=float, default=20.0)
+    ap.add_argument("--mission", type=float, default=20.0)
+    ap.add_argument("--telemetry", default=None)
+    ap.add_argument("--keep", default=None)
+    a = ap.parse_args()
+    res = bench_daemon(a.idle, a.mission, telemetry=a.telemetry, keep=Path(a.keep) if a.keep else None)
+    print(_line("daemon_real_drivers", res), file=sys.stderr)
+    print(json.dumps(res, indent=1, default=str))
