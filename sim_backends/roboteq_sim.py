@@ -5,7 +5,10 @@ echo on by default until ``^ECHOF 1``, ``+``/``-`` acknowledgements, multi-chann
 with the real scaling (amps and volts x10, 5 V in mV), the 0x05 -> 0x06 presence probe, the
 ``^RWD`` watchdog (only ``!`` commands refresh it; on timeout the motor stops and the next ``!``
 command resumes the old speed, as the v1.8 manual says), ``!EX`` latched until ``!MG`` with FF
-bit 16, and the 16-entry query history with ``#``, ``# C`` and ``# nn``.
+bit 16, the 16-entry query history with ``#``, ``# C`` and ``# nn``, and up to three telemetry
+streams (``/"prefix","delimiter"?Q cc``, the next queries joining it, ``# nn`` starting it: one line
+``prefix v1 delim v2 ...`` every nn ms, a multi-field reply's values joined by ``:``, as Roboteq's ROS
+driver reads them; [RQ-FBL p.257]). ``# C`` and ``#`` stop the streams too.
 
 E-stop as the real controller does it: ``!EX`` turns the motor off but the controller keeps the
 command it held, and ``!MG`` applies that command again, so a release alone restarts the motor at
@@ -24,6 +27,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import os
+import re
 import shutil
 import tempfile
 import tty
@@ -36,6 +40,8 @@ from sim_backends.world import World, rng_for, world_for
 
 FACTORY_RWD_MS = 1000
 HISTORY_SIZE = 16
+MAX_STREAMS = 3
+_STREAM_DEF = re.compile(r'/"([^"]*)","([^"]*)"(\?.+)')
 RX_LOG_LINES = 10_000  # received lines kept for tests (~50 s of 20 Hz polling); older ones drop off
 _QRY, _ACK = 0x05, 0x06
 _GARBAGE = bytes([0xF8, 0x80, 0x7E, 0xE0, 0xFE, 0x0D, 0x98, 0x3F, 0xC0, 0x0D])
@@ -82,6 +88,8 @@ class RoboteqSimulator(DeviceSimulator):
         self.history: deque[bytes] = deque(maxlen=HISTORY_SIZE)
         self._hist_i = 0
         self._hist_timer: asyncio.TimerHandle | None = None
+        self.streams: list[_Stream] = []
+        self._defining: _Stream | None = None  # the stream the next queries join, until its "# nn"
         self._line = bytearray()
         self.setpoint = 0.0  # the command the controller holds for the slide channel, -1..1
 
@@ -205,6 +213,8 @@ class RoboteqSimulator(DeviceSimulator):
         text = line.decode("ascii", "replace")
         prefix, body = text[0], text[1:].strip()
         tokens = body.split()
+        if prefix == "/":
+            return self._stream_define(text)
         if prefix == "#":
             return self._history_cmd(tokens)
         if not tokens:
@@ -221,6 +231,8 @@ class RoboteqSimulator(DeviceSimulator):
             if reply is None:
                 return b"-" + CR
             self.history.append(line)
+            if self._defining is not None:
+                self._defining.queries.append((name, args))
             return reply
         if prefix == "^":
             return self._config_write(name, args)
@@ -328,10 +340,48 @@ class RoboteqSimulator(DeviceSimulator):
             self._hist_i = 0
             return b""
         if len(tokens) == 1 and tokens[0].isdigit() and 1 <= int(tokens[0]) <= 32000:
+            stream, self._defining = self._defining, None
+            if stream is not None:  # "# nn" right after a stream's queries starts that stream
+                self._start_stream(stream, int(tokens[0]) / 1000.0)
+                return b""
             self._stop_history()
             self._schedule_history(int(tokens[0]) / 1000.0)
             return b""
         return b"-" + CR
+
+    # ---- / streams ---------------------------------------------------------------------------
+    def _stream_define(self, text: str) -> bytes:
+        """``/"prefix","delim"?Q cc``: a new stream, its first query answered now like any query."""
+        m = _STREAM_DEF.fullmatch(text)
+        if m is None or len(self.streams) >= MAX_STREAMS:
+            return b"-" + CR
+        self._defining = _Stream(m.group(1).encode(), m.group(2).encode())
+        return self._execute(m.group(3).encode())
+
+    def _start_stream(self, stream: _Stream, interval_s: float) -> None:
+        if not stream.queries:
+            return
+        self.streams.append(stream)
+        loop = asyncio.get_running_loop()
+        due = loop.time() + interval_s
+
+        def tick() -> None:
+            nonlocal due
+            self._write(self._stream_line(stream))
+            due += interval_s
+            stream.timer = loop.call_at(due, tick)
+
+        stream.timer = loop.call_at(due, tick)
+
+    def _stream_line(self, stream: _Stream) -> bytes:
+        ch = self._channels()
+        fields = []
+        for name, args in stream.queries:
+            values = ch.get(name, [])
+            if args and 1 <= args[0] <= len(values):
+                values = [values[args[0] - 1]]
+            fields.append(":".join(str(v) for v in values))
+        return stream.prefix + stream.delimiter.join(f.encode() for f in fields) + CR
 
     def _history_next(self) -> bytes:
         if not self.history:
@@ -359,3 +409,20 @@ class RoboteqSimulator(DeviceSimulator):
         if self._hist_timer is not None:
             self._hist_timer.cancel()
             self._hist_timer = None
+        for stream in self.streams:
+            if stream.timer is not None:
+                stream.timer.cancel()
+        self.streams = []
+        self._defining = None
+
+
+class _Stream:
+    """One telemetry stream: its prefix, delimiter, queries (name, args) and timer."""
+
+    __slots__ = ("delimiter", "prefix", "queries", "timer")
+
+    def __init__(self, prefix: bytes, delimiter: bytes) -> None:
+        self.prefix = prefix
+        self.delimiter = delimiter
+        self.queries: list[tuple[str, list[int]]] = []
+        self.timer: asyncio.TimerHandle | None = None

@@ -7,9 +7,13 @@ module only sequences them on a port (``drivers.roboteq.transport``):
   ``# C`` (stop any query history a previous run left auto-sending), ``^RWD n`` read back with
   ``~RWD`` (the driver refuses to run with the controller's own watchdog unarmed), an explicit
   ``!G ch 0`` (the controller would otherwise resume the speed it had), then telemetry;
-* telemetry: ``?A ?BA ?V ?C ?S ?FF ?FS ?FM ?T ?M``, polled by the driver at ``telemetry_hz``
-  (default) or auto-sent by the controller's query history (``# nn``); one ``SlideTelemetry``
-  per round, published when the round's last reply arrives;
+* telemetry: ``?A ?BA ?V ?C ?S ?FF ?FS ?FM ?T ?M``, as one stream the controller sends by itself at
+  ``telemetry_hz`` (``stream``, the default: ``/"DH?","?"?A 1_..._# nn``, one line per round, nothing
+  sent by the driver; a controller that sends no stream line is run in ``poll`` instead), polled by
+  the driver (``poll``) or auto-sent one reply at a time by the query history (``history``, ``# nn``);
+  one ``SlideTelemetry`` per round;
+* raw frames: one ``RawFrame`` per read and per write, the bytes as they crossed the port (the
+  replay feeds them to the decoder again);
 * the watchdog is fed only by the supervisor's own setpoints (``drive``/``stop``): no keep-alive
   timer, so a stuck daemon stops the motor within ``rwd_ms``;
 * e-stop is ``!EX`` in a write of its own; release is ``!G ch 0``, ``!MG``, ``!G ch 0`` in one write,
@@ -23,7 +27,6 @@ from __future__ import annotations
 import asyncio
 import collections
 import math
-import re
 from collections.abc import Callable
 from typing import ClassVar, Literal
 
@@ -31,6 +34,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 from drivers.roboteq.protocol import (
     FAULT_FLAGS,
+    StreamLine,
     Ack,
     Decoder,
     Echo,
@@ -48,6 +52,7 @@ from drivers.roboteq.protocol import (
     encode_presence_probe,
     encode_query,
     encode_set_echo,
+    encode_stream,
     encode_watchdog,
     flag_names,
     release_lines,
@@ -62,14 +67,16 @@ from hal.messages import DeviceFault, LinkState, RawFrame, SlideTelemetry
 # How long one read may wait inside a set-up exchange before looking at the clock again. Slicing a
 # long wait lets a virtual-time loop give the pty several chances to deliver (idrive.vtime).
 _WAIT_SLICE_S = 0.005
-_RX_TERMINATORS = re.compile(rb"[\r\x06]")
-_RX_MAX_FRAME = 512
 
 # (query name, per-channel?) in the order sent; the last one closes a telemetry round.
 TELEMETRY_QUERIES: tuple[tuple[str, bool], ...] = (
     ("A", True), ("BA", True), ("V", False), ("C", True), ("S", True),
     ("FF", False), ("FS", False), ("FM", True), ("T", False), ("M", True),
 )
+
+# The stream asks each query for one field, so a stream line is exactly one value per query: the slide's
+# channel for per-channel ones, the battery field of ?V (2), the channel's heatsink of ?T (1 + channel).
+_STREAM_FIELD: dict[str, int | None] = {"V": 2, "T": None, "FF": None, "FS": None}
 
 
 #: RS232 rates the SDC2130 can be set to (^RSBR, protocols.md §1.1); USB CDC ignores the rate.
@@ -89,9 +96,12 @@ class RoboteqSettings(BaseModel):
                                     "motor; read back at set-up, 0 (unarmed) is refused")
     echo_off: bool = Field(True, description="send ^ECHOF 1 at set-up (the controller echoes input by default)")
     telemetry_hz: float = Field(20.0, gt=0, le=100, description="SlideTelemetry rate (one query round each)")
-    telemetry: Literal["poll", "history"] = Field(
-        "poll", description="poll: the driver sends the queries every round (default; works with any firmware); "
-                            "history: the controller auto-sends its query history (# nn), fewer bytes out")
+    telemetry: Literal["stream", "poll", "history"] = Field(
+        "stream", description="stream (default): the controller sends one line of every value per round by itself "
+                              "(/\"DH?\",\"?\"... # nn), nothing goes out; a controller that sends no stream "
+                              "line is polled instead; poll: the driver sends the queries every round (any "
+                              "firmware); history: the controller auto-sends its query history (# nn), one reply "
+                              "at a time")
     reply_timeout_s: float = Field(0.25, gt=0, le=10, description="wait for each set-up reply (probe, ^ECHOF, ~RWD)")
     probe_attempts: int = Field(3, ge=1, le=20, description="presence probes before giving up")
     silence_timeout_s: float = Field(1.0, gt=0, le=60,
@@ -129,30 +139,6 @@ def _reply_named(name: str) -> Callable[[Event], bool]:
     return lambda e: isinstance(e, Reply) and e.name == name
 
 
-class _RxFramer:
-    """Cuts received bytes into CR- (or ACK-) terminated frames for the raw record; never fails."""
-
-    def __init__(self) -> None:
-        self._buf = b""
-
-    def reset(self) -> None:
-        self._buf = b""
-
-    def feed(self, data: bytes) -> list[bytes]:
-        buf = self._buf + data
-        out: list[bytes] = []
-        start = 0
-        for m in _RX_TERMINATORS.finditer(buf):
-            out.append(buf[start : m.end()])
-            start = m.end()
-        rest = buf[start:]
-        if len(rest) > _RX_MAX_FRAME:
-            out.append(rest)
-            rest = b""
-        self._buf = rest
-        return out
-
-
 class RoboteqSlide(SlideDrive):
     Settings: ClassVar[type[BaseModel]] = RoboteqSettings
 
@@ -162,11 +148,14 @@ class RoboteqSlide(SlideDrive):
         self.cfg = settings
         ch = settings.channel
         self._queries = [(q, encode_query(q, ch if per_ch else None)) for q, per_ch in TELEMETRY_QUERIES]
+        self._stream_queries = [encode_query(q, (ch if per_ch else _STREAM_FIELD.get(q)) if q != "T" else 1 + ch)
+                                for q, per_ch in TELEMETRY_QUERIES]
+        self._mode = settings.telemetry  # "poll" after a controller that sends no stream line
+        self._rpm_to_mps = 4.0 * settings.encoder_ppr / 60.0 / ctx.geometry.counts_per_m
         self._terminal = self._queries[-1][0]
         self._stop_line = encode_go(ch, 0)
         self._link: SerialLink | None = None
         self._decoder = Decoder()
-        self._framer = _RxFramer()
         self._pending: collections.deque[Event] = collections.deque()
         self._values: dict[str, Reply] = {}
         self._ready = False
@@ -186,6 +175,7 @@ class RoboteqSlide(SlideDrive):
         self.watchdog_trips_driving = 0
         self.reconnects = 0
         self.telemetry_count = 0
+        self.stream_fallbacks = 0
         self.last_error = ""
 
     # ---- helpers --------------------------------------------------------------------------------
@@ -200,15 +190,11 @@ class RoboteqSlide(SlideDrive):
         link = self._link
         if link is None or not link.write(b"".join(lines)):
             return False
-        t = self._now()
-        for line in lines:
-            self.ctx.publish(RawFrame(t, self.name, "tx", line))
+        self.ctx.publish(RawFrame(self._now(), self.name, "tx", b"".join(lines)))
         return True
 
     def _on_bytes(self, data: bytes) -> list[Event]:
-        t = self._now()
-        for frame in self._framer.feed(data):
-            self.ctx.publish(RawFrame(t, self.name, "rx", frame))
+        self.ctx.publish(RawFrame(self._now(), self.name, "rx", data))
         return self._decoder.feed(data)
 
     # ---- lifecycle -----------------------------------------------------------------------------
@@ -256,7 +242,6 @@ class RoboteqSlide(SlideDrive):
             raise DeviceError(self.name, f"cannot open {cfg.port}: {exc.strerror}{hint}", self._field("port")) from None
         self._link = link
         self._decoder.reset()
-        self._framer.reset()
         self._pending.clear()
         self._values.clear()
         self._ff_seen = 0
@@ -308,6 +293,17 @@ class RoboteqSlide(SlideDrive):
         self._last_bang_t = self._now()
         self._last_setpoint = 0
         self._stop_first = False
+        self._mode = cfg.telemetry
+        if cfg.telemetry == "stream":
+            interval = max(1, round(1000.0 / cfg.telemetry_hz))
+            self._send([encode_stream(self._stream_queries, interval)])
+            wait = cfg.reply_timeout_s + 2.0 * interval / 1000.0
+            if await self._wait(lambda e: isinstance(e, StreamLine), wait) is None:
+                # Firmware without streams (they came with v2.0 of the manual): poll it.
+                self._send([encode_history("C")])
+                self._mode = "poll"
+                self.stream_fallbacks += 1
+                self.last_error = f"no telemetry stream from {cfg.port} within {wait:.2f} s: polling instead"
         if cfg.telemetry == "history":
             for name, line in self._queries:  # each executed query enters the 16-entry history
                 self._send([line])
@@ -381,8 +377,8 @@ class RoboteqSlide(SlideDrive):
         period = 1.0 / cfg.telemetry_hz
         clock = self.ctx.clock
         next_t = clock.now()
-        poll = cfg.telemetry == "poll"
         while True:
+            poll = self._mode == "poll"
             now = clock.now()
             silent = now - self._last_rx_t
             if silent > cfg.silence_timeout_s:
@@ -403,13 +399,15 @@ class RoboteqSlide(SlideDrive):
             self.last_garbage = ev
             return
         self._last_rx_t = self._now()
-        if isinstance(ev, Nak):
+        if isinstance(ev, StreamLine):
+            self._on_stream(ev.values)
+        elif isinstance(ev, Nak):
             self.naks += 1
         elif isinstance(ev, Reply):
             self._values[ev.name] = ev
             if ev.name == "FF" and ev.values:
                 self._check_faults(ev.values[0])
-            if ev.name == self._terminal:
+            if ev.name == self._terminal and self._mode != "stream":  # a stream's set-up replies are one field each
                 self._round_open = False
                 self._publish_telemetry()
         elif isinstance(ev, Ack | Echo | PresenceAck | TextReply):
@@ -424,6 +422,23 @@ class RoboteqSlide(SlideDrive):
         for kind in sorted(flag_names(new, FAULT_FLAGS)):
             self.ctx.publish(DeviceFault(t, self.name, kind, f"controller fault flags FF={ff}",
                                          {"fault_flags": float(ff)}))
+
+    def _on_stream(self, values: tuple[int, ...]) -> None:
+        """A stream line: the values of TELEMETRY_QUERIES in order, one each, straight to telemetry."""
+        if len(values) != len(TELEMETRY_QUERIES):
+            self.garbage_lines += 1
+            self.last_garbage = Rejected(f"stream line with {len(values)} values, not {len(TELEMETRY_QUERIES)}", b"")
+            return
+        amps, batt, volts, count, rpm, ff, fs, _fm, temp, cmd = values
+        if ff != self._ff_seen:
+            self._check_faults(ff)
+        cpm = self.ctx.geometry.counts_per_m
+        self.telemetry_count += 1
+        self.ctx.publish(SlideTelemetry(
+            self._now(), self.name, count, (count - self.cfg.zero_count) / cpm,
+            rpm * self._rpm_to_mps, amps / 10.0, batt / 10.0, volts / 10.0, fault_flags=ff, status_flags=fs,
+            temperature_c=float(temp), command=max(-1.0, min(1.0, cmd / self.cfg.max_command)),
+        ))
 
     def _publish_telemetry(self) -> None:
         v = self._values

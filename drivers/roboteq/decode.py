@@ -2,7 +2,8 @@
 
 A capture may hold either direction or both interleaved (a sniffed serial line, or the ``rx``/``tx``
 RawFrames of a recording concatenated): host commands come out as ``command`` (the codec sees them
-as echoes), controller answers as ``reply`` with their physical values, ``ack``/``nak``/``presence``
+as echoes), controller answers as ``reply`` with their physical values, telemetry stream lines as
+``stream`` (their values in the stream's query order), ``ack``/``nak``/``presence``
 for the one-byte answers, and ``{"error": reason, "raw": hex}`` per line the codec rejected.
 """
 
@@ -20,6 +21,7 @@ from drivers.roboteq.protocol import (
     Rejected,
     Reply,
     RoboteqError,
+    StreamLine,
     TextReply,
     decode_reply,
 )
@@ -44,6 +46,8 @@ def decode_capture(data: bytes) -> Iterator[dict[str, Any]]:
             except RoboteqError as exc:  # e.g. a multi-value FF from unexpected firmware
                 item["note"] = str(exc)
             yield item
+        elif isinstance(ev, StreamLine):
+            yield {"type": "stream", "values": list(ev.values)}
         elif isinstance(ev, Echo):
             yield {"type": "command", "prefix": ev.command[:1], "text": ev.command}
         elif isinstance(ev, TextReply):

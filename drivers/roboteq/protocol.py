@@ -22,6 +22,12 @@ _REPLY_RE = re.compile(rb"[A-Za-z][A-Za-z0-9]*=-?[0-9]+(?::-?[0-9]+)*")
 _TEXT_RE = re.compile(rb"([A-Za-z][A-Za-z0-9]*)=(.+)")
 _NUMERICISH = frozenset(b"0123456789-: ")
 _ECHO_PREFIXES = frozenset(b"!?^~#%/")  # every command class of §1.2 can come back as echo
+# The prefix and delimiter of the telemetry stream the driver defines (``/"DH?","?"...``, §1.7): Roboteq's
+# own ROS driver uses the same, so a controller set up by either speaks one form. A stream line is
+# ``DH?v1?v2?...``: values only, in the order of the stream's queries (one value each: the driver
+# asks every query for one channel or field).
+STREAM_PREFIX = b"DH?"
+STREAM_DELIMITER = b"?"
 
 
 class RoboteqError(ValueError):
@@ -68,6 +74,13 @@ class TextReply:
 
 
 @dataclass(frozen=True, slots=True)
+class StreamLine:
+    """One line of a telemetry stream (``DH?v1?v2...``): the values, in the order of the stream's queries."""
+
+    values: tuple[int, ...]
+
+
+@dataclass(frozen=True, slots=True)
 class Rejected:
     """A line that fits no reply form; reported (not raised) so the caller can count garbage and go on."""
 
@@ -75,7 +88,7 @@ class Rejected:
     raw: bytes
 
 
-Event = Ack | Nak | PresenceAck | Echo | Reply | TextReply | Rejected
+Event = Ack | Nak | PresenceAck | Echo | Reply | TextReply | StreamLine | Rejected
 _ACK, _NAK, _PRESENCE = Ack(), Nak(), PresenceAck()
 
 
@@ -156,6 +169,8 @@ class Decoder:
             return _NAK
         if not body:
             return Rejected("blank line", line)
+        if body.startswith(STREAM_PREFIX):
+            return _stream_line(body)
         try:
             text = body.decode("ascii")
         except UnicodeDecodeError:
@@ -174,6 +189,15 @@ class Decoder:
         if _NUMERICISH.issuperset(m.group(2)):
             return Rejected("malformed values", line)
         return TextReply(m.group(1).decode("ascii").upper(), m.group(2).decode("ascii"))
+
+
+def _stream_line(body: bytes) -> Event:
+    """The fast path: one split and C-level int parsing, no per-field objects."""
+    parts = body[len(STREAM_PREFIX):].split(STREAM_DELIMITER)
+    try:
+        return StreamLine(tuple(map(int, parts)))
+    except ValueError:
+        return Rejected("malformed stream values", body)
 
 
 # ------------------------------------------------------------------------------------------- encoders
@@ -235,6 +259,19 @@ def encode_history(arg: str | int | None = None) -> bytes:
             raise RoboteqError(f"history argument must be 'C' or an interval, got {arg!r}")
         return b"# C" + CR
     return f"# {_int(arg, 'history interval ms', 1, 32000)}".encode("ascii") + CR
+
+
+def encode_stream(queries: list[bytes], interval_ms: int) -> bytes:
+    """One write that defines the telemetry stream and starts it (§1.7, [RQ-FBL p.257]).
+
+    ``/"DH?","?"?A 1`` opens the stream with its first query; the next queries join it; ``# nn`` starts
+    it, one line every ``nn`` ms. Each query also answers once at once, as a normal reply.
+    """
+    if not queries:
+        raise RoboteqError("a stream needs at least one query")
+    first, *rest = (q.rstrip(CR) for q in queries)
+    head = b'/"' + STREAM_PREFIX + b'","' + STREAM_DELIMITER + b'"' + first + CR
+    return head + b"".join(q + CR for q in rest) + encode_history(_int(interval_ms, "stream interval ms", 1, 32000))
 
 
 def encode_go(channel: int, value: int) -> bytes:

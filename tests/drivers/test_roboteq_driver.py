@@ -94,7 +94,7 @@ async def rig(sim_kw: dict[str, Any] | None = None, start: bool = True, **settin
 # ---- set-up --------------------------------------------------------------------------------------
 def test_setup_sequence_on_the_wire() -> None:
     async def main() -> None:
-        async with rig() as r:
+        async with rig(telemetry="poll") as r:
             await r.until(lambda: len(r.lines_since(0.0)) >= len(SETUP) + len(QUERIES), timeout=1.0)
             await r.until(lambda: len(r.telemetry()) >= 1, timeout=1.0)
             lines = r.lines_since(0.0)
@@ -103,12 +103,69 @@ def test_setup_sequence_on_the_wire() -> None:
             assert r.sim.echo is False and r.sim.rwd_ms == 500 and r.world.watchdog_s == 0.5
             links = r.of(LinkState)
             assert len(links) == 1 and links[0].up
-            tx = [f.data for f in r.of(RawFrame) if f.direction == "tx"]
+            tx = [f.data for f in r.of(RawFrame) if f.direction == "tx"]  # one frame per write
             assert tx[: len(SETUP)] == [b"\x05", *(s + b"\r" for s in SETUP[1:])]
-            rx = [f.data for f in r.of(RawFrame) if f.direction == "rx"]
+            assert tx[len(SETUP)] == b"".join(q + b"\r" for q in QUERIES)  # a poll round is one write
+            rx = b"".join(f.data for f in r.of(RawFrame) if f.direction == "rx")  # one frame per read
             assert b"\x06" in rx and b"RWD=500\r" in rx and b"+\r" in rx
             # With echo on, the controller echoed ^ECHOF 1 itself before answering.
             assert b"^ECHOF 1\r" in rx
+
+    run(main())
+
+
+STREAM_QUERIES = [b"?A 1", b"?BA 1", b"?V 2", b"?C 1", b"?S 1", b"?FF", b"?FS", b"?FM 1", b"?T 2", b"?M 1"]
+
+
+def test_stream_mode_setup_rate_and_values() -> None:
+    """The default: one stream line per round, sent by the controller; the driver sends nothing after set-up."""
+    async def main() -> None:
+        async with rig(sim_kw={"zero_count": 1500, "noise": False}, zero_count=1500, telemetry_hz=50.0) as r:
+            n = len(SETUP) + len(STREAM_QUERIES) + 1
+            await r.until(lambda: len(r.lines_since(0.0)) >= n, timeout=1.0)
+            lines = r.lines_since(0.0)
+            assert lines[: len(SETUP)] == SETUP
+            assert lines[len(SETUP)] == b'/"DH?","?"' + STREAM_QUERIES[0]
+            assert lines[len(SETUP) + 1 : n - 1] == STREAM_QUERIES[1:]
+            assert lines[n - 1] == b"# 20"  # 50 Hz
+            r.drv.drive(-0.5)
+            await asyncio.sleep(1.0)
+            t0, before = r.clock.now(), len(r.telemetry())
+            rx0 = len([f for f in r.of(RawFrame) if f.direction == "rx"])
+            await asyncio.sleep(10.0)
+            rate = (len(r.telemetry()) - before) / (r.clock.now() - t0)
+            assert rate == pytest.approx(50.0, rel=0.05)
+            rx = len([f for f in r.of(RawFrame) if f.direction == "rx"]) - rx0
+            assert rx <= 10.0 * 50 * 1.05  # one read (at most) per stream line, not one per value
+            assert r.drv.stream_fallbacks == 0, r.drv.last_error
+            assert all(not line.startswith(b"?") for line in r.lines_since(t0)), r.lines_since(t0)[:12]  # no polling
+            r.drv.drive(-0.5)
+            await asyncio.sleep(0.2)
+            last = r.telemetry()[-1]
+            cpm = r.drv.ctx.geometry.counts_per_m
+            assert abs(last.position_m - r.world.u) < 0.03 * 0.05 + 1.0 / cpm  # one 20 ms round of travel
+            assert last.encoder_count - 1500 == pytest.approx(last.position_m * cpm)
+            assert last.battery_volts == pytest.approx(r.world.battery.volts, abs=0.06)
+            assert last.command == pytest.approx(-0.5, abs=1e-3) and last.speed_mps < 0
+            assert r.drv.stream_fallbacks == 0
+
+    run(main())
+
+
+def test_stream_mode_falls_back_to_polling() -> None:
+    """A controller that answers no stream (older firmware) is polled: telemetry still flows."""
+    from sim_backends.roboteq_sim import RoboteqSimulator
+
+    async def main() -> None:
+        original = RoboteqSimulator._stream_define
+        RoboteqSimulator._stream_define = lambda self, text: b"-\r"  # type: ignore[method-assign]
+        try:
+            async with rig() as r:
+                await r.until(lambda: len(r.telemetry()) >= 5, timeout=3.0)
+                assert r.drv.stream_fallbacks == 1 and "polling instead" in r.drv.last_error
+                assert QUERIES[0] in r.lines_since(r.clock.now() - 0.2)
+        finally:
+            RoboteqSimulator._stream_define = original  # type: ignore[method-assign]
 
     run(main())
 
@@ -416,7 +473,7 @@ def test_settings_validation() -> None:
     with pytest.raises(ValidationError, match="extra"):
         RoboteqSettings(port="/dev/ttyACM0", bogus=1)  # type: ignore[call-arg]
     s = RoboteqSettings(port="/dev/ttyACM0")
-    assert (s.baud, s.channel, s.rwd_ms, s.telemetry_hz, s.telemetry) == (115200, 1, 500, 20.0, "poll")
+    assert (s.baud, s.channel, s.rwd_ms, s.telemetry_hz, s.telemetry) == (115200, 1, 500, 20.0, "stream")
 
 
 # ---- end to end ----------------------------------------------------------------------------------
@@ -473,8 +530,9 @@ def test_session_rx_capture_decodes_cleanly() -> None:
             return b"".join(f.data for f in r.of(RawFrame) if f.direction == "rx")
 
     items = list(decode_capture(run(main())))
-    assert len(items) > 90 and not [i for i in items if "error" in i]
-    assert sum(1 for i in items if i.get("name") == "C") >= 9
+    assert len(items) > 9 and not [i for i in items if "error" in i]
+    streams = [i for i in items if i.get("type") == "stream"]
+    assert len(streams) >= 9 and all(len(i["values"]) == 10 for i in streams)
 
 
 def test_bench_round_trip_figures() -> None:
