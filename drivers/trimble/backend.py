@@ -2,8 +2,8 @@
 
 The instrument streams the prism's local-grid position; this backend only listens. It reads a
 serial port or a TCP socket (``url``), cuts the byte stream into sentences (NMEA) or Trimcomm
-packets (GSOF), publishes each as a ``RawFrame`` (so a replay can re-run the codecs on exactly
-these bytes), feeds them to the sans-IO codec and turns each epoch into one ``PrismFix`` in the
+packets (GSOF) in the sans-IO codec, publishes each read as one ``RawFrame`` (so a replay can re-run
+the codecs on exactly these bytes; ``FrameSplitter`` cuts a capture into frames for tools), feeds it and turns each epoch into one ``PrismFix`` in the
 daemon's local frame.
 
 Why it is built the way it is:
@@ -279,16 +279,16 @@ class TrimblePosition(PositionSensor):
 
     # ---- decoding -------------------------------------------------------------------------------
     def _on_bytes(self, data: bytes) -> None:
+        """One ``RawFrame`` per read (the bytes as they came: a replay feeds them to the codec again), then decode."""
         self.counters["bytes"] += len(data)
-        for piece in self._splitter.feed(data):
-            self.counters["frames"] += 1
-            self.ctx.publish(RawFrame(self.ctx.clock.now(), self.name, "rx", piece))
-            if self.cfg.format == "nmea":
-                for ev in self._nmea.feed(piece):
-                    self._on_nmea(ev)
-            else:
-                for gev in self._gsof.feed(piece):
-                    self._on_gsof(gev)
+        self.counters["frames"] += 1
+        self.ctx.publish(RawFrame(self.ctx.clock.now(), self.name, "rx", data))
+        if self.cfg.format == "nmea":
+            for ev in self._nmea.feed(data):
+                self._on_nmea(ev)
+        else:
+            for gev in self._gsof.feed(data):
+                self._on_gsof(gev)
 
     def _rejected(self, ev: Rejected) -> None:
         if "checksum" in ev.reason:

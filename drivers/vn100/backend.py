@@ -19,9 +19,8 @@ factory output configuration unless someone saved settings on it (``$VNWNV``, wh
 The settings' baud check counts both outputs: binary packets plus the configured ASCII sentences.
 
 Then every binary packet with attitude becomes one ``ImuSample`` in the HAL convention
-(``drivers.vn100.convert``).  Every received byte is published as ``RawFrame`` rx — one frame
-per binary packet, and one per run of other bytes (ASCII replies, garbage) — so the frames
-concatenated are exactly the byte stream and a replay can re-run the codec; every command sent
+(``drivers.vn100.convert``).  Every read is published as one ``RawFrame`` rx, the bytes as they
+came, so the frames concatenated are exactly the byte stream and a replay can re-run the codec; every command sent
 is one ``RawFrame`` tx.  A lost port, or no packet for ``stale_timeout_s``, publishes
 ``LinkState(up=False)`` and reconnects with exponential backoff, redoing the set-up.
 Garbage is counted in :attr:`Vn100Imu.counters`, never raised.
@@ -178,7 +177,6 @@ class Vn100Imu(Imu):
             settings.rate_divisor, HAL_FIELDS, register=settings.output_register, async_mode=settings.async_port)
         self._link: SerialLink | None = None
         self._decoder = Decoder()
-        self._mirror = b""  # bytes fed to the decoder and not yet published as RawFrame
         self._last_packet = 0.0
         self._closing = False
         self.counters: dict[str, int] = {
@@ -218,7 +216,6 @@ class Vn100Imu(Imu):
         except OSError as exc:
             raise DeviceError(self.name, f"cannot open {port}: {_reason(exc)}", self._field("port")) from None
         self._decoder = Decoder()
-        self._mirror = b""
         try:
             await self._setup(link)
         except BaseException:
@@ -249,7 +246,7 @@ class Vn100Imu(Imu):
             delay = min(delay * 2.0, self.s.reconnect_max_s)
 
     async def _drop(self, link: SerialLink, reason: str) -> None:
-        self._flush_mirror()
+        self._decoder = Decoder()  # a partial frame at unplug: its bytes are recorded already
         self._link = None
         await link.close()
         if self._closing:
@@ -373,30 +370,16 @@ class Vn100Imu(Imu):
         if data:
             self.ctx.publish(RawFrame(self.ctx.clock.now(), self.name, "rx", data))
 
-    def _flush_mirror(self) -> None:
-        """Publish bytes the decoder still holds (a partial frame at unplug), then forget them."""
-        self._rx(self._mirror)
-        self._mirror = b""
-        self._decoder = Decoder()
-
     def _ingest(self, chunk: bytes, during_setup: bool = False) -> list[Event]:
         """Decode ``chunk``; publish raw frames, samples, faults; count the rest."""
         dec = self._decoder
         d0 = dec.discarded
         events = dec.feed(chunk)
         self.counters["discarded_bytes"] += dec.discarded - d0
-        stream = self._mirror + chunk
-        consumed = len(stream) - dec.buffered
-        seg, self._mirror = stream[:consumed], stream[consumed:]
-        cursor = 0
         now = self.ctx.clock.now()
+        self._rx(chunk)  # one RawFrame per read: the bytes as they came, which a replay decodes again
         for ev in events:
             if isinstance(ev, BinaryPacket):
-                i = seg.find(ev.raw, cursor)
-                if i >= 0:  # always, the packet is a slice of the stream; else it goes out with the rest
-                    self._rx(seg[cursor:i])
-                    self._rx(ev.raw)
-                    cursor = i + len(ev.raw)
                 self._on_packet(ev, now)
             elif isinstance(ev, Rejected):
                 self.counters["rejected"] += 1
@@ -408,7 +391,6 @@ class Vn100Imu(Imu):
                                                  {"code": float(ev.code)}))
             else:
                 self.counters["other"] += 1
-        self._rx(seg[cursor:])
         return events
 
     def _on_packet(self, p: BinaryPacket, now: float) -> None:

@@ -106,7 +106,7 @@ def test_fixes_at_rate(fmt: str, rate_hz: float) -> None:
     assert valid == pytest.approx(rate_hz * 20.0, rel=0.05)
     assert counters["checksum_errors"] == 0 and counters["rejected"] == 0
     per_epoch = 3 if fmt == "nmea" else 1  # GGA + GST + PJK sentences, or one GSOF packet
-    assert raws == counters["frames"] >= per_epoch * counters["fixes"]
+    assert raws == counters["frames"] >= counters["fixes"]  # one RawFrame per read
 
 
 @pytest.mark.parametrize("fmt", ["nmea", "gsof"])
