@@ -38,6 +38,8 @@ from typing import Annotated, Any
 import pydantic
 from pydantic import BaseModel, BeforeValidator, ConfigDict, PlainSerializer, TypeAdapter
 
+from idrive.recording.fastjson import compile_dump, with_fallback
+
 JSON_CONFIG = ConfigDict(ser_json_bytes="base64", val_json_bytes="base64", ser_json_inf_nan="null")
 
 # Decimals kept, by field name: "Class.field" first, then the exact name, then the longest suffix.
@@ -143,8 +145,10 @@ def _dataclass_codec(cls: type) -> TypeCodec:
         m = ta.validate_json(data)
         return cls(**{n: getattr(m, n) for n in names})
 
+    fast = compile_dump(cls, kept)  # the same JSON without pydantic on the hot path (idrive.recording.fastjson)
+    dump = ta.dump_json if fast is None else with_fallback(fast, ta.dump_json)
     return TypeCodec(cls, f"idrive.{cls.__name__}", json.dumps(schema, separators=(",", ":")).encode(),
-                     ta.dump_json, load)
+                     dump, load)
 
 
 def _model_codec(cls: type[BaseModel]) -> TypeCodec:

@@ -55,7 +55,7 @@ from idrive.control.records import (
     PoseRecord,
     RecorderState,
 )
-from idrive.recording import foxglove
+from idrive.recording import foxglove, foxjson
 from idrive.recording.codec import TypeCodec, codec_for
 from idrive.recording.config import recorder_config
 from idrive.recording.retention import Retention
@@ -298,6 +298,17 @@ class Recorder:
             self._q.put((TOPIC_POSE_INVALID, codec, codec.dump(p), now_ns, pub_ns, seq))
             self.enqueued += 1
             return
+        v = foxjson.pose_values(p)
+        if not all(x - x == 0 for x in v):  # NaN or infinite: the models write those as null
+            self._pose_models(p, now_ns, pub_ns, seq)
+            return
+        self._put(TOPIC_POSE, "foxglove.PoseInFrame", foxjson.pose_in_frame_json(pub_ns, v), now_ns, pub_ns, seq)
+        if pub_ns - self._last_tf_ns < self._tf_period_ns:
+            return
+        self._last_tf_ns = pub_ns
+        self._put(TOPIC_TF, "foxglove.FrameTransform", foxjson.frame_transform_json(pub_ns, v), now_ns, pub_ns, seq)
+
+    def _pose_models(self, p: PoseRecord, now_ns: int, pub_ns: int, seq: int) -> None:
         pose = foxglove.pose_in_frame(p, pub_ns)
         self._put(TOPIC_POSE, "foxglove.PoseInFrame", pose.model_dump_json().encode(), now_ns, pub_ns, seq)
         if pub_ns - self._last_tf_ns < self._tf_period_ns:
