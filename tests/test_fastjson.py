@@ -19,6 +19,7 @@ from idrive.control import records as rc
 from idrive.control.records import PoseRecord
 from idrive.recording import foxglove, foxjson
 from idrive.recording.codec import codec_for
+from idrive.recording.fastjson import NonFinite
 
 TYPES = [hm.SlideTelemetry, hm.ActuatorState, hm.ImuSample, hm.PrismFix, hm.LinkState, hm.SlideCommand,
          hm.ActuatorCommand, hm.RawFrame, hm.SimTruth, rc.PoseRecord, rc.EstimateRecord, rc.PowerRecord,
@@ -81,7 +82,11 @@ def test_every_plain_type_is_compiled(cls: type) -> None:
 def test_compiled_matches_pydantic(cls: type, data: st.DataObject) -> None:
     m = data.draw(_instances(cls))
     dump = codec_for(cls).dump
-    fast = dump.fast(m)  # type: ignore[attr-defined]
+    try:
+        fast = dump.fast(m)  # type: ignore[attr-defined]
+    except NonFinite:  # a NaN or an infinity: the message goes to pydantic, which writes null
+        fast = dump(m)
+        assert fast == dump.reference(m)  # type: ignore[attr-defined]
     ref = dump.reference(m)  # type: ignore[attr-defined]
     a, b = json.loads(fast, parse_constant=_refuse), json.loads(ref)  # strict JSON: NaN and infinities are null
     if cls is hm.RawFrame:

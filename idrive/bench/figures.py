@@ -42,6 +42,8 @@ EXTRA: dict[str, tuple[str, str, dict[str, Any]]] = {
     "recorder_throughput": ("idrive.bench.recorder", "bench_throughput", {}),
     "recorder_mb_per_field_hour": ("idrive.bench.recorder", "bench_mb_per_hour", {}),
     "rpc_estop_to_wire": ("idrive.bench.daemon", "bench_estop", {"samples": 200, "subscribers": 10}),
+    # issue 15: idrive run on the real drivers, simulators in another process, full rates, recording on
+    "daemon_real_drivers": ("idrive.bench.lean", "bench_real_drivers", {}),
 }
 
 # --quick: which EXTRA entries run, with these kwargs instead (small workloads, same code paths).
@@ -203,6 +205,10 @@ def headline(figures: dict[str, Any]) -> dict[str, float]:
         "recorder_mb_per_field_hour": ("recorder_mb_per_field_hour", "mb_per_field_hour"),
         "estop_to_wire_p50_ms": ("rpc_estop_to_wire", "p50_ms"),
         "estop_to_wire_p99_ms": ("rpc_estop_to_wire", "p99_ms"),
+        "daemon_cpu_idle_pct_real_drivers": ("daemon_real_drivers", "idle_pct"),
+        "daemon_cpu_mission_pct_real_drivers": ("daemon_real_drivers", "mission_pct"),
+        "recording_mb_per_field_hour_real_drivers": ("daemon_real_drivers", "mb_per_field_hour"),
+        "recorder_vs_bare_writer_real_mix": ("daemon_real_drivers", "recorder_ratio"),
     }
     out: dict[str, float] = {}
     for key, (fig, field) in picks.items():
@@ -229,6 +235,10 @@ def _line(name: str, f: dict[str, Any]) -> str:
                 f"({f['sim_per_wall']}x)")
     if name == "peak_rss":
         return f"peak RSS: {f['mb']} MB"
+    if name == "daemon_real_drivers":
+        from idrive.bench.lean import line
+
+        return line(f)
     return f"{name}: {json.dumps(f, default=str)}"
 
 

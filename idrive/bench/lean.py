@@ -22,7 +22,9 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import json
+import math
 import os
 import subprocess
 import sys
@@ -102,6 +104,9 @@ async def _drive(sock: Path, pid: int, log_dir: Path, idle_s: float, mission_s: 
     try:
         await asyncio.sleep(warmup_s)
         idle = await _measure(pid, idle_s, client)
+        st = await client.call("status")
+        if st.get("state") != "IDLE":
+            raise RuntimeError(f"the daemon is {st.get('state')} before the mission: {st.get('reasons')}")
         await client.call("mission.start", {"name": "bench", "steps": MISSION})
         await asyncio.sleep(1.0)
         b0, t0 = _recording_bytes(log_dir), time.monotonic()
@@ -194,6 +199,130 @@ def _topics(path: Path) -> dict[str, Any]:
             "message_encodings": sorted(set(encodings.values())), "chunk_compression": compression}
 
 
+def _bus_messages(path: Path) -> list[tuple[str, Any]]:
+    """A recording's messages as the bus carried them: each in its type again; ``/pose`` back to the
+    ``PoseRecord`` it was written from; what the recorder writes itself (``/tf``, ``/recorder/*``) left out."""
+    from idrive.control.records import PoseRecord
+    from idrive.review.logs import read_messages
+
+    _rec, messages = read_messages(path)
+    out: list[tuple[str, Any]] = []
+    for topic, t, msg in messages:
+        if topic == "/tf" or topic.startswith("/recorder/") or topic == "/log":
+            continue
+        if topic == "/pose" and isinstance(msg, dict):
+            q = msg["pose"]["orientation"]
+            x, y, z, w = q["x"], q["y"], q["z"], q["w"]
+            yaw = math.degrees(math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+            pitch = math.degrees(math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x)))))
+            roll = math.degrees(math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y)))
+            pos = msg["pose"]["position"]
+            msg = PoseRecord(t, pos["x"], pos["y"], pos["z"], yaw, roll, pitch)
+        if dataclasses.is_dataclass(msg):
+            out.append((topic, msg))
+    return out
+
+
+def bench_recorder_mix(path: Path, n: int = 100_000) -> dict[str, Any]:
+    """The recorder (listener, queue, writer thread) against a bare ``Writer`` on the same ``n`` real bus messages.
+
+    The mix is the recording's own (its messages repeated, times shifted, up to ``n``); the bare writer
+    serializes them with the same encoders (``codec_for``, ``foxjson`` for ``/pose`` and ``/tf``) and
+    writes them on one thread, as the recorder's file does (zstd chunks, no message indexes).
+    """
+    from mcap.well_known import MessageEncoding, SchemaEncoding
+    from mcap.writer import CompressionType, IndexType, Writer
+
+    from hal.clock import Clock
+    from idrive.bus import Bus
+    from idrive.control.records import PoseRecord
+    from idrive.recording import foxglove, foxjson
+    from idrive.recording.codec import codec_for
+    from idrive.recording.recorder import Recorder
+
+    base = _bus_messages(path)
+    if not base:
+        return {"error": f"{path}: no bus messages in it"}
+    span = max(1e-3, base[-1][1].t - base[0][1].t) + 0.01  # type: ignore[attr-defined]
+    msgs: list[tuple[str, Any]] = []
+    k = 0
+    while len(msgs) < n:
+        shift = k * span
+        msgs += [(tp, dataclasses.replace(m, t=m.t + shift)) for tp, m in base[: n - len(msgs)]]
+        k += 1
+    mix = Counter(tp for tp, _ in msgs)
+    with tempfile.TemporaryDirectory() as d:
+        t0 = time.perf_counter()
+        with open(Path(d) / "bare.mcap", "wb") as f:
+            w = Writer(f, compression=CompressionType.ZSTD, index_types=IndexType.ALL & ~IndexType.MESSAGE)
+            w.start()
+            channels: dict[str, int] = {}
+            last_tf = -(2**62)
+            for seq, (topic, m) in enumerate(msgs):
+                ns = int((1.75e9 + m.t) * 1e9)
+                if topic == "/pose" and type(m) is PoseRecord:
+                    v = foxjson.pose_values(m)
+                    items = [("/pose", "foxglove.PoseInFrame", foxjson.pose_in_frame_json(ns, v))]
+                    if ns - last_tf >= 99_000_000:
+                        last_tf = ns
+                        items.append(("/tf", "foxglove.FrameTransform", foxjson.frame_transform_json(ns, v)))
+                else:
+                    codec = codec_for(type(m))
+                    items = [(topic, codec, codec.dump(m))]
+                for tp, schema, data in items:
+                    cid = channels.get(tp)
+                    if cid is None:
+                        if isinstance(schema, str):
+                            sid = w.register_schema(schema, SchemaEncoding.JSONSchema, foxglove.schema_bytes(schema))
+                        else:
+                            sid = w.register_schema(schema.schema_name, SchemaEncoding.JSONSchema, schema.schema)
+                        cid = channels[tp] = w.register_channel(tp, MessageEncoding.JSON, sid)
+                    w.add_message(cid, ns, data, ns, seq)
+            w.finish()
+        bare = time.perf_counter() - t0
+
+        async def record() -> tuple[float, float, int]:
+            clock = Clock(wall_epoch=1.75e9)
+            bus = Bus()
+            rec = Recorder.for_run(Path(d) / "rec.mcap", clock=clock, queue_max=n + 10)
+            rec.attach(bus, logs=False)
+            rec.start()
+            t0 = time.perf_counter()
+            for topic, m in msgs:
+                bus.publish(topic, m)
+            publish = time.perf_counter() - t0
+            rec.close()
+            return publish, time.perf_counter() - t0, rec.dropped
+
+        publish, total, dropped = asyncio.run(record())
+    return {"messages": n, "mix": {k: round(v / n, 3) for k, v in mix.most_common(8)}, "from": "a recording of "
+            "the daemon on real drivers", "bare_writer_s": round(bare, 3), "recorder_s": round(total, 3),
+            "ratio": round(total / bare, 2), "goal_ratio": GOAL_RECORDER_RATIO,
+            "publish_us_per_msg": round(publish / n * 1e6, 2), "dropped": dropped}
+
+
+def bench_real_drivers(idle_s: float = 20.0, mission_s: float = 20.0, n: int = 100_000) -> dict[str, Any]:
+    """``idrive bench``'s entry: the daemon's figures, then the recorder on that run's message mix."""
+    with tempfile.TemporaryDirectory() as d:
+        keep = Path(d) / "run.mcap"
+        out = bench_daemon(idle_s, mission_s, keep=keep)
+        out["recorder_mix"] = bench_recorder_mix(keep, n) if keep.exists() else {"error": "no recording kept"}
+    mix = out["recorder_mix"]
+    out["recorder_ratio"] = mix.get("ratio")
+    out["recorder_ok"] = isinstance(mix.get("ratio"), float) and mix["ratio"] <= GOAL_RECORDER_RATIO
+    return out
+
+
+def line(f: dict[str, Any]) -> str:
+    """The human line ``idrive bench`` prints (figures beside their goals)."""
+    text = _line("daemon_real_drivers", f)
+    mix = f.get("recorder_mix")
+    if isinstance(mix, dict) and "ratio" in mix:
+        text += (f"; recorder on that run's messages {mix['ratio']}x the bare mcap writer (goal <= "
+                 f"{GOAL_RECORDER_RATIO}), {mix['publish_us_per_msg']} us per publish")
+    return text
+
+
 def _line(name: str, f: dict[str, Any]) -> str:
     if "error" in f:
         return f"{name}: FAILED {f['error']}"
@@ -212,7 +341,11 @@ if __name__ == "__main__":
     ap.add_argument("--mission", type=float, default=20.0)
     ap.add_argument("--telemetry", default=None)
     ap.add_argument("--keep", default=None)
+    ap.add_argument("--mix", default=None, help="only the recorder on this recording's messages")
     a = ap.parse_args()
+    if a.mix:
+        print(json.dumps(bench_recorder_mix(Path(a.mix)), indent=1))
+        sys.exit(0)
     res = bench_daemon(a.idle, a.mission, telemetry=a.telemetry, keep=Path(a.keep) if a.keep else None)
     print(_line("daemon_real_drivers", res), file=sys.stderr)
     print(json.dumps(res, indent=1, default=str))

@@ -3,10 +3,11 @@
 A pydantic serializer per message type, with a rounding lambda per float, cost 3-5 µs per message
 on the control loop (issue 15). For a dataclass whose fields are all plain (float, optional float,
 int, bool, str and str enums, bytes, optional int, tuples of str or float) this module writes one
-Python function per type: attribute reads, ``round`` and ``repr`` for floats, one ``%`` format
-into the object's JSON, no intermediate dict. Its output is the pydantic codec's, value for value:
-the same keys in the same order, floats rounded to the same decimals (``codec.PRECISION``), NaN
-and infinities as ``null``; bytes as standard base64, which is what the schema declares
+Python function per type: attribute reads, one sum to see that every float is finite, and one
+``%`` format into the object's JSON (floats as ``%.Nf``), no intermediate dict, no call per float.
+Its output is the pydantic codec's, value for value: the same keys in the same order, floats
+rounded to the same decimals (``codec.PRECISION``; ``0.500`` where pydantic writes ``0.5``); a
+message with a NaN or an infinity goes to pydantic, which writes ``null``; bytes as standard base64, which is what the schema declares
 (``contentEncoding: base64``, how Foxglove decodes it), where pydantic writes the URL-safe alphabet
 (``-`` and ``_``; both load back, ``codec.load`` takes either). A type with any other field (a dict, a
 nested model) gets None here and keeps the pydantic serializer. A value the compiled encoder
@@ -49,51 +50,71 @@ def _optional(hint: Any) -> Any | None:
     return None
 
 
-def _expr(var: str, hint: Any, ndigits: int | None) -> str | None:
-    """A Python expression giving the JSON text of ``var`` of type ``hint``; None: not a plain field."""
+def _field(var: str, hint: Any, ndigits: int | None) -> tuple[str, str, bool] | None:
+    """(format spec, argument expression, a float the finiteness check covers) for one field; None: not plain.
+
+    Floats go through the one ``%`` format as ``%.Nf`` (correctly rounded, as ``round`` is; the
+    value is the same, trailing zeros aside) or ``%r``: no ``round``/``repr`` call per field.
+    """
     if hint is float:
-        num = f"repr(round({var}, {ndigits}))" if ndigits is not None else f"repr(float({var}))"
-        return f'({num} if {var} - {var} == 0 else "null")'
+        return ("%r" if ndigits is None else f"%.{ndigits}f"), var, True
     if hint is bool:
-        return f'("true" if {var} else "false")'
+        return "%s", f'("true" if {var} else "false")', False
     if hint is int:
-        return f"str(_index({var}))"  # an int, or TypeError (a float here goes to pydantic)
+        return "%d", f"_index({var})", False  # an int, or TypeError (a float here goes to pydantic)
     if hint is str or (isinstance(hint, type) and issubclass(hint, str) and issubclass(hint, Enum)):
-        return f"_STR({var})"
+        return "%s", f"_STR({var})", False
     if hint is bytes:
-        return f"_b64({var})"
+        return "%s", f"_b64({var})", False
     inner = _optional(hint)
+    if inner is float:
+        num = f"repr(float({var}))" if ndigits is None else f'"%.{ndigits}f" % {var}'
+        return "%s", f'("null" if {var} is None or {var} - {var} != 0 else {num})', False
     if inner is not None:
-        sub = _expr(var, inner, ndigits)
-        return None if sub is None else f'("null" if {var} is None else {sub})'
+        sub = _field(var, inner, ndigits)
+        if sub is None or sub[2]:
+            return None
+        return "%s", f'("null" if {var} is None else "{sub[0]}" % ({sub[1]},))', False
     if typing.get_origin(hint) is tuple:
         args = typing.get_args(hint)
         if len(args) == 2 and args[1] is Ellipsis:
             if args[0] is str:
-                return f"_strs({var})"
+                return "%s", f"_strs({var})", False
             if args[0] is float:
-                return f"_floats({var})"
+                return "%s", f"_floats({var})", False
     return None
+
+
+class NonFinite(ValueError):
+    """A NaN or infinite float: the compiled format would write ``nan``; pydantic writes ``null``."""
 
 
 def compile_dump(cls: type, kept: dict[str, int]) -> Callable[[Any], bytes] | None:
     """The encoder of dataclass ``cls`` (floats rounded per ``kept``: field -> decimals), or None."""
     hints = typing.get_type_hints(cls)
     parts: list[str] = []
-    exprs: list[str] = []
+    args: list[str] = []
+    floats: list[str] = []
     reads: list[str] = []
     for i, f in enumerate(dataclasses.fields(cls)):
         var = f"a{i}"
-        e = _expr(var, hints[f.name], kept.get(f.name))
-        if e is None:
+        spec = _field(var, hints[f.name], kept.get(f.name))
+        if spec is None:
             return None
         reads.append(f"    {var} = m.{f.name}")
-        parts.append(json.dumps(f.name).replace("%", "%%") + ":%s")
-        exprs.append(e)
+        parts.append(json.dumps(f.name).replace("%", "%%") + ":" + spec[0])
+        args.append(spec[1])
+        if spec[2]:
+            floats.append(var)
     template = "{" + ",".join(parts) + "}"
-    src = "def dump(m):\n" + "\n".join(reads) + (
-        f"\n    return ({template!r} % ({', '.join(exprs)},)).encode()\n" if exprs else f"\n    return {template!r}.encode()\n")
-    scope: dict[str, Any] = {"_index": operator.index, "_STR": _STR, "_b64": _b64, "_floats": _floats, "_strs": _strs}
+    check = ""
+    if floats:  # one sum: NaN or infinite if any term is (inf - inf is NaN too)
+        total = " + ".join(floats)
+        check = f"\n    s = {total}\n    if s - s != 0:\n        raise _NonFinite()"
+    body = f"return ({template!r} % ({', '.join(args)},)).encode()" if args else f"return {template!r}.encode()"
+    src = "def dump(m):\n" + "\n".join(reads) + check + "\n    " + body + "\n"
+    scope: dict[str, Any] = {"_index": operator.index, "_STR": _STR, "_b64": _b64, "_floats": _floats,
+                             "_strs": _strs, "_NonFinite": NonFinite}
     exec(compile(src, f"<fastjson {cls.__qualname__}>", "exec"), scope)  # noqa: S102 — our own generated source
     fn: Callable[[Any], bytes] = scope["dump"]
     return fn

@@ -16,21 +16,23 @@ from idrive.recording.foxglove import ROBOT_FRAME, WORLD_FRAME
 
 _RAD = math.pi / 360.0  # degrees to half-angle radians
 
+# Position to 0.01 mm, the quaternion to 1e-7, as ``foxglove._pose`` rounds them (``%.Nf`` rounds
+# correctly, as ``round`` does: the same values, in one format call).
 _POSE = ('{"timestamp":{"sec":%d,"nsec":%d},"frame_id":"' + WORLD_FRAME + '","pose":{"position":'
-         '{"x":%r,"y":%r,"z":%r},"orientation":{"x":%r,"y":%r,"z":%r,"w":%r}}}')
+         '{"x":%.5f,"y":%.5f,"z":%.5f},"orientation":{"x":%.7f,"y":%.7f,"z":%.7f,"w":%.7f}}}')
 _TF = ('{"timestamp":{"sec":%d,"nsec":%d},"parent_frame_id":"' + WORLD_FRAME + '","child_frame_id":"'
-       + ROBOT_FRAME + '","translation":{"x":%r,"y":%r,"z":%r},"rotation":{"x":%r,"y":%r,"z":%r,"w":%r}}')
+       + ROBOT_FRAME + '","translation":{"x":%.5f,"y":%.5f,"z":%.5f},"rotation":{"x":%.7f,"y":%.7f,"z":%.7f,'
+       '"w":%.7f}}')
 
 
 def pose_values(p: PoseRecord) -> tuple[float, float, float, float, float, float, float]:
-    """Position (0.01 mm) and the Z-Y-X quaternion (1e-7), as ``foxglove._pose`` rounds them."""
+    """Position and the Z-Y-X quaternion (``foxglove.Quaternion.from_euler_deg``), not yet rounded."""
     hy, hp, hr = p.heading_deg * _RAD, p.pitch_deg * _RAD, p.roll_deg * _RAD
     cy, sy = math.cos(hy), math.sin(hy)
     cp, sp = math.cos(hp), math.sin(hp)
     cr, sr = math.cos(hr), math.sin(hr)
-    return (round(p.x_m, 5), round(p.y_m, 5), round(p.z_m, 5),
-            round(sr * cp * cy - cr * sp * sy, 7), round(cr * sp * cy + sr * cp * sy, 7),
-            round(cr * cp * sy - sr * sp * cy, 7), round(cr * cp * cy + sr * sp * sy, 7))
+    return (p.x_m, p.y_m, p.z_m, sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy)
 
 
 def pose_in_frame_json(ns: int, v: tuple[float, ...]) -> bytes:

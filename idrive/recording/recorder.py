@@ -299,7 +299,8 @@ class Recorder:
             self.enqueued += 1
             return
         v = foxjson.pose_values(p)
-        if not all(x - x == 0 for x in v):  # NaN or infinite: the models write those as null
+        total = sum(v)
+        if total - total != 0:  # a NaN or an infinity: the models write those as null
             self._pose_models(p, now_ns, pub_ns, seq)
             return
         self._put(TOPIC_POSE, "foxglove.PoseInFrame", foxjson.pose_in_frame_json(pub_ns, v), now_ns, pub_ns, seq)
