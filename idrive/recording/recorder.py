@@ -105,7 +105,7 @@ class Recorder:
                  extra_metadata: dict[str, str] | None = None, tf_hz: float = 10.0,
                  message_index: bool = False, backpressure: bool | None = None,
                  retry_s: float = 5.0, hold_bytes: int = 32_000_000, retention: Retention | None = None,
-                 free_bytes_of: Callable[[Path], int] | None = None) -> None:
+                 free_bytes_of: Callable[[Path], int] | None = None, batch_s: float = 0.05) -> None:
         self._path_for = path_for
         self.clock = clock
         self.config_json = config_json
@@ -122,6 +122,7 @@ class Recorder:
         self._open_stream: Callable[[Path], IO[bytes]] = open_stream or Sink  # type: ignore[assignment]
         self._free_bytes = free_bytes_of or free_bytes
         self.retry_s = retry_s
+        self.batch_s = batch_s  # the writer thread rests this long after draining the queue (batches)
         self.hold_bytes = hold_bytes
         self.retention = retention
         self.extra_metadata = extra_metadata or {}

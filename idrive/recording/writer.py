@@ -37,6 +37,7 @@ from mcap.writer import CompressionType, Writer
 from hal.clock import Clock
 from idrive.recording import foxglove
 from idrive.recording.codec import TypeCodec, codec_for
+from idrive.recording.mcapfast import FastWriter
 from idrive.recording.retention import Retention
 from idrive.recording.seal import SealError, SealHints, seal
 
@@ -157,12 +158,20 @@ class _FileWriter:
         q = rec._q
         next_flush = time.monotonic() + rec.flush_s
         self.prune()
+        batch_s = getattr(rec, "batch_s", 0.0)
         while True:
             due = min(next_flush, self.next_retry) if self.down is not None else next_flush
             try:
-                item = q.get(timeout=max(0.0, due - time.monotonic()))
+                item = q.get_nowait()
             except queue.Empty:
-                item = None
+                # Drained: rest a little before waiting, so the next wake-up takes a batch (the control
+                # loop then hands the interpreter lock over ~20 times a second, not once per message).
+                if batch_s > 0:
+                    time.sleep(batch_s)
+                try:
+                    item = q.get(timeout=max(0.0, due - time.monotonic()))
+                except queue.Empty:
+                    item = None
             if item is _STOP:
                 break
             if isinstance(item, _RotateRequest):
@@ -210,7 +219,7 @@ class _FileWriter:
         self.stream = rec._open_stream(self.path)
         rec.files.append(self.path)
         rec._current = self.path
-        w = Writer(self.stream, chunk_size=rec.chunk_size, compression=CompressionType.ZSTD,
+        w = FastWriter(self.stream, chunk_size=rec.chunk_size, compression=CompressionType.ZSTD,
                    index_types=rec.index_types)
         self.writer = w
         self.schemas, self.channels = {}, {}

@@ -1,0 +1,54 @@
+"""``FastWriter`` writes the very file mcap's own ``Writer`` writes (issue 15)."""
+
+from __future__ import annotations
+
+import io
+import random
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from mcap.reader import make_reader
+from mcap.writer import CompressionType, IndexType, Writer
+
+from idrive.recording.mcapfast import FastWriter
+
+MESSAGES = st.lists(st.tuples(st.integers(0, 2), st.integers(0, 2**63 - 1), st.binary(max_size=300),
+                              st.integers(0, 2**32 - 1)), max_size=300)
+
+
+def _write(cls: type[Writer], msgs: list[tuple[int, int, bytes, int]], index: IndexType, chunk: int) -> bytes:
+    out = io.BytesIO()
+    w = cls(out, chunk_size=chunk, compression=CompressionType.ZSTD, index_types=index)
+    w.start(profile="idrive", library="test")
+    sid = w.register_schema("s", "jsonschema", b"{}")
+    ids = [w.register_channel(f"/c{i}", "json", sid) for i in range(3)]
+    for n, (c, t, data, seq) in enumerate(msgs):
+        w.add_message(ids[c], t, data, t, seq)
+        if n % 97 == 96:
+            w.flush()
+    w.finish()
+    return out.getvalue()
+
+
+@pytest.mark.parametrize("index", [IndexType.ALL & ~IndexType.MESSAGE, IndexType.ALL], ids=["no-message-index", "all"])
+@settings(max_examples=40)
+@given(msgs=MESSAGES, chunk=st.sampled_from([64, 4096, 1 << 20]))
+def test_same_file_as_the_library(index: IndexType, msgs: list[tuple[int, int, bytes, int]], chunk: int) -> None:
+    a, b = _write(Writer, msgs, index, chunk), _write(FastWriter, msgs, index, chunk)
+    assert a == b
+    r = make_reader(io.BytesIO(b))
+    got = [(m.channel_id, m.log_time, m.data, m.sequence) for _s, _c, m in r.iter_messages(log_time_order=False)]
+    assert len(got) == len(msgs)
+    stats = r.get_summary().statistics  # type: ignore[union-attr]
+    assert stats is not None and stats.message_count == len(msgs)
+
+
+def test_the_fast_path_is_taken() -> None:
+    rnd = random.Random(1)
+    msgs = [(rnd.randrange(3), rnd.randrange(10**12), rnd.randbytes(50), i) for i in range(500)]
+    out = io.BytesIO()
+    w = FastWriter(out, compression=CompressionType.ZSTD, index_types=IndexType.ALL & ~IndexType.MESSAGE)
+    assert w._fast  # noqa: SLF001
+    assert _write(FastWriter, msgs, IndexType.ALL & ~IndexType.MESSAGE, 1 << 20) == _write(
+        Writer, msgs, IndexType.ALL & ~IndexType.MESSAGE, 1 << 20)
