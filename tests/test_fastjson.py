@@ -67,7 +67,7 @@ def _same(a: Any, b: Any) -> bool:
         return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
     if isinstance(a, list) and isinstance(b, list):
         return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b, strict=True))
-    return bool(a == b) and type(a) is type(b) or (isinstance(a, int | float) and isinstance(b, int | float)
+    return (bool(a == b) and type(a) is type(b)) or (isinstance(a, int | float) and isinstance(b, int | float)
                                                     and float(a) == float(b))
 
 
@@ -118,6 +118,7 @@ def test_bytes_are_standard_base64_and_load_back() -> None:
 def test_pose_json_matches_the_models(x: float, y: float, z: float, h: float, r: float, p: float, ns: int) -> None:
     rec = PoseRecord(1.0, x, y, z, h, r, p)
     v = foxjson.pose_values(rec)
-    assert json.loads(foxjson.pose_in_frame_json(ns, v)) == json.loads(foxglove.pose_in_frame(rec, ns).model_dump_json())
+    model = foxglove.pose_in_frame(rec, ns).model_dump_json()
+    assert json.loads(foxjson.pose_in_frame_json(ns, v)) == json.loads(model)
     assert json.loads(foxjson.frame_transform_json(ns, v)) == json.loads(
         foxglove.frame_transform(rec, ns).model_dump_json())

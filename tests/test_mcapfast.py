@@ -49,6 +49,6 @@ def test_the_fast_path_is_taken() -> None:
     msgs = [(rnd.randrange(3), rnd.randrange(10**12), rnd.randbytes(50), i) for i in range(500)]
     out = io.BytesIO()
     w = FastWriter(out, compression=CompressionType.ZSTD, index_types=IndexType.ALL & ~IndexType.MESSAGE)
-    assert w._fast  # noqa: SLF001
+    assert w._fast
     assert _write(FastWriter, msgs, IndexType.ALL & ~IndexType.MESSAGE, 1 << 20) == _write(
         Writer, msgs, IndexType.ALL & ~IndexType.MESSAGE, 1 << 20)

@@ -34,7 +34,6 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 from drivers.roboteq.protocol import (
     FAULT_FLAGS,
-    StreamLine,
     Ack,
     Decoder,
     Echo,
@@ -43,6 +42,7 @@ from drivers.roboteq.protocol import (
     PresenceAck,
     Rejected,
     Reply,
+    StreamLine,
     TextReply,
     encode_config_read,
     encode_emergency_stop,
@@ -388,9 +388,11 @@ class RoboteqSlide(SlideDrive):
                     self.incomplete_rounds += 1
                 self._round_open = True
                 self._send([line for _, line in self._queries])
-            next_t += period
+            # A stream needs nothing sent: wake only to watch for silence, a quarter of its timeout apart.
+            step = period if poll else max(period, cfg.silence_timeout_s / 4.0)
+            next_t += step
             if next_t <= now:  # fell behind (a stalled loop): skip, do not burst
-                next_t = now + period
+                next_t = now + step
             await clock.sleep_until(next_t)
 
     def _handle(self, ev: Event) -> None:

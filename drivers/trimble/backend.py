@@ -2,9 +2,9 @@
 
 The instrument streams the prism's local-grid position; this backend only listens. It reads a
 serial port or a TCP socket (``url``), cuts the byte stream into sentences (NMEA) or Trimcomm
-packets (GSOF) in the sans-IO codec, publishes each read as one ``RawFrame`` (so a replay can re-run
-the codecs on exactly these bytes; ``FrameSplitter`` cuts a capture into frames for tools), feeds it and turns each epoch into one ``PrismFix`` in the
-daemon's local frame.
+packets (GSOF) in the sans-IO codec, publishes each read as one ``RawFrame`` (so a replay can
+re-run the codecs on exactly these bytes; ``FrameSplitter`` cuts a capture into frames for tools)
+and turns each epoch into one ``PrismFix`` in the daemon's local frame.
 
 Why it is built the way it is:
 

@@ -51,17 +51,14 @@ def _sim_section() -> list[str]:
 
 def _daemon_config(tmp: Path, endpoints: dict[str, Any], telemetry: str | None) -> Path:
     lines = ["[daemon]", f"log_dir = {json.dumps(str(tmp / 'logs'))}", "", *_sim_section()]
-    extra = {
+    extra: dict[str, dict[str, Any]] = {
         "slide": {"telemetry_hz": RATES["roboteq_hz"], **({"telemetry": telemetry} if telemetry else {})},
         "imu": {"rate_hz": RATES["imu_hz"], "baud": 921600},
         "position": {"rate_hz": RATES["prism_hz"]},
     }
     for name, backend in (("slide", "roboteq"), ("imu", "vn100"), ("position", "trimble")):
         lines += [f"[devices.{name}]", f'backend = "{backend}"']
-        settings = {**endpoints[name], **extra[name]}
-        if name == "imu":
-            settings.pop("baud", None)
-            settings["baud"] = 921600
+        settings = {**endpoints[name], **extra[name]}  # the IMU at 921600 baud: 200 Hz needs the line
         for k, v in settings.items():
             lines.append(f"settings.{k} = {json.dumps(v)}")
         lines.append("")
@@ -76,9 +73,9 @@ def _cpu_s(pid: int) -> float:
     """Run time of every thread of ``pid`` so far, in seconds (schedstat: ns, finer than utime's ticks)."""
     total = 0
     for task in os.listdir(f"/proc/{pid}/task"):
-        with contextlib.suppress(OSError, ValueError, IndexError):
-            with open(f"/proc/{pid}/task/{task}/schedstat", encoding="ascii") as f:
-                total += int(f.read().split()[0])
+        with contextlib.suppress(OSError, ValueError, IndexError), \
+                open(f"/proc/{pid}/task/{task}/schedstat", encoding="ascii") as f:
+            total += int(f.read().split()[0])
     return total / 1e9
 
 
@@ -192,10 +189,12 @@ def _topics(path: Path) -> dict[str, Any]:
         summary = r.get_summary()
     span = max(1e-9, ((t1 or 0) - (t0 or 0)) / 1e9)
     top = sorted(counts, key=lambda k: -raw_bytes[k])[:8]
+    alone = _mb_per_hour_alone(path, set(top), span)
     compression = sorted({ci.compression for ci in summary.chunk_indexes}) if summary is not None else []
     return {"recorded_s": round(span, 1), "msg_per_s": round(sum(counts.values()) / span, 1),
             "topics_msg_per_s": {k: round(counts[k] / span, 1) for k in top},
             "topics_kb_per_s_uncompressed": {k: round(raw_bytes[k] / span / 1e3, 2) for k in top},
+            "topics_mb_per_field_hour_alone": alone,
             "message_encodings": sorted(set(encodings.values())), "chunk_compression": compression}
 
 
@@ -243,7 +242,7 @@ def bench_recorder_mix(path: Path, n: int = 100_000) -> dict[str, Any]:
     base = _bus_messages(path)
     if not base:
         return {"error": f"{path}: no bus messages in it"}
-    span = max(1e-3, base[-1][1].t - base[0][1].t) + 0.01  # type: ignore[attr-defined]
+    span = max(1e-3, base[-1][1].t - base[0][1].t) + 0.01
     msgs: list[tuple[str, Any]] = []
     k = 0
     while len(msgs) < n:
@@ -260,6 +259,7 @@ def bench_recorder_mix(path: Path, n: int = 100_000) -> dict[str, Any]:
             last_tf = -(2**62)
             for seq, (topic, m) in enumerate(msgs):
                 ns = int((1.75e9 + m.t) * 1e9)
+                items: list[tuple[str, Any, bytes]]
                 if topic == "/pose" and type(m) is PoseRecord:
                     v = foxjson.pose_values(m)
                     items = [("/pose", "foxglove.PoseInFrame", foxjson.pose_in_frame_json(ns, v))]
@@ -321,6 +321,35 @@ def line(f: dict[str, Any]) -> str:
         text += (f"; recorder on that run's messages {mix['ratio']}x the bare mcap writer (goal <= "
                  f"{GOAL_RECORDER_RATIO}), {mix['publish_us_per_msg']} us per publish")
     return text
+
+
+def _mb_per_hour_alone(path: Path, topics: set[str], span: float) -> dict[str, float]:
+    """Each topic's MB per field hour if it were recorded alone, in the recorder's 1 s zstd chunks:
+    where the size is (a high-rate topic of noisy floats barely compresses, whatever else is done)."""
+    import struct
+
+    import zstandard
+    from mcap.reader import make_reader
+
+    chunks: dict[str, list[bytes]] = {t: [] for t in topics}
+    starts: dict[str, int] = {}
+    sizes: Counter[str] = Counter()
+    cctx = zstandard.ZstdCompressor(level=3)  # mcap's zstandard.compress default
+    head = struct.Struct("<BQHIQQ")
+    with open(path, "rb") as f:
+        for _s, channel, msg in make_reader(f).iter_messages(log_time_order=False):
+            t = channel.topic
+            if t not in chunks:
+                continue
+            chunks[t].append(head.pack(5, 22 + len(msg.data), channel.id, msg.sequence, msg.log_time,
+                                       msg.publish_time) + msg.data)
+            if msg.log_time - starts.setdefault(t, msg.log_time) >= 1_000_000_000:
+                sizes[t] += len(cctx.compress(b"".join(chunks[t])))
+                chunks[t], starts[t] = [], msg.log_time
+    for t, rest in chunks.items():
+        if rest:
+            sizes[t] += len(cctx.compress(b"".join(rest)))
+    return {t: round(sizes[t] / 1e6 / (span / 3600.0), 1) for t, _ in sizes.most_common()}
 
 
 def _line(name: str, f: dict[str, Any]) -> str:

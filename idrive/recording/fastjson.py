@@ -7,11 +7,12 @@ Python function per type: attribute reads, one sum to see that every float is fi
 ``%`` format into the object's JSON (floats as ``%.Nf``), no intermediate dict, no call per float.
 Its output is the pydantic codec's, value for value: the same keys in the same order, floats
 rounded to the same decimals (``codec.PRECISION``; ``0.500`` where pydantic writes ``0.5``); a
-message with a NaN or an infinity goes to pydantic, which writes ``null``; bytes as standard base64, which is what the schema declares
-(``contentEncoding: base64``, how Foxglove decodes it), where pydantic writes the URL-safe alphabet
-(``-`` and ``_``; both load back, ``codec.load`` takes either). A type with any other field (a dict, a
-nested model) gets None here and keeps the pydantic serializer. A value the compiled encoder
-cannot take (an int field given a string...) raises, and the caller falls back to pydantic.
+message with a NaN or an infinity goes to pydantic, which writes ``null``; bytes as standard
+base64, which is what the schema declares (``contentEncoding: base64``, how Foxglove decodes
+it), where pydantic writes the URL-safe alphabet (``-`` and ``_``; ``codec.load`` takes either).
+A type with any other field (a dict, a nested model) gets None here and keeps the pydantic
+serializer. A value the compiled encoder cannot take (an int field given a string...) raises,
+and the caller falls back to pydantic.
 """
 
 from __future__ import annotations
@@ -115,7 +116,7 @@ def compile_dump(cls: type, kept: dict[str, int]) -> Callable[[Any], bytes] | No
     src = "def dump(m):\n" + "\n".join(reads) + check + "\n    " + body + "\n"
     scope: dict[str, Any] = {"_index": operator.index, "_STR": _STR, "_b64": _b64, "_floats": _floats,
                              "_strs": _strs, "_NonFinite": NonFinite}
-    exec(compile(src, f"<fastjson {cls.__qualname__}>", "exec"), scope)  # noqa: S102 — our own generated source
+    exec(compile(src, f"<fastjson {cls.__qualname__}>", "exec"), scope)
     fn: Callable[[Any], bytes] = scope["dump"]
     return fn
 

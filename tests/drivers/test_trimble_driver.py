@@ -105,7 +105,6 @@ def test_fixes_at_rate(fmt: str, rate_hz: float) -> None:
     assert total - valid <= max(2, total // 50)
     assert valid == pytest.approx(rate_hz * 20.0, rel=0.05)
     assert counters["checksum_errors"] == 0 and counters["rejected"] == 0
-    per_epoch = 3 if fmt == "nmea" else 1  # GGA + GST + PJK sentences, or one GSOF packet
     assert raws == counters["frames"] >= counters["fixes"]  # one RawFrame per read
 
 
