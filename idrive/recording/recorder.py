@@ -55,7 +55,7 @@ from idrive.control.records import (
     PoseRecord,
     RecorderState,
 )
-from idrive.recording import foxglove
+from idrive.recording import foxglove, foxjson
 from idrive.recording.codec import TypeCodec, codec_for
 from idrive.recording.config import recorder_config
 from idrive.recording.retention import Retention
@@ -105,7 +105,7 @@ class Recorder:
                  extra_metadata: dict[str, str] | None = None, tf_hz: float = 10.0,
                  message_index: bool = False, backpressure: bool | None = None,
                  retry_s: float = 5.0, hold_bytes: int = 32_000_000, retention: Retention | None = None,
-                 free_bytes_of: Callable[[Path], int] | None = None) -> None:
+                 free_bytes_of: Callable[[Path], int] | None = None, batch_s: float = 0.05) -> None:
         self._path_for = path_for
         self.clock = clock
         self.config_json = config_json
@@ -122,6 +122,7 @@ class Recorder:
         self._open_stream: Callable[[Path], IO[bytes]] = open_stream or Sink  # type: ignore[assignment]
         self._free_bytes = free_bytes_of or free_bytes
         self.retry_s = retry_s
+        self.batch_s = batch_s  # the writer thread rests this long after draining the queue (batches)
         self.hold_bytes = hold_bytes
         self.retention = retention
         self.extra_metadata = extra_metadata or {}
@@ -298,6 +299,18 @@ class Recorder:
             self._q.put((TOPIC_POSE_INVALID, codec, codec.dump(p), now_ns, pub_ns, seq))
             self.enqueued += 1
             return
+        v = foxjson.pose_values(p)
+        total = sum(v)
+        if total - total != 0:  # a NaN or an infinity: the models write those as null
+            self._pose_models(p, now_ns, pub_ns, seq)
+            return
+        self._put(TOPIC_POSE, "foxglove.PoseInFrame", foxjson.pose_in_frame_json(pub_ns, v), now_ns, pub_ns, seq)
+        if pub_ns - self._last_tf_ns < self._tf_period_ns:
+            return
+        self._last_tf_ns = pub_ns
+        self._put(TOPIC_TF, "foxglove.FrameTransform", foxjson.frame_transform_json(pub_ns, v), now_ns, pub_ns, seq)
+
+    def _pose_models(self, p: PoseRecord, now_ns: int, pub_ns: int, seq: int) -> None:
         pose = foxglove.pose_in_frame(p, pub_ns)
         self._put(TOPIC_POSE, "foxglove.PoseInFrame", pose.model_dump_json().encode(), now_ns, pub_ns, seq)
         if pub_ns - self._last_tf_ns < self._tf_period_ns:
