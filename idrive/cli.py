@@ -216,11 +216,47 @@ def build_parser() -> argparse.ArgumentParser:
     return with_exit_table(p)
 
 
+class _ConsoleFrom:
+    """structlog's last processor for the tools: render events of ``level`` and above to stderr and
+    drop the rest. Last, so that the recorder's tap (inserted before it) still puts every INFO event
+    of a simulated run on ``/log``, while stdout stays the command's own (``simulate --json``)."""
+
+    ORDER = {"debug": 10, "info": 20, "warning": 30, "warn": 30, "error": 40, "critical": 50, "exception": 40}
+
+    def __init__(self, level: int) -> None:
+        import structlog
+
+        self.level = level
+        self.render = structlog.dev.ConsoleRenderer(colors=False)
+
+    def __call__(self, logger: Any, method: str, event: Any) -> Any:
+        import structlog
+
+        if self.ORDER.get(str(event.get("level", method)), 20) < self.level:
+            raise structlog.DropEvent
+        return self.render(logger, method, event)
+
+
+def _tool_logging() -> None:
+    """Logging for every verb but the daemon (``idrive run`` configures its JSON journal itself)."""
+    import logging
+
+    import structlog
+
+    level = logging.DEBUG if os.environ.get("IDRIVE_DEBUG") else logging.ERROR
+    structlog.configure(processors=[structlog.processors.add_log_level,
+                                    structlog.processors.TimeStamper(fmt="%H:%M:%S", utc=True),
+                                    _ConsoleFrom(level)],
+                        wrapper_class=structlog.make_filtering_bound_logger(logging.INFO),
+                        logger_factory=structlog.PrintLoggerFactory(sys.stderr), cache_logger_on_first_use=False)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
     except SystemExit as exc:  # --help (0) or a usage error argparse has printed (2): a code, not an exit
         return exc.code if isinstance(exc.code, int) else Exit.USAGE
+    _tool_logging()
     try:
         return int(args.fn(args))
     except InputError as exc:

@@ -314,6 +314,30 @@ class LiveConfig(_Strict):
         return v
 
 
+class GeoOrigin(_Strict):
+    """Where the total station's local grid sits on the earth (WGS84), for the map.
+
+    The grid's origin (x = y = z = 0) is at ``lat``, ``lon``, ``alt``; its y axis ("grid north")
+    points ``heading_deg`` clockwise from true north, so 0 means x east, y north, z up (a local
+    east-north-up plane) and 90 means y east, x south. Conversion: ``idrive.recording.geo``."""
+
+    lat: float = Field(ge=-89.0, le=89.0, description="latitude of the grid's origin, degrees north (WGS84; "
+                                                      "not within a degree of a pole)")
+    lon: float = Field(ge=-180.0, le=180.0, description="longitude of the grid's origin, degrees east (WGS84)")
+    alt: float = Field(0.0, ge=-500.0, le=9000.0, description="ellipsoidal height of the grid's origin, m")
+    heading_deg: float = Field(0.0, ge=-360.0, le=360.0, description="bearing of the grid's +y axis, degrees "
+                                                                     "clockwise from true north")
+
+
+class FieldConfig(_Strict):
+    """``[field]`` of the daemon's config: what ties the field to the world (the rows are the mission's)."""
+
+    geo_origin: GeoOrigin | None = Field(None, description="{lat, lon, alt, heading_deg}: geo-reference the "
+                                         "local grid; then recordings and the live view carry "
+                                         "/position/location (foxglove.LocationFix) and /field/rows "
+                                         "(foxglove.GeoJSON) for Foxglove's Map panel")
+
+
 FaultAction = Literal["warn", "pause", "safe_stop"]
 
 
@@ -362,6 +386,7 @@ class AppConfig(_Strict):
     rpc: RpcConfig = RpcConfig()
     recorder: RecorderConfig = RecorderConfig()
     live: LiveConfig = LiveConfig()
+    field: FieldConfig = FieldConfig()
 
     @model_validator(mode="after")
     def _fits_the_robot(self) -> AppConfig:

@@ -29,6 +29,7 @@ def test_messages_validate_against_the_published_schemas() -> None:
     valid("FrameTransform", foxglove.frame_transform(pose, NS))
     valid("Log", foxglove.log_message(LogRecord(1.0, "warning", "listener_failed", {"topic": "/x"}), NS))
     valid("LocationFix", foxglove.location_fix(3.0, 4.0, 0.5, 0.004, (52.0, 4.9, 10.0), NS))
+    valid("GeoJSON", foxglove.GeoJSON(geojson='{"type":"FeatureCollection","features":[]}'))
 
 
 def test_names_are_exact_and_invalid_values_are_caught() -> None:
@@ -45,6 +46,7 @@ def test_quaternion_and_geo_conversion() -> None:
     q = foxglove.Quaternion.from_euler_deg(135.0, 0.0, 0.0)
     assert q.yaw_deg() == pytest.approx(135.0)
     assert q.x**2 + q.y**2 + q.z**2 + q.w**2 == pytest.approx(1.0)
-    fix = foxglove.location_fix(0.0, 111.32, 0.0, 0.004, (0.0, 0.0, 0.0), NS)
-    assert fix.latitude == pytest.approx(0.001, rel=1e-3) and fix.longitude == 0.0
+    # a thousandth of a degree of latitude at the equator is 110.574 m on WGS84 (not the sphere's 111.32 m)
+    fix = foxglove.location_fix(0.0, 110.574, 0.0, 0.004, (0.0, 0.0, 0.0), NS)
+    assert fix.latitude == pytest.approx(0.001, abs=2e-8) and fix.longitude == pytest.approx(0.0, abs=1e-12)
     assert foxglove.log_message(LogRecord(1.0, "error", "boom"), NS).level == 4

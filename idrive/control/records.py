@@ -17,6 +17,7 @@ TOPIC_LEG = "/nav/leg"
 TOPIC_POWER_STATUS = "/power/status"
 TOPIC_FAULT_INJECTED = "/sim/fault"
 TOPIC_RECORDER = "/recorder/state"
+TOPIC_MISSION = "/mission"
 
 
 @dataclass(frozen=True, slots=True)
@@ -211,3 +212,14 @@ class FaultInjected:
     event: str  # begin | end
     at_s: float = 0.0
     duration_s: float = -1.0  # -1: until the end of the run
+
+
+@dataclass(frozen=True, slots=True)
+class MissionRecord:
+    """A mission the machine accepted (on ``/mission``, as it starts): its name and the whole mission
+    as JSON (the mission file's model), so the record and the live view know the field's rows."""
+
+    t: float
+    name: str
+    steps: int
+    mission_json: str

@@ -45,20 +45,21 @@ from idrive.control.failsafe import RULES, Action, ActuatorInput, Decision, Fail
 from idrive.control.failsafe import Limits as FailsafeLimits
 from idrive.control.fsm import Machine
 from idrive.control.intake import Intake
+from idrive.control.journal import Journal
 from idrive.control.mission import Mission
 from idrive.control.pose import PoseEstimator
 from idrive.control.power import PowerMonitor
 from idrive.control.records import (
     TOPIC_FAULT,
     TOPIC_LEG,
-    TOPIC_LOG,
+    TOPIC_MISSION,
     TOPIC_POWER_STATUS,
     TOPIC_REJECTED,
     TOPIC_STATUS,
     TOPIC_STROKE,
     TOPIC_TRANSITION,
     FaultRecord,
-    LogRecord,
+    MissionRecord,
     RecorderState,
     Rejected,
     StatusRecord,
@@ -110,6 +111,8 @@ class Supervisor(Intake):
         # the worst lateness in each second of the last ten minutes: [second, late s] (RPC control.timing)
         self.tick_late_by_s: deque[list[float]] = deque(maxlen=600)
         self._source = "fsm"
+        self.journal = Journal()  # the run's story, as structlog events (journald and /log)
+        self._journal_source = "supervisor"
         self.on_tick: list[Callable[[Supervisor], None]] = []
         # the failsafe table (idrive.control.failsafe) and what it is fed
         self.failsafe = Failsafe(FailsafeLimits.from_config(cfg))
@@ -232,14 +235,15 @@ class Supervisor(Intake):
 
     def _failsafe_decide(self, d: Decision, execute: bool = True) -> None:
         self.failsafe_log = [*self.failsafe_log[-999:], d]
-        if d.cleared:  # on the record, not on stdout (simulate --json prints one object)
-            self.bus.publish(TOPIC_LOG, LogRecord(d.t, "info", "failsafe_cleared", {
-                "cause": d.cause, "device": d.device, "action": d.action.label, "reason": d.reason}))
+        if d.cleared:
+            self.journal.fault_cleared(d.cause, d.device, d.reason, d.action.label)
             if execute and d.cause in self.failsafe.resuming():
                 self._resume_after(d)
             return
         self.bus.publish(TOPIC_FAULT, FaultRecord(d.t, d.device, d.reason, self.fsm.state.value, dict(d.values),
                                                   d.cause, d.action.label, d.onset_t, d.bound_s))
+        self.journal.fault(d.cause, d.device, d.reason, d.action.label, self.fsm.state.value, d.bound_s,
+                           onset_t=round(d.onset_t, 6))
         if not execute:
             return
         event = {Action.RETRY: Event.TRACTION_LOST, Action.PAUSE: Event.PAUSE, Action.SAFE_STOP: Event.FAULT,
@@ -278,10 +282,17 @@ class Supervisor(Intake):
         self._source = source or "supervisor"
         result = self.fsm.handle(event, self.now(), **payload)
         self._source = "fsm"
+        if event is Event.START and result.ok and self.fsm.mission is not None:
+            m = self.fsm.mission  # before its transitions: the record knows the rows before it drives them
+            self.bus.publish(TOPIC_MISSION, MissionRecord(self.now(), m.name, len(m.steps), m.model_dump_json()))
         if event is Event.RESET and result.ok:
             self.failsafe.reset()
             self._actuator_t0.clear()  # re-seeded from what is measured: nothing moves without a command
-        self._apply(result)
+        self._journal_source = source or "supervisor"
+        try:
+            self._apply(result)
+        finally:
+            self._journal_source = "supervisor"
         if result.refused:
             self.bus.publish(TOPIC_REJECTED, Rejected(self.now(), event.value, result.refused, source))
         if result.ok and event is Event.PAUSE and not self._from_failsafe:
@@ -321,10 +332,12 @@ class Supervisor(Intake):
                 cause = {Event.STROKE_TIMEOUT.value: "stroke_timeout",
                          Event.ACTUATOR_TIMEOUT.value: "actuator_not_reached"}.get(tr.event, "")
                 rule = RULES.get(cause)
+                action, bound = rule.action.label if rule else "safe_stop", \
+                    self.failsafe.limits.bound_s(cause) if rule else 0.0
                 self.bus.publish(TOPIC_FAULT, FaultRecord(
-                    tr.t, self._source, tr.reason or tr.event, tr.from_state, {}, cause,
-                    rule.action.label if rule else "safe_stop", tr.t,
-                    self.failsafe.limits.bound_s(cause) if rule else 0.0))
+                    tr.t, self._source, tr.reason or tr.event, tr.from_state, {}, cause, action, tr.t, bound))
+                self.journal.fault(cause or tr.event, self._journal_source, tr.reason or tr.event, action,
+                                   tr.from_state, bound)
             if tr.table == "sequence" and tr.from_state != tr.to_state:
                 self._stroke_bookkeeping(Phase(tr.from_state), Phase(tr.to_state), now)
                 self._power_bookkeeping(tr.from_state, tr.to_state)
@@ -333,6 +346,7 @@ class Supervisor(Intake):
                 self.power.on_maneuver(None)
                 if self.power.soc0 is not None:  # the mission's final figures, not a second old
                     self.bus.publish(TOPIC_POWER_STATUS, self.power.status(now))
+        self.journal.apply(result, self.fsm, self._journal_source)
         for rec in result.records:
             self.bus.publish(TOPIC_LEG, rec)
         for cmd in result.commands:

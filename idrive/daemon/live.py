@@ -5,7 +5,9 @@ channels the recording holds as Foxglove JSON: ``/pose`` (foxglove.PoseInFrame),
 (foxglove.FrameTransform), ``/log`` (foxglove.Log), ``/status``, ``/fault``, ``/power``,
 ``/fsm/transition`` (their ``idrive.*`` schemas). The conversions are the recorder's
 (``idrive.recording.foxglove``, ``idrive.recording.codec``): a live view and a recording of the same
-run show the same thing.
+run show the same thing. With ``[field] geo_origin`` also ``/position/location``
+(foxglove.LocationFix, each prism fix) and ``/field/rows`` (foxglove.GeoJSON, the mission's rows;
+latched: a new subscriber gets the last one at once), for Foxglove's Map panel.
 
 Why it is built this way:
 
@@ -38,25 +40,30 @@ from websockets.asyncio.server import ServerConnection, serve
 from websockets.exceptions import ConnectionClosed
 
 from hal.clock import Clock
+from hal.messages import TOPIC_SUFFIX, PrismFix
 from idrive.bus import Bus, Subscription
 from idrive.config import LiveConfig
+from idrive.control.mission import Mission
 from idrive.control.records import (
     TOPIC_FAULT,
     TOPIC_LOG,
+    TOPIC_MISSION,
     TOPIC_POSE,
     TOPIC_POWER,
     TOPIC_STATUS,
     TOPIC_TRANSITION,
     FaultRecord,
     LogRecord,
+    MissionRecord,
     PoseRecord,
     PowerRecord,
     StatusRecord,
 )
 from idrive.control.sequence import Transition
 from idrive.daemon.port import ControlPort
-from idrive.recording import foxglove
+from idrive.recording import foxglove, geo
 from idrive.recording.codec import codec_for
+from idrive.recording.recorder import TOPIC_FIELD_ROWS
 
 log = structlog.get_logger("idrive.live")
 
@@ -83,29 +90,9 @@ class Channel:
                 "schema": self.schema, "schemaEncoding": "jsonschema"}
 
 
-def _nullable_numbers(schema: bytes) -> str:
-    """The recorder's schema, with ``null`` allowed where a number is: the codec writes NaN (a value
-    not yet known, e.g. the state of charge before the first reading) as null, and a viewer that
-    checks payloads against the schema must not reject those."""
-    tree = json.loads(schema)
-
-    def walk(node: Any) -> None:
-        if isinstance(node, dict):
-            if node.get("type") == "number":
-                node["type"] = ["number", "null"]
-            for v in node.values():
-                walk(v)
-        elif isinstance(node, list):
-            for v in node:
-                walk(v)
-
-    walk(tree)
-    return json.dumps(tree, separators=(",", ":"))
-
-
 def _record_channel(cid: int, topic: str, cls: type) -> Channel:
     codec = codec_for(cls)
-    return Channel(cid, topic, topic, codec.schema_name, _nullable_numbers(codec.schema),
+    return Channel(cid, topic, topic, codec.schema_name, codec.schema.decode(),
                    lambda m, _ns: codec.dump(m) if type(m) is cls else None)
 
 
@@ -127,8 +114,31 @@ def _log(m: Any, ns: int) -> bytes | None:
     return foxglove.log_message(m, ns).model_dump_json().encode()
 
 
-def channels() -> list[Channel]:
-    """The channels every client is offered, in a fixed order (ids are stable across runs)."""
+def _map_channels(origin: geo.Origin) -> list[tuple[str, str, str, Callable[[Any, int], bytes | None]]]:
+    """The map's channels, as in the recording: each prism fix as a LocationFix, the mission's rows."""
+
+    def location(m: Any, ns: int) -> bytes | None:
+        if type(m) is not PrismFix or not m.valid:
+            return None
+        return foxglove.location_fix(m.x_m, m.y_m, m.z_m, m.sigma_m, origin, ns).model_dump_json().encode()
+
+    def rows(m: Any, ns: int) -> bytes | None:
+        if type(m) is not MissionRecord:
+            return None
+        doc = geo.field_geojson(Mission.model_validate_json(m.mission_json), origin)
+        return None if doc is None else foxglove.GeoJSON(geojson=doc).model_dump_json().encode()
+
+    fix_topic = f"/position/{TOPIC_SUFFIX[PrismFix]}"
+    return [("/position/location", fix_topic, "foxglove.LocationFix", location),
+            (TOPIC_FIELD_ROWS, TOPIC_MISSION, "foxglove.GeoJSON", rows)]
+
+
+LATCHED = {TOPIC_FIELD_ROWS}  # sent to a new subscriber at once: the rows were published when the mission began
+
+
+def channels(geo_origin: Any = None) -> list[Channel]:
+    """The channels every client is offered, in a fixed order (ids are stable across runs); with a
+    ``geo_origin`` (``[field]``), also ``/position/location`` and ``/field/rows`` (at the end)."""
     fox = [("/pose", TOPIC_POSE, "foxglove.PoseInFrame", _pose), ("/tf", TOPIC_POSE, "foxglove.FrameTransform", _tf),
            ("/log", TOPIC_LOG, "foxglove.Log", _log)]
     out = [Channel(i + 1, t, b, name, foxglove.schema_bytes(name).decode(), fn)
@@ -136,6 +146,10 @@ def channels() -> list[Channel]:
     for topic, cls in ((TOPIC_STATUS, StatusRecord), (TOPIC_FAULT, FaultRecord), (TOPIC_POWER, PowerRecord),
                        (TOPIC_TRANSITION, Transition)):
         out.append(_record_channel(len(out) + 1, topic, cls))
+    origin = geo.origin_of(geo_origin)
+    if origin is not None:
+        for t, b, name, fn in _map_channels(origin):
+            out.append(Channel(len(out) + 1, t, b, name, foxglove.schema_bytes(name).decode(), fn))
     return out
 
 
@@ -150,18 +164,21 @@ class _Client:
     sub: Subscription | None = None
     subs: dict[int, int] = field(default_factory=dict)  # subscription id -> channel id
     last_sent: dict[int, float] = field(default_factory=dict)  # channel id -> loop time
+    new_subs: list[int] = field(default_factory=list)  # subscription ids added by the frame just read
 
 
 class LiveServer:
     """Serves the live view until cancelled; ``run`` it as one of the front's tasks."""
 
-    def __init__(self, bus: Bus, port: ControlPort, clock: Clock, cfg: LiveConfig, version: str = "") -> None:
+    def __init__(self, bus: Bus, port: ControlPort, clock: Clock, cfg: LiveConfig, version: str = "",
+                 geo_origin: Any = None) -> None:
         self.bus = bus
         self.port = port
         self.clock = clock
         self.cfg = cfg
         self.version = version
-        self.channels = {c.id: c for c in channels()}
+        self.channels = {c.id: c for c in channels(geo_origin)}
+        self.latched: dict[int, tuple[int, bytes]] = {}  # channel id -> (unix ns, payload) of a latched channel
         self.by_topic: dict[str, list[Channel]] = {}
         for c in self.channels.values():
             self.by_topic.setdefault(c.bus_topic, []).append(c)
@@ -182,15 +199,36 @@ class LiveServer:
             log.error("live_unavailable", host=cfg.host, port=cfg.port, error=exc.strerror or str(exc))
             return
         self.bound_port = server.sockets[0].getsockname()[1] if server.sockets else cfg.port
+        latch = asyncio.get_running_loop().create_task(self._keep_latched(), name="live-latched")
         self.listening.set()
         log.info("live_listening", url=f"ws://{cfg.host}:{self.bound_port}", channels=len(self.channels))
         try:
             await asyncio.Future()  # until cancelled
         finally:
+            latch.cancel()
             server.close()
             with contextlib.suppress(Exception):
                 async with asyncio.timeout(2.0):
                     await server.wait_closed()
+
+    async def _keep_latched(self) -> None:
+        """Keep the last message of each latched channel, whether or not anyone watches now."""
+        chans = [c for c in self.channels.values() if c.topic in LATCHED]
+        if not chans:
+            return
+        sub = await self.port.call(self.bus.subscribe, sorted({c.bus_topic for c in chans}), maxsize=8)
+        try:
+            while True:
+                topic, msg = await sub.get()
+                for ch in chans:
+                    if ch.bus_topic == topic:
+                        ns = self._unix_ns(msg)
+                        data = self._payload(ch, msg, ns)
+                        if data is not None:
+                            self.latched[ch.id] = (ns, data)
+        finally:
+            with contextlib.suppress(RuntimeError):
+                self.port.post(sub.close)
 
     def summary(self) -> dict[str, Any]:
         dropped = sum(c.sub.dropped for c in self.clients if c.sub is not None)
@@ -220,6 +258,12 @@ class LiveServer:
                 reply = self._on_frame(client, frame)
                 if reply is not None:
                     await ws.send(reply)
+                for sid in client.new_subs:  # a latched channel: its last message at once
+                    hit = self.latched.get(client.subs.get(sid, -1))
+                    if hit is not None:
+                        await ws.send(struct.pack("<BIQ", MESSAGE_DATA, sid, hit[0]) + hit[1])
+                        self.stats["sent"] += 1
+                client.new_subs.clear()
         except ConnectionClosed:
             pass
         except Exception as exc:  # one client's trouble is logged in a line, never the daemon's
@@ -271,6 +315,7 @@ class LiveServer:
                 errors.append(f"subscribe: at most {MAX_SUBSCRIPTIONS} subscriptions per client")
             else:
                 client.subs[sid] = cid
+                client.new_subs.append(sid)
         return self._bad("; ".join(errors)) if errors else None
 
     def _unsubscribe(self, client: _Client, ids: Any) -> str | None:

@@ -210,7 +210,8 @@ class Daemon:
         if self.cfg.live.enabled:
             from idrive.recording.recorder import software_version
 
-            self.live = LiveServer(self.bus, self.port, clock, self.cfg.live, software_version())
+            self.live = LiveServer(self.bus, self.port, clock, self.cfg.live, software_version(),
+                                   geo_origin=self.cfg.field.geo_origin)
             server.extra["live"] = self.live
         if self.recorder is not None:
             server.extra["recorder"] = self.recorder

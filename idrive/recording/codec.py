@@ -4,7 +4,8 @@ The bus carries frozen stdlib dataclasses (``hal.messages``, ``idrive.control.re
 pydantic models (RPC). Each type gets one pydantic serializer, built on first sight and cached:
 about 2–3 µs per message (4 µs for an IMU sample with its ten rounded floats), which is what
 the recorder may spend on the control path. Bytes go out as base64 (``contentEncoding: base64``,
-as Foxglove expects) and NaN as null (read back as NaN).
+as Foxglove expects) and NaN as null (read back as NaN), which the schemas say: every number is
+``"type": ["number", "null"]``.
 
 The dataclasses cannot carry a pydantic config (they live in ``hal``, which knows nothing of
 pydantic), so each gets a *mirror*: a pydantic dataclass with the same fields and our config,
@@ -110,6 +111,25 @@ def _fix_bytes(schema: dict[str, Any]) -> dict[str, Any]:
     return schema
 
 
+def _nan_is_null(schema: dict[str, Any]) -> dict[str, Any]:
+    """Every number in ``schema`` may also be null: that is how NaN and infinity are written
+    (``ser_json_inf_nan="null"``: JSON has no NaN), e.g. a state of charge not yet known. The schema
+    says so, so a reader that checks payloads against it (Foxglove, ``jsonschema``) accepts the file."""
+
+    def walk(node: Any) -> None:
+        if isinstance(node, dict):
+            if node.get("type") == "number":
+                node["type"] = ["number", "null"]
+            for v in node.values():
+                walk(v)
+        elif isinstance(node, list):
+            for v in node:
+                walk(v)
+
+    walk(schema)
+    return schema
+
+
 def _dataclass_codec(cls: type) -> TypeCodec:
     hints = typing.get_type_hints(cls)
     fields = []
@@ -133,7 +153,7 @@ def _dataclass_codec(cls: type) -> TypeCodec:
     mirror = pydantic.dataclasses.dataclass(dataclasses.make_dataclass(cls.__name__, fields), config=JSON_CONFIG)
     ta: TypeAdapter[Any] = TypeAdapter(mirror)
     names = [f.name for f in dataclasses.fields(cls)]
-    schema = _fix_bytes(ta.json_schema(mode="serialization"))
+    schema = _nan_is_null(_fix_bytes(ta.json_schema(mode="serialization")))
     for name, ndigits in kept.items():
         schema["properties"][name]["description"] = f"rounded to {10.0 ** -ndigits:.{ndigits}f}"
     schema["title"] = f"idrive.{cls.__name__}"
@@ -149,6 +169,8 @@ def _dataclass_codec(cls: type) -> TypeCodec:
 
 def _model_codec(cls: type[BaseModel]) -> TypeCodec:
     schema = cls.model_json_schema(mode="serialization")
+    if cls.model_config.get("allow_inf_nan", True) and cls.model_config.get("ser_json_inf_nan", "null") == "null":
+        schema = _nan_is_null(schema)  # a model that may hold NaN writes it as null too
     name = schema.get("title", cls.__name__)
     if "." not in name:
         name = f"idrive.{cls.__name__}"

@@ -18,6 +18,7 @@ from typing import Any
 from pydantic import BaseModel, Field
 
 from idrive.control.records import LogRecord, PoseRecord
+from idrive.recording import geo
 
 WORLD_FRAME = "world"  # the total station's local grid
 ROBOT_FRAME = "base_link"  # the frame's reference point
@@ -103,11 +104,18 @@ class LocationFix(BaseModel):
     position_covariance_type: int = Field(ge=0, le=3)
 
 
+class GeoJSON(BaseModel):
+    """foxglove.GeoJSON: a GeoJSON document as a string (coordinates ``[lon, lat]``, WGS84)."""
+
+    geojson: str
+
+
 MODELS: dict[str, type[BaseModel]] = {
     "foxglove.Log": Log,
     "foxglove.PoseInFrame": PoseInFrame,
     "foxglove.FrameTransform": FrameTransform,
     "foxglove.LocationFix": LocationFix,
+    "foxglove.GeoJSON": GeoJSON,
 }
 
 
@@ -149,20 +157,17 @@ def frame_transform(p: PoseRecord, unix_ns: int) -> FrameTransform:
                           translation=pose.position, rotation=pose.orientation)
 
 
-EARTH_RADIUS_M = 6_378_137.0
-
-
-def location_fix(x_m: float, y_m: float, z_m: float, sigma_m: float, origin: tuple[float, float, float],
+def location_fix(x_m: float, y_m: float, z_m: float, sigma_m: float, origin: geo.Origin | tuple[float, ...],
                  unix_ns: int, frame_id: str = "prism") -> LocationFix:
-    """A local-grid fix (ENU metres from ``origin`` = latitude, longitude, altitude) as a geo fix.
+    """A local-grid fix as a geo fix, through the grid's ``geo_origin`` (``idrive.recording.geo``: the
+    grid as the origin's tangent plane, rotated by its heading, on the WGS84 ellipsoid).
 
-    Flat-earth approximation: exact to millimetres over a field, which is all a total station covers.
-    Only used when the grid is geo-referenced; a bare local grid has no latitude to give.
-    """
-    lat0, lon0, alt0 = origin
-    lat = lat0 + math.degrees(y_m / EARTH_RADIUS_M)
-    lon = lon0 + math.degrees(x_m / (EARTH_RADIUS_M * math.cos(math.radians(lat0))))
+    Only used when the grid is geo-referenced; a bare local grid has no latitude to give. The
+    covariance is isotropic, so it is the same in the grid and in ENU."""
+    o = geo.origin_of(origin)
+    assert o is not None
+    lat, lon, alt = geo.grid_to_geodetic(x_m, y_m, z_m, o)
     var = sigma_m * sigma_m
     return LocationFix(timestamp=Time.from_ns(unix_ns), frame_id=frame_id, latitude=lat, longitude=lon,
-                       altitude=alt0 + z_m, position_covariance=[var, 0, 0, 0, var, 0, 0, 0, var],
+                       altitude=alt, position_covariance=[var, 0, 0, 0, var, 0, 0, 0, var],
                        position_covariance_type=2)

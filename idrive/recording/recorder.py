@@ -22,8 +22,9 @@ Files are created 0640 (``Sink``); ``retention`` deletes the oldest closed recor
 
 Channels: one per topic, JSON encoding, a JSON Schema per message type (``idrive.<Type>``), and
 Foxglove's well-known schemas where they fit (``/pose`` foxglove.PoseInFrame, ``/tf``
-foxglove.FrameTransform, ``/log`` foxglove.Log, ``/<device>/location`` foxglove.LocationFix when a
-``geo_origin`` geo-references the local grid). Every file carries the config, the mission and the
+foxglove.FrameTransform, ``/log`` foxglove.Log; when ``[field] geo_origin`` geo-references the local
+grid, ``/position/location`` foxglove.LocationFix at the prism's rate and ``/field/rows``
+foxglove.GeoJSON, the mission's rows, latched). Every file carries the config, the mission and the
 software version as attachments and metadata.
 """
 
@@ -45,6 +46,7 @@ from mcap.writer import IndexType
 from hal.clock import Clock
 from hal.messages import PrismFix
 from idrive.config import RecorderConfig
+from idrive.control.mission import Mission
 from idrive.control.records import (
     TOPIC_FAULT,
     TOPIC_LOG,
@@ -52,10 +54,11 @@ from idrive.control.records import (
     TOPIC_RECORDER,
     FaultRecord,
     LogRecord,
+    MissionRecord,
     PoseRecord,
     RecorderState,
 )
-from idrive.recording import foxglove
+from idrive.recording import foxglove, geo
 from idrive.recording.codec import TypeCodec, codec_for
 from idrive.recording.config import recorder_config
 from idrive.recording.retention import Retention
@@ -73,6 +76,7 @@ log = structlog.get_logger("idrive.recorder")
 TOPIC_TF = "/tf"
 VIRTUAL_QUEUE_MAX = 20_000  # the queue's bound on virtual time, where a full queue waits instead of dropping
 TOPIC_POSE_INVALID = "/pose/invalid"
+TOPIC_FIELD_ROWS = "/field/rows"
 
 
 def software_version() -> str:
@@ -99,7 +103,7 @@ class Recorder:
                  queue_max: int = 200_000, flush_s: float = 1.0,
                  rotate_bytes: int | None = None, rotate_s: float | None = None,
                  min_free_bytes: int = 0, fsync: bool = False, chunk_size: int = 1024 * 1024,
-                 geo_origin: tuple[float, float, float] | None = None,
+                 geo_origin: Any = None,
                  on_fault: Callable[[FaultRecord], None] | None = None,
                  open_stream: Callable[[Path], IO[bytes]] | None = None,
                  extra_metadata: dict[str, str] | None = None, tf_hz: float = 10.0,
@@ -117,7 +121,7 @@ class Recorder:
         self.min_free_bytes = min_free_bytes
         self.fsync = fsync
         self.chunk_size = chunk_size
-        self.geo_origin = geo_origin
+        self.geo_origin = geo.origin_of(geo_origin)
         self.on_fault = on_fault
         self._open_stream: Callable[[Path], IO[bytes]] = open_stream or Sink  # type: ignore[assignment]
         self._free_bytes = free_bytes_of or free_bytes
@@ -165,6 +169,7 @@ class Recorder:
         def path_for(index: int, unix_ns: int) -> Path:
             return p if index == 0 else p.with_name(f"{p.stem}-{index:03d}{p.suffix}")
 
+        kw.setdefault("geo_origin", geo_origin_of(cfg))
         return cls(path_for, clock, config_json=_dump_json(cfg),
                    mission_json=_dump_json(mission) if mission is not None else None, **kw)
 
@@ -188,6 +193,7 @@ class Recorder:
         kw.setdefault("retry_s", rc.retry_s)
         kw.setdefault("hold_bytes", int(rc.hold_mb * 1e6))
         kw.setdefault("retention", Retention(d, int(rc.keep_gb * 1e9), rc.keep_days * 86400.0))
+        kw.setdefault("geo_origin", geo_origin_of(cfg))
         return cls(path_for, clock, config_json=_dump_json(cfg),
                    mission_json=_dump_json(mission) if mission is not None else None,
                    rotate_bytes=int((rc.rotate_mb if rotate_mb is None else rotate_mb) * 1e6),
@@ -235,7 +241,7 @@ class Recorder:
 
     def set_mission(self, mission: Any) -> None:
         """A new mission: attached to the current file now and to every later one."""
-        self.mission_json = _dump_json(mission)
+        self.mission_json = mission if isinstance(mission, str) else _dump_json(mission)
         if self.accepting:
             self._q.put(("__attach__", "mission.json", self.mission_json.encode(), self._now_ns()))
 
@@ -272,9 +278,33 @@ class Recorder:
         self._q.put((topic, codec, data, now_ns, pub_ns, seq))
         self.enqueued += 1
         if cls is PrismFix and self.geo_origin is not None and msg.valid:
-            fix = foxglove.location_fix(msg.x_m, msg.y_m, msg.z_m, msg.sigma_m, self.geo_origin, pub_ns)
-            self._put(f"/{msg.device}/location", "foxglove.LocationFix", fix.model_dump_json().encode(),
-                      now_ns, pub_ns, seq)
+            self._location(msg, now_ns, pub_ns, seq)
+        elif cls is MissionRecord:
+            self._mission(msg, now_ns, pub_ns, seq)
+
+    # ---- the map (geo_origin) --------------------------------------------------------------------
+    def _location(self, fix: PrismFix, now_ns: int, pub_ns: int, seq: int) -> None:
+        """Each prism fix again as ``/<device>/location`` (foxglove.LocationFix), for the Map panel."""
+        assert self.geo_origin is not None
+        loc = foxglove.location_fix(fix.x_m, fix.y_m, fix.z_m, fix.sigma_m, self.geo_origin, pub_ns)
+        self._put(f"/{fix.device}/location", "foxglove.LocationFix", loc.model_dump_json().encode(),
+                  now_ns, pub_ns, seq)
+
+    def _mission(self, rec: MissionRecord, now_ns: int, pub_ns: int, seq: int) -> None:
+        """A mission started: attach it (the daemon's files get it here), and with a geo-referenced grid
+        put its rows on ``/field/rows`` (foxglove.GeoJSON), latched: every later file opens with them."""
+        if rec.mission_json != self.mission_json:
+            self.set_mission(rec.mission_json)
+        if self.geo_origin is None:
+            return
+        try:
+            rows = geo.field_geojson(Mission.model_validate_json(rec.mission_json), self.geo_origin)
+        except ValueError:
+            return  # not a mission this version can read: the attachment still has it
+        if rows is not None:
+            data = foxglove.GeoJSON(geojson=rows).model_dump_json().encode()
+            self._q.put((TOPIC_FIELD_ROWS, "foxglove.GeoJSON", data, now_ns, pub_ns, seq, "latched"))
+            self.enqueued += 1
 
     def _wait_for_writer(self) -> bool:
         """On virtual time: hold the simulated control loop until the writer has caught up (half the
@@ -415,6 +445,11 @@ class Recorder:
                 loop.call_soon_threadsafe(fn)
                 return
         fn()
+
+
+def geo_origin_of(cfg: Any) -> geo.Origin | None:
+    """The config's ``[field] geo_origin`` (None: a bare local grid, or a config without one)."""
+    return geo.origin_of(getattr(getattr(cfg, "field", None), "geo_origin", None))
 
 
 def _dump_json(obj: Any) -> str:

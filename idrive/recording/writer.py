@@ -150,6 +150,7 @@ class _FileWriter:
         self.down_total_s = 0.0
         self.next_retry = 0.0
         self.deleted = 0
+        self.latched: dict[str, tuple[Any, ...]] = {}  # topic -> its last latched message (Recorder.latch)
 
     # ---- the loop ------------------------------------------------------------------------------
     def run(self) -> None:
@@ -224,6 +225,8 @@ class _FileWriter:
         w.add_attachment(unix_ns, unix_ns, "config.json", "application/json", rec.config_json.encode())
         if rec.mission_json is not None:
             w.add_attachment(unix_ns, unix_ns, "mission.json", "application/json", rec.mission_json.encode())
+        for topic, schema, data, *_rest in list(self.latched.values()):  # every file opens with them
+            self.write((topic, schema, data, unix_ns, unix_ns, 0))
         self.stream.flush()
         if rec.state == "idle":  # the first file: recording has begun
             rec._state("recording", "", self.path, 0)
@@ -257,7 +260,9 @@ class _FileWriter:
                 self.unconfirmed.append((item, -1, 0))
                 raise
             return
-        _, schema, data, log_ns, pub_ns, seq = item
+        _, schema, data, log_ns, pub_ns, seq = item[:6]
+        if len(item) > 6:  # latched: written again at the start of every later file
+            self.latched[topic] = item[:6]
         cid = self.channel(topic, schema)
         self.unconfirmed.append((item, cid, log_ns))
         before = self.stream.tell()
