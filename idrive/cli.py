@@ -12,7 +12,7 @@ import json
 import os
 import sys
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, ClassVar
 
 from hal.errors import HalError
 from idrive.cliargs import number, seed, with_exit_table, writable_file
@@ -221,7 +221,8 @@ class _ConsoleFrom:
     drop the rest. Last, so that the recorder's tap (inserted before it) still puts every INFO event
     of a simulated run on ``/log``, while stdout stays the command's own (``simulate --json``)."""
 
-    ORDER = {"debug": 10, "info": 20, "warning": 30, "warn": 30, "error": 40, "critical": 50, "exception": 40}
+    ORDER: ClassVar[dict[str, int]] = {"debug": 10, "info": 20, "warning": 30, "warn": 30, "error": 40,
+                                       "critical": 50, "exception": 40}
 
     def __init__(self, level: int) -> None:
         import structlog

@@ -228,3 +228,54 @@ def test_the_live_view_is_off_by_default(tmp_path: Path) -> None:
         return d.live is None
 
     assert run_in_process(sim_cfg(), tmp_path / "d.sock", scenario) is True
+
+
+def test_with_a_geo_origin_the_map_channels_are_live_and_the_rows_latched(tmp_path: Path) -> None:
+    origin = {"lat": 48.137, "lon": 11.575, "alt": 520.0, "heading_deg": 20.0}
+    field = {"origin": [0.0, 0.0], "heading_deg": 90.0, "row_spacing_m": 0.75}
+
+    async def scenario(d: Daemon) -> dict[str, Any]:
+        c = await Client.connect(tmp_path / "d.sock")
+        try:
+            await c.call("mission.start", {"name": "rows", "field": field,
+                                           "steps": [{"maneuver": "field", "rows": 3, "length_m": 10.0}]})
+            await asyncio.sleep(1.0)
+            ws, _info, chans = await open_view(d)  # connected after the mission began: the rows are latched
+            try:
+                await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+                    {"id": 1, "channelId": chans["/field/rows"]["id"]},
+                    {"id": 2, "channelId": chans["/position/location"]["id"]}]}))
+                got: dict[int, list[Any]] = {1: [], 2: []}
+                async with asyncio.timeout(8.0):
+                    while not got[1] or len(got[2]) < 2:
+                        frame = await ws.recv()
+                        assert isinstance(frame, bytes)
+                        got[struct.unpack_from("<I", frame, 1)[0]].append(json.loads(frame[13:]))
+            finally:
+                await ws.close()
+            await c.call("mission.abort")
+            return {"chans": chans, "got": got}
+        finally:
+            await c.close()
+
+    out = run_in_process(live_cfg(**{"field.geo_origin": origin}), tmp_path / "d.sock", scenario)
+    chans, got = out["chans"], out["got"]
+    assert chans["/position/location"]["schemaName"] == "foxglove.LocationFix"
+    assert chans["/field/rows"]["schemaName"] == "foxglove.GeoJSON"
+    upstream = Path(__file__).parent / "data" / "foxglove"
+    jsonschema.validate(got[1][0], json.loads((upstream / "GeoJSON.json").read_text()))
+    assert len(json.loads(got[1][0]["geojson"])["features"]) == 3
+    for loc in got[2]:
+        jsonschema.validate(loc, json.loads((upstream / "LocationFix.json").read_text()))
+        assert loc["latitude"] == pytest.approx(48.137, abs=1e-3)
+        assert loc["longitude"] == pytest.approx(11.575, abs=1e-3)
+
+
+def test_without_a_geo_origin_no_map_channel_is_offered(tmp_path: Path) -> None:
+    async def scenario(d: Daemon) -> set[str]:
+        ws, _info, chans = await open_view(d)
+        await ws.close()
+        return set(chans)
+
+    topics = run_in_process(live_cfg(), tmp_path / "d.sock", scenario)
+    assert "/pose" in topics and not {"/position/location", "/field/rows"} & topics

@@ -27,7 +27,7 @@ import structlog
 from idrive.control._state import Event, State
 from idrive.control.sequence import Result
 
-log = structlog.get_logger("idrive.journal").bind(logger="idrive.journal")
+log = structlog.get_logger("idrive.journal")
 
 ENDED = (State.IDLE, State.FAULT, State.ESTOP)
 FAULT_EVENTS = (Event.FAULT.value, Event.STROKE_TIMEOUT.value, Event.ACTUATOR_TIMEOUT.value)

@@ -21,6 +21,8 @@
   (recorded, logged with both ids; the old holder gets a ``lease.lost`` notification). If the
   holder calls nothing for ``lease_s``, the mission is paused with the reason "lease expired"
   (a manual move in IDLE is stopped). A vanished holder is the same case.
+  The journal says each: ``lease_taken`` (INFO: client, method, previous holder), ``lease_lost``
+  (WARNING: cause expired or taken), ``lease_ended`` (INFO: released, or the motion is over).
 - **Telemetry**: ``subscribe`` takes a bounded bus subscription; a pump task writes notifications
   without ever awaiting the client. Past ``max_write_buffer`` queued bytes messages are dropped
   (counted); a subscriber still over it after ``slow_subscriber_s`` is cut off (counted). The
@@ -348,6 +350,9 @@ class RpcServer:
     def _after(self, call: Call, result: Any) -> None:
         s: Session | None = call.session
         if s is not None and call.spec.motion:
+            if self.motion_owner != s.id:
+                log.info("lease_taken", client=s.id, uid=s.uid, method=call.spec.name, previous=self.motion_owner,
+                         lease_s=self.cfg.lease_s)
             self.motion_owner = s.id
             s.lease_lost_to = None
 
@@ -361,7 +366,8 @@ class RpcServer:
         self.motion_owner = s.id
         s.last_seen = self.sup.now()
         self.stats["lease_taken"] += 1
-        log.warning("lease_taken", client=s.id, uid=s.uid, previous=old)
+        log.info("lease_taken", client=s.id, uid=s.uid, method="lease.take", previous=old, lease_s=self.cfg.lease_s)
+        log.warning("lease_lost", client=old, cause="taken", by=s.id, uid=s.uid)
         self.port.publish(TOPIC_RPC_CLIENT, RpcClientRecord(self.sup.now(), s.id, "lease_taken", s.uid, s.gid,
                                                             s.pid, s.role, f"from client {old} to client {s.id}"))
         prev = self.sessions.get(old)
@@ -395,6 +401,7 @@ class RpcServer:
             if not await self.port.call(self._motion_active):
                 if self.motion_owner == owner:
                     self.motion_owner = None  # the motion it started is over (done, paused, stopped)
+                    log.info("lease_ended", client=owner, reason="the motion is over")
                 continue
             s = self.sessions.get(owner)
             last = s.last_seen if s is not None else self._gone_last_seen.get(owner, -1e18)
@@ -408,7 +415,10 @@ class RpcServer:
     def _end_lease(self, owner: int, event: str, why: str) -> None:
         self.motion_owner = None
         state = self.sup.state
-        log.warning(event, client=owner, state=state.value, lease_s=self.cfg.lease_s)
+        if event == "lease_expired":
+            log.warning("lease_lost", client=owner, cause="expired", state=state.value, lease_s=self.cfg.lease_s)
+        else:
+            log.info("lease_ended", client=owner, reason=why, state=state.value)
         self.port.publish(TOPIC_RPC_CLIENT, RpcClientRecord(self.sup.now(), owner, event,
                                                             detail=f"{why}, in {state}"))
         self.port.post(self._stop_leased_motion, owner, "lease expired" if event == "lease_expired" else why)

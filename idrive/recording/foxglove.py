@@ -129,8 +129,17 @@ def schema_bytes(name: str) -> bytes:
 LEVELS = {"debug": 1, "info": 2, "warning": 3, "warn": 3, "error": 4, "critical": 5, "fatal": 5, "exception": 4}
 
 
+def _kv(value: Any) -> str:
+    """A field's value in the message: bare when it is one word, else JSON-quoted, so ``k=v`` pairs parse back."""
+    text = str(value)
+    if text and not any(c.isspace() or c in '="' for c in text):
+        return text
+    return json.dumps(text, ensure_ascii=False)
+
+
 def log_message(rec: LogRecord, unix_ns: int, name: str = "idrive") -> Log:
-    extra = " ".join(f"{k}={v}" for k, v in rec.fields.items() if k not in ("logger", "file", "line"))
+    """The event, then its fields as ``key=value`` (a value with spaces in double quotes, JSON-escaped)."""
+    extra = " ".join(f"{k}={_kv(v)}" for k, v in rec.fields.items() if k not in ("logger", "file", "line"))
     return Log(
         timestamp=Time.from_ns(unix_ns), level=LEVELS.get(rec.level.lower(), 0),
         message=f"{rec.event} {extra}".strip(), name=rec.fields.get("logger", name),
