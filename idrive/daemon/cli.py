@@ -23,6 +23,22 @@ def cmd_ctl(args: argparse.Namespace) -> int:
     return run(args)
 
 
+class _Intermixed(argparse.ArgumentParser):
+    """A verb whose options may come anywhere on the line (``idrive ctl mission.start --wait steps=...``):
+    argparse's intermixed parsing, used whenever the verb's arguments are parsed."""
+
+    _inner = False
+
+    def parse_known_args(self, args: Any = None, namespace: Any = None) -> Any:  # type: ignore[override]
+        if self._inner:  # parse_known_intermixed_args calls back in here
+            return super().parse_known_args(args, namespace)
+        self._inner = True
+        try:
+            return self.parse_known_intermixed_args(args, namespace)
+        finally:
+            self._inner = False
+
+
 def add_commands(sub: Any) -> None:
     r = sub.add_parser("run", help="run the daemon: supervisor, JSON-RPC socket, systemd notify (until SIGTERM)")
     r.add_argument("--config", default=None, help="TOML config (default: configs/sim.toml)")
@@ -32,13 +48,22 @@ def add_commands(sub: Any) -> None:
     r.add_argument("--sim-speed", type=number(gt=0, le=1e6), default=None, help=argparse.SUPPRESS)
     r.set_defaults(fn=cmd_run)
 
-    c = sub.add_parser("ctl", help="call the daemon: idrive ctl METHOD [key=value ...] | idrive ctl watch")
+    parser_class, sub._parser_class = sub._parser_class, _Intermixed
+    try:
+        c = sub.add_parser("ctl", help="call the daemon: idrive ctl METHOD [key=value ...] | idrive ctl watch")
+    finally:
+        sub._parser_class = parser_class
     c.add_argument("--socket", default=None, help="default: $IDRIVE_SOCKET, /run/idrive/idrive.sock, "
                                                    "or idrive run's default")
     c.add_argument("--timeout", type=number(gt=0, le=3600), default=10.0,
                    help="seconds to wait for the reply, > 0 (exit 5 when none comes)")
-    c.add_argument("--no-hold", action="store_true", help="after a motion call, return at once "
-                                                          "(the daemon pauses it when the lease runs out)")
+    c.add_argument("--wait", action="store_true",
+                   help="after a motion call, stay: hold its lease (heartbeats), print each state change, and "
+                        "return when the motion is over (exit 3 if it ends in FAULT or ESTOP); without it ctl "
+                        "returns once the daemon accepted the call, and the daemon pauses the motion when the "
+                        "lease (rpc.lease_s) runs out")
+    c.add_argument("--no-hold", action="store_true",
+                   help="return once the call is accepted: the default now (kept for old scripts)")
     c.add_argument("--compact", action="store_true", help="one-line JSON")
     c.add_argument("--trust-uid", type=int, action="append", default=None, metavar="UID",
                    help="also trust a daemon served by this uid (root, you and the idrive user are trusted)")

@@ -6,9 +6,12 @@ taken as a string (``reason=person in the row``). The result is printed as JSON;
 stderr as ``error CODE: message`` and the exit code is 1 (2 for bad arguments, 5 when the daemon
 cannot be reached or does not answer; 3 when a held motion ends in FAULT or ESTOP: idrive.errors.Exit).
 
-Motion methods hold the lease: ctl stays connected, sends ``heartbeat`` and prints the status
-until the motion is over (IDLE, PAUSED, FAULT, ESTOP); Ctrl-C then pauses the mission (the lease
-runs out). ``--no-hold`` returns at once, and the daemon pauses the motion after ``lease_s``.
+ctl returns as soon as the daemon has accepted the call. A motion method (``mission.start``...)
+makes this client the lease holder; once ctl has gone, the daemon pauses the motion after
+``rpc.lease_s`` (it is a dead man's switch), which ctl says on stderr. ``--wait`` holds the lease:
+ctl stays connected, sends ``heartbeat`` and prints the status at each state change until the
+motion is over (IDLE, PAUSED, FAULT, ESTOP); Ctrl-C then pauses the mission (the lease runs out).
+Options may come anywhere on the line (``idrive ctl mission.start steps=... --wait``).
 
 ``idrive ctl watch``: a live status line from ``/status`` telemetry.
 """
@@ -251,8 +254,9 @@ async def watch(client: Client, out: Any = sys.stdout, once: bool = False) -> in
             st = note["params"]["msg"]
 
 
-async def hold(client: Client, lease_s: float, out: Any = sys.stderr) -> int:
-    """Heartbeat within the lease until the motion is over; print each state change."""
+async def hold(client: Client, lease_s: float, out: Any = None) -> int:
+    """Heartbeat within the lease until the motion is over; print each state change (on stderr)."""
+    out = out if out is not None else sys.stderr
     last = ""
     while True:
         st = await client.call("status")
@@ -266,6 +270,8 @@ async def hold(client: Client, lease_s: float, out: Any = sys.stderr) -> int:
 
 
 async def run_ctl(args: argparse.Namespace) -> int:
+    if getattr(args, "wait", False) and getattr(args, "no_hold", False):
+        raise CtlError(0, "--wait and --no-hold contradict each other: give one", EXIT_USAGE)
     path = client_socket_path(args.socket)
     client = await Client.connect(path, trust_uids=args.trust_uid or ())
     try:
@@ -274,8 +280,12 @@ async def run_ctl(args: argparse.Namespace) -> int:
         params = parse_params(args.params)
         result = await client.call(args.method, params, timeout=args.timeout)
         print(json.dumps(result, indent=None if args.compact else 2, sort_keys=True))
-        if args.method in MOTION and not args.no_hold:
+        if args.method in MOTION:
             lease = float((await client.call("heartbeat"))["lease_s"])
+            if not args.wait:
+                print(f"accepted; this client's lease ends now: the daemon pauses the motion in {lease:g} s unless a "
+                      "client holds it (--wait holds it until the motion is over)", file=sys.stderr)
+                return 0
             try:
                 return await hold(client, lease)
             except asyncio.CancelledError:
