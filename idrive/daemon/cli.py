@@ -29,7 +29,7 @@ class _Intermixed(argparse.ArgumentParser):
 
     _inner = False
 
-    def parse_known_args(self, args: Any = None, namespace: Any = None) -> Any:  # type: ignore[override]
+    def parse_known_args(self, args: Any = None, namespace: Any = None) -> Any:
         if self._inner:  # parse_known_intermixed_args calls back in here
             return super().parse_known_args(args, namespace)
         self._inner = True
