@@ -82,9 +82,13 @@ def _parsers(p: argparse.ArgumentParser) -> Iterator[argparse.ArgumentParser]:
 
 
 def with_exit_table(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """The exit-code table as the epilog of ``p`` and of every subcommand under it."""
+    """Examples (``idrive.cli_examples``) and the exit-code table as the epilog of ``p`` and of every
+    subcommand under it."""
+    from idrive.cli_examples import examples_for
+
     table = exit_table()
     for parser in _parsers(p):
-        parser.epilog = f"{parser.epilog}\n\n{table}" if parser.epilog else table
+        parts = [x for x in (parser.epilog, examples_for(parser.prog), table) if x]
+        parser.epilog = "\n\n".join(parts)
         parser.formatter_class = argparse.RawDescriptionHelpFormatter
     return p

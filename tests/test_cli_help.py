@@ -58,3 +58,26 @@ def test_python_dash_m_idrive_is_the_same_command() -> None:
     out = subprocess.run([sys.executable, "-m", "idrive", "--help"], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0 and out.stdout.startswith("usage: idrive")
     assert "simulate" in out.stdout and "exit codes" in out.stdout
+
+
+def test_every_verb_has_an_example_that_parses() -> None:
+    """Each verb's --help shows at least one example, and every example is a command line the parser takes."""
+    import shlex
+
+    from idrive.cli_examples import EXAMPLES
+
+    missing = []
+    for path, p in verbs(build_parser()):
+        prog = " ".join(("idrive", *path))
+        if "examples:\n  idrive" not in (p.epilog or "") and "examples:\n  candump" not in (p.epilog or ""):
+            missing.append(prog)
+    assert missing == []
+    for prog, lines in EXAMPLES.items():
+        for line in lines:
+            cmd = line.split("#")[0].split("|")[-1].split(">")[0].split("||")[0]
+            words = shlex.split(cmd)
+            assert words[0] == "idrive", line
+            try:
+                build_parser().parse_args(words[1:])
+            except SystemExit as exc:
+                pytest.fail(f"{prog}: example {line!r} does not parse (exit {exc.code})")
