@@ -30,6 +30,7 @@ from typing import Any
 from idrive.config import ROOT, AppConfig, load_config
 from idrive.control.mission import Mission, load_mission, parse_mission
 from idrive.errors import Exit
+from idrive.progress import Progress
 
 # Optional figures from other packages: name -> (module, function, kwargs). Missing ones are skipped.
 EXTRA: dict[str, tuple[str, str, dict[str, Any]]] = {
@@ -229,7 +230,30 @@ def _line(name: str, f: dict[str, Any]) -> str:
                 f"({f['sim_per_wall']}x)")
     if name == "peak_rss":
         return f"peak RSS: {f['mb']} MB"
-    return f"{name}: {json.dumps(f, default=str)}"
+    return f"{name}: {human(f)}"
+
+
+def human(v: Any) -> str:
+    """A figure for people: floats to 4 significant digits, dicts as ``key value`` pairs (``--json`` keeps
+    every digit)."""
+    if isinstance(v, bool) or v is None:
+        return str(v).lower() if isinstance(v, bool) else "-"
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    if isinstance(v, dict):
+        return ", ".join(f"{k} {human(x)}" for k, x in v.items())
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(human(x) for x in v) + "]"
+    return str(v)
+
+
+def headline_table(figures: dict[str, Any]) -> str:
+    """The headline figures as an aligned, rounded table (what ``idrive bench`` ends with on a terminal)."""
+    rows = headline(figures)
+    if not rows:
+        return ""
+    width = max(len(k) for k in rows)
+    return "\n".join(["headline:", *(f"  {k:<{width}}  {human(v)}" for k, v in rows.items())])
 
 
 def run_bench(quick: bool = False, out: Callable[[str], None] = print) -> dict[str, Any]:
@@ -239,12 +263,19 @@ def run_bench(quick: bool = False, out: Callable[[str], None] = print) -> dict[s
     out(f"machine: {m['nproc']} CPUs ({m['cpu']}), Python {m['python']}, load {m['loadavg_1m_at_start']}")
 
     rss_after: dict[str, float] = {}  # peak RSS after each figure: which one needed the memory
+    planned = 2 + (0 if quick else 2) + sum(1 for n in EXTRA if not quick or n in QUICK) + 1
+    progress = Progress(planned, "bench")
+    done = [0]
 
     def add(name: str, fn: Callable[[], dict[str, Any] | None]) -> None:
+        progress.update(done[0], f"{done[0] + 1}/{planned} {name}")
         try:
             value = fn()
         except Exception as exc:  # a broken benchmark is reported, not fatal
             value = {"error": f"{type(exc).__name__}: {exc}"}
+        finally:
+            done[0] += 1
+            progress.close()  # the result line starts clean
         if value is not None:
             figures[name] = value
             rss_after[name] = _maxrss_mb()
@@ -290,5 +321,6 @@ def main(args: argparse.Namespace) -> int:
             figures = run_bench(quick=args.quick, out=lambda s: print(s, file=sys.stderr))
         print(json.dumps(figures, sort_keys=True, default=str))
     else:
-        run_bench(quick=args.quick)
+        figures = run_bench(quick=args.quick)
+        print(headline_table(figures))
     return 0

@@ -41,6 +41,7 @@ from idrive.control.mission import Mission, load_mission
 from idrive.control.records import TOPIC_FAULT_INJECTED, FaultInjected, FaultRecord
 from idrive.control.sequence import Transition
 from idrive.control.supervisor import MissionFinished, Supervisor
+from idrive.progress import Progress
 from idrive.vtime import run_virtual
 from sim_backends.faults import FaultSpec
 from sim_backends.world import world_for
@@ -205,7 +206,7 @@ async def _drive(sup: Supervisor, mon: Monitor, hours: float, seed: int, faults:
 
 
 def run_soak(hours: float, seed: int = 1, faults: str | None = "random", *, record: bool = True,
-             cfg: AppConfig | None = None, log_dir: str | None = None) -> dict[str, Any]:
+             cfg: AppConfig | None = None, log_dir: str | None = None, progress: bool = True) -> dict[str, Any]:
     """Run the soak; returns the JSON report (``clean`` is True when no invariant was broken)."""
     wall0 = time.monotonic()
     cpu0 = time.process_time()
@@ -239,8 +240,21 @@ def run_soak(hours: float, seed: int = 1, faults: str | None = "random", *, reco
         async def drive(s: Supervisor) -> None:
             await _drive(s, mon, hours, seed, faults == "random", missions, report)
 
+        async def show(s: Supervisor) -> None:
+            """The simulated hours done, on a terminal (``idrive.progress``): every simulated minute."""
+            bar = Progress(hours * 3600.0, f"soak seed {seed}")
+            if not bar.on:
+                return
+            try:
+                while True:
+                    bar.update(s.now(), f"{s.now() / 3600:.2f} of {hours:g} simulated h, "
+                                        f"{report['missions']} missions")
+                    await asyncio.sleep(60.0)
+            finally:
+                bar.close()
+
         try:
-            await sup.run(None, until_done=False, extra_tasks=[drive])
+            await sup.run(None, until_done=False, extra_tasks=[drive, *([show] if progress else [])])
         finally:
             if recorder is not None:
                 await asyncio.to_thread(recorder.close, 600.0)
@@ -318,12 +332,17 @@ def run_soak_jobs(hours: float, seed: int = 1, faults: str | None = "random", *,
     one merged report: the machine's cores used, each robot's invariants checked on its own."""
     if jobs <= 1:
         return run_soak(hours, seed, faults, record=record, log_dir=log_dir)
-    from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures import ProcessPoolExecutor, as_completed
 
     wall0 = time.monotonic()
     with ProcessPoolExecutor(max_workers=jobs) as pool:
-        futs = [pool.submit(run_soak, hours / jobs, seed + i, faults, record=record, log_dir=log_dir)
-                for i in range(jobs)]
+        futs = [pool.submit(run_soak, hours / jobs, seed + i, faults, record=record, log_dir=log_dir,
+                            progress=False) for i in range(jobs)]
+        bar = Progress(jobs, f"soak, {jobs} robots")
+        bar.update(0, f"0 of {jobs} done")
+        for n, _f in enumerate(as_completed(futs), 1):
+            bar.update(n, f"{n} of {jobs} done")
+        bar.close()
         parts = [f.result() for f in futs]
     out: dict[str, Any] = {"hours": hours, "seed": seed, "faults": faults or "none", "jobs": jobs, "parts": parts}
     for k in ("missions", "missions_completed", "faults_injected", "resets", "latent", "battery_swaps",

@@ -15,7 +15,6 @@ import contextlib
 import json
 import mmap
 import os
-import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,6 +24,7 @@ from mcap.reader import make_reader
 from mcap.records import Attachment, Channel, Chunk, DataEnd, Footer, Message, Metadata, Schema, Statistics
 
 from idrive.errors import InputError
+from idrive.progress import Progress
 from idrive.recording.mcapwalk import NotMcap, Skipped, Walk, check_magic
 
 RECOVER_METADATA = "idrive.recover"  # what ``recover`` could not copy, written into the copy
@@ -80,29 +80,6 @@ class Recording:
         return max(0, self.statistics.message_count - self.messages)
 
 
-class Progress:
-    """A percentage on stderr while a long file is read (only on a terminal)."""
-
-    def __init__(self, total: int, label: str, stream: IO[str] | None = None) -> None:
-        self.total = max(total, 1)
-        self.label = label
-        self.stream = stream or sys.stderr
-        self.on = self.stream.isatty() and total > 5_000_000
-        self._last = -1
-
-    def update(self, done: int) -> None:
-        if self.on:
-            pct = int(100 * done / self.total)
-            if pct != self._last:
-                self._last = pct
-                self.stream.write(f"\r{self.label}: {pct:3d} %")
-                self.stream.flush()
-
-    def close(self) -> None:
-        if self.on:
-            self.stream.write("\r" + " " * (len(self.label) + 8) + "\r")
-
-
 def open_recording(path: str | Path) -> IO[bytes]:
     """The file, opened for reading, known to start like an MCAP file; else an ``InputError`` saying why."""
     try:
@@ -138,7 +115,7 @@ def scan(path: str | Path, on_message: Callable[[Recording, Channel, Message], N
             rec.channels.update(summary.channels)
             rec.statistics = summary.statistics
         size = os.fstat(f.fileno()).st_size
-        progress = Progress(size, f"reading {Path(path).name}")
+        progress = Progress(size, f"reading {Path(path).name}", min_total=5_000_000)
         with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as buf:
             walk = Walk(buf, validate_crcs=validate_crcs, name=str(path))
             in_data = True
