@@ -7,10 +7,19 @@ SYSTEM := $(VENV)/.system
 
 .PHONY: run test lint bench clean
 
+# Each step says what it does: a fresh install takes a minute or two, and pip shows what it fetches.
+# setuptools' "Editable installation" note (information, not a deprecation: this is a flat layout on
+# purpose) is filtered; any real warning still shows.
+export PIP_DISABLE_PIP_VERSION_CHECK := 1
 $(STAMP): pyproject.toml
+	@echo "==> creating the virtual environment $(VENV) ($(PYTHON))"
 	$(PYTHON) -m venv $(VENV)
+	@echo "==> upgrading pip in $(VENV)"
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[test,dev]'
+	@echo "==> installing idrive and its dependencies into $(VENV) (a minute or two on a fresh clone)"
+	PYTHONWARNINGS="ignore:Editable installation:UserWarning" \
+	    $(BIN)/python -m pip install --progress-bar off -e '.[test,dev]'
+	@echo "==> $(VENV) is ready"
 	touch $(STAMP)
 
 # Debian packages that some tests drive for real (chromium, mosquitto): installed when we are root
@@ -20,6 +29,7 @@ $(SYSTEM): tools/system-packages | $(STAMP)
 	touch $(SYSTEM)
 
 run: $(STAMP)
+	@echo "==> the simulated robot drives configs/missions/demo.toml (idrive demo; Ctrl-C stops it)"
 	$(BIN)/idrive demo
 
 # two workers: CI and the tablet-class bench machines have two cores; a file with costly module
