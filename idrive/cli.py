@@ -8,11 +8,12 @@ from __future__ import annotations
 import argparse
 import errno
 import importlib
+import io
 import json
 import os
 import sys
 from collections.abc import Sequence
-from typing import Any, ClassVar
+from typing import Any, ClassVar, TextIO, cast
 
 from hal.errors import HalError
 from idrive.cliargs import number, seed, with_exit_table, writable_file
@@ -101,6 +102,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         except FaultScheduleError as exc:
             raise InputError(exc.source, exc.errors) from None
     result = simulate(cfg, mission, speed=args.speed, log_path=args.log, faults=faults)
+    if args.log:
+        result = _as_recorded(result, args.log)
     if args.json:
         print(json.dumps(result, sort_keys=True))
     else:
@@ -108,6 +111,20 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
         print_summary(result)
     return Exit.OK if result["final_state"] == "IDLE" and not result["faults"] else Exit.MISSION
+
+
+def _as_recorded(result: dict[str, Any], path: str) -> dict[str, Any]:
+    """With ``--log``, the run's figures as ``idrive log info`` computes them from the file, so the two
+    agree to the last digit: the recording keeps each quantity at its stated precision (0.1 mm,
+    0.001°...; ``idrive.recording.codec``), and the same code over the same numbers gives the same
+    figures. A file that did not keep every message (recorder down, dropped) keeps the run's own."""
+    from idrive.review.logs import info
+
+    rec = info(path)
+    if not rec["complete"] or rec.get("partial") or rec["dropped"]:
+        return result
+    figures: dict[str, Any] = rec["summary"]
+    return {**result, **figures}
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
@@ -249,7 +266,18 @@ def _tool_logging() -> None:
                                     structlog.processors.TimeStamper(fmt="%H:%M:%S", utc=True),
                                     _ConsoleFrom(level)],
                         wrapper_class=structlog.make_filtering_bound_logger(logging.INFO),
-                        logger_factory=structlog.PrintLoggerFactory(sys.stderr), cache_logger_on_first_use=False)
+                        logger_factory=lambda *_a: structlog.PrintLogger(cast(TextIO, _Stderr())),
+                        cache_logger_on_first_use=False)
+
+
+class _Stderr(io.TextIOBase):
+    """Whatever ``sys.stderr`` is when a line is written (not when logging was set up)."""
+
+    def write(self, text: str) -> int:
+        return sys.stderr.write(text)
+
+    def flush(self) -> None:
+        sys.stderr.flush()
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -121,3 +121,23 @@ def test_the_run_is_told_in_the_journal_and_on_the_recordings_log(story: dict[st
     # each mission begins and ends once
     assert [e["mission"] for e in journal if e["event"] == "mission_started"] == ["one", "two"]
     assert [e["outcome"] for e in journal if e["event"] == "mission_ended"] == ["done", "estop"]
+
+
+def test_a_log_stream_that_cannot_be_written_never_stops_the_robot() -> None:
+    """The journal runs inside the supervisor's dispatch: an e-stop must be executed even when the
+    journal's stream is gone (a closed pipe, a full disk under journald)."""
+    from idrive.control._state import Event
+    from idrive.control.journal import Journal
+    from idrive.control.sequence import Result, Transition
+
+    class Broken:
+        def __getattr__(self, level: str) -> Any:
+            def fail(*_a: Any, **_k: Any) -> None:
+                raise ValueError("I/O operation on closed file.")
+            return fail
+
+    j = Journal(Broken())
+    res = Result(transitions=[Transition(1.0, "supervisor", "RUNNING", "ESTOP", Event.ESTOP.value, "estop", "x")])
+    j.apply(res, None, "rpc:1")  # does not raise
+    j.fault("stale_imu", "imu", "no sample", "safe_stop", "RUNNING", 0.1)
+    assert j.log.failed == 3  # state_changed, estop, fault: counted, not raised

@@ -52,11 +52,32 @@ def _step_fields(step: Any) -> dict[str, Any]:
     return {k: (v.value if hasattr(v, "value") else v) for k, v in step.model_dump(exclude_none=True).items()}
 
 
+class _Guarded:
+    """The logger, but a log line that cannot be written (a closed or full stream, a broken renderer)
+    is dropped and counted: the journal runs inside the supervisor's dispatch, and telling the story
+    must never stop the robot from being stopped."""
+
+    def __init__(self, logger: Any) -> None:
+        self.logger = logger
+        self.failed = 0
+
+    def __getattr__(self, level: str) -> Any:
+        method = getattr(self.logger, level)
+
+        def emit(event: str, **fields: Any) -> None:
+            try:
+                method(event, **fields)
+            except Exception:
+                self.failed += 1
+
+        return emit
+
+
 class Journal:
     """What the journal has said so far of the running mission (pure bookkeeping over structlog)."""
 
     def __init__(self, logger: Any = None) -> None:
-        self.log = logger or log
+        self.log = _Guarded(logger or log)
         self.mission: Any = None
         self.mission_t0 = 0.0
         self.step = -1

@@ -138,6 +138,7 @@ class Summary:
         self.injected: list[dict[str, Any]] = []  # fault injection (sim_backends.faults), with reactions
         self.power0: PowerStatus | None = None
         self.power1: PowerStatus | None = None
+        self._over = False  # the mission span has ended: what comes after it is not the mission's
         self.min_volts = math.inf
         self._t = 0.0
 
@@ -149,7 +150,8 @@ class Summary:
                 r.TOPIC_TRANSITION, r.TOPIC_STROKE, r.TOPIC_FAULT, r.TOPIC_FAULT_INJECTED, r.TOPIC_LEG]
 
     def spans(self) -> list[_Span]:
-        return [s for s in (self.mission, self.step, self.row) if s is not None]
+        """The spans still open: an ended mission takes nothing more (a recording goes on after it)."""
+        return [s for s in (None if self._over else self.mission, self.step, self.row) if s is not None]
 
     def feed(self, topic: str, msg: Any) -> None:
         t = getattr(msg, "t", self._t)
@@ -194,10 +196,18 @@ class Summary:
                                       "reaction": None, "cause": None, "latency_s": None, "bound_s": None,
                                       "reactions": []})
         elif isinstance(msg, PowerStatus):
-            if self.power0 is None:
-                self.power0 = msg
-            self.power1 = msg
-            self.min_volts = min(self.min_volts, msg.volts)
+            self._on_power_status(msg)
+
+    def _on_power_status(self, msg: PowerStatus) -> None:
+        """The power block covers the mission, as the top line does: from the last status before it
+        began (or the first one after) to the one published as it ended (``Supervisor._apply``)."""
+        if self._over and self.mission is not None and msg.t > self.mission.t1 + 1e-9:
+            return
+        if self.power0 is None or self.mission is None or msg.t <= self.mission.t0 + 1e-9:
+            self.power0 = msg
+            self.min_volts = msg.volts
+        self.power1 = msg
+        self.min_volts = min(self.min_volts, msg.volts)
 
     def _pair(self, msg: FaultRecord) -> None:
         """A fault record answers the open injections on its device (a CAN fault: any actuator)."""
@@ -222,7 +232,9 @@ class Summary:
         def num(v: float, nd: int = 3) -> float | None:
             return round(v, nd) if math.isfinite(v) else None
 
-        return {"soc_start": num(p0.soc, 4), "soc_end": num(p1.soc, 4), "energy_wh": num(p1.energy_wh - p0.energy_wh),
+        # the mission's energy is the top line's (the same /power samples), not a second difference of 1 Hz statuses
+        energy = self.mission.figures()["energy_wh"] if self.mission is not None else p1.energy_wh - p0.energy_wh
+        return {"soc_start": num(p0.soc, 4), "soc_end": num(p1.soc, 4), "energy_wh": num(energy),
                 "charge_ah": num(p1.charge_ah - p0.charge_ah, 4), "volts_min": num(self.min_volts, 2),
                 "wh_per_cycle": num(p1.wh_per_cycle, 4), "last_cycle_wh": num(p1.cycle_wh, 4),
                 "maneuver_wh": num(p1.maneuver_wh, 4), "mean_power_w": num(p1.mean_power_w),
@@ -268,10 +280,12 @@ class Summary:
             if tr.to_state == "RUNNING" and tr.from_state == "IDLE":
                 self.mission = self._new_span(tr.t)
                 self.steps = []
+                self._over = False
             elif tr.to_state in ("IDLE", "FAULT", "ESTOP"):
                 self._close_step(tr.t)
-                if self.mission is not None:
+                if self.mission is not None and not self._over:  # a later reset is not the mission's end
                     self.mission.t1 = tr.t
+                    self._over = True
         elif tr.table == "sequence" and tr.to_state == "prepare" and tr.from_state in ("none", "step_end"):
             if self.step is not None and self.step.label.get("index") == tr.step:
                 return  # the next leg of the same step (a headland's turn, a field's next row)

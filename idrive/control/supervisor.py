@@ -346,11 +346,11 @@ class Supervisor(Intake):
                 self.power.on_maneuver(None)
                 if self.power.soc0 is not None:  # the mission's final figures, not a second old
                     self.bus.publish(TOPIC_POWER_STATUS, self.power.status(now))
-        self.journal.apply(result, self.fsm, self._journal_source)
         for rec in result.records:
             self.bus.publish(TOPIC_LEG, rec)
         for cmd in result.commands:
             self._execute(cmd, now)
+        self.journal.apply(result, self.fsm, self._journal_source)  # after the commands: they come first
         if self.fsm.state in (State.IDLE, State.FAULT, State.ESTOP) and self.fsm.mission is None:
             self._idle.set()
         else:
