@@ -201,3 +201,24 @@ def test_the_rows_open_every_later_file_of_a_rotated_recording(tmp_path: Path) -
         got, _ = _messages(path, {"/field/rows", "/position/location"})
         assert len(got["/field/rows"]) == 1, path  # once in each file, however it began
     assert sum(len(_messages(p, {"/position/location"})[0]["/position/location"]) for p in files) == 3
+
+
+def test_simulate_takes_the_origin_from_its_config(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from idrive.cli import main
+
+    cfg = tmp_path / "geo.toml"
+    cfg.write_text((ROOT / "configs" / "sim.toml").read_text()
+                   + "\n[field]\ngeo_origin = { lat = 48.137, lon = 11.575, alt = 520.0, heading_deg = 20.0 }\n")
+    mission = tmp_path / "row.toml"
+    mission.write_text('name = "short row"\n[field]\norigin = [0.0, 0.0]\nheading_deg = 90.0\n'
+                       '[[steps]]\nmaneuver = "row"\nlength_m = 1.0\n')
+    log = tmp_path / "run.mcap"
+    assert main(["simulate", str(mission), "--config", str(cfg), "--log", str(log), "--json"]) == 0
+    capsys.readouterr()
+    got, schemas = _messages(log, {"/position/location", "/field/rows"})
+    assert schemas == {"/position/location": "foxglove.LocationFix", "/field/rows": "foxglove.GeoJSON"}
+    assert len(got["/position/location"]) > 20 and len(got["/field/rows"]) == 1
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[field]\ngeo_origin = { lat = 48.1, lon = 190.0 }\n")
+    assert main(["simulate", str(mission), "--config", str(bad)]) == 2
+    assert "field.geo_origin.lon" in capsys.readouterr().err

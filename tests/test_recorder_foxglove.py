@@ -50,3 +50,24 @@ def test_quaternion_and_geo_conversion() -> None:
     fix = foxglove.location_fix(0.0, 110.574, 0.0, 0.004, (0.0, 0.0, 0.0), NS)
     assert fix.latitude == pytest.approx(0.001, abs=2e-8) and fix.longitude == pytest.approx(0.0, abs=1e-12)
     assert foxglove.log_message(LogRecord(1.0, "error", "boom"), NS).level == 4
+
+
+def test_log_fields_parse_back_from_the_message() -> None:
+    """foxglove.Log has one message string: ``event k=v k="v w"``; every value comes back whole."""
+    import re
+
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    keys = st.from_regex(r"[a-z][a-z_]{0,11}", fullmatch=True).filter(lambda k: k not in ("logger", "file", "line"))
+
+    @settings(max_examples=300, deadline=None)
+    @given(st.dictionaries(keys, st.text(max_size=40), max_size=6))
+    def check(fields: dict[str, str]) -> None:
+        msg = foxglove.log_message(LogRecord(1.0, "info", "estop", fields), NS).message
+        assert msg.split(" ")[0] == "estop"
+        back = {k: json.loads(v) if v.startswith('"') else v
+                for k, v in re.findall(r'(\w+)=("(?:[^"\\]|\\.)*"|\S*)', msg[len("estop"):])}
+        assert back == fields
+
+    check()
