@@ -141,3 +141,42 @@ def test_a_log_stream_that_cannot_be_written_never_stops_the_robot() -> None:
     j.apply(res, None, "rpc:1")  # does not raise
     j.fault("stale_imu", "imu", "no sample", "safe_stop", "RUNNING", 0.1)
     assert j.log.failed == 3  # state_changed, estop, fault: counted, not raised
+
+
+def test_on_the_tablet_the_control_threads_events_reach_the_journal_and_log(tmp_path: Path) -> None:
+    """The control loop on its own thread (as ``idrive run`` on the tablet), real time."""
+    buf = io.StringIO()
+    configure_logging(stream=buf, journal=False)
+    log_dir = tmp_path / "rec"
+    cfg = sim_cfg(**{"daemon.log_dir": str(log_dir), "recorder.min_free_mb": 0.0, "recorder.fsync": False})
+
+    async def main() -> str:
+        d = Daemon(cfg, tmp_path / "d.sock", env={}, threaded=True)
+        task = asyncio.get_running_loop().create_task(d.main())
+        try:
+            await asyncio.wait_for(d.wait_ready(), 30)
+            c = await Client.connect(tmp_path / "d.sock")
+            try:
+                await c.call("mission.start", STRAIGHT)
+                await asyncio.sleep(0.5)
+                await c.call("estop", {"reason": "threaded stop"})
+                return str(await c.call("status"))
+            finally:
+                await c.close()
+        finally:
+            d.request_stop("test over")
+            assert await task == 0
+
+    try:
+        asyncio.run(main())
+    finally:
+        structlog.reset_defaults()
+    journal = [json.loads(line) for line in buf.getvalue().splitlines() if line.startswith("{")]
+    events = {e["event"] for e in journal}
+    assert {"mission_started", "step_started", "estop", "mission_ended", "lease_taken"} <= events
+    logs = []
+    for path in sorted(log_dir.glob("*.mcap")):
+        with path.open("rb") as f:
+            logs += [json.loads(m.data)["message"] for _s, _c, m in make_reader(f).iter_messages(topics=["/log"])]
+    assert any(m.startswith("estop ") and 'reason="threaded stop"' in m for m in logs), logs
+    assert any(m.startswith("mission_started ") for m in logs)
