@@ -71,3 +71,20 @@ def test_log_fields_parse_back_from_the_message() -> None:
         assert back == fields
 
     check()
+
+
+def test_a_recordings_own_schemas_say_nan_is_written_as_null() -> None:
+    """The codec writes NaN as null (JSON has no NaN); the schema in the file says so, so a checker accepts it."""
+    from idrive.control.records import PowerStatus
+    from idrive.recording.codec import codec_for
+
+    codec = codec_for(PowerStatus)
+    schema = json.loads(codec.schema)
+    nan = float("nan")
+    msg = PowerStatus(1.0, 24.9, 0.8, 19.9, 0.0, 0.0, nan, False, nan, nan, 0.0, nan, nan, nan, 0)
+    data = json.loads(codec.dump(msg))
+    assert data["soc"] is None and data["autonomy_h"] is None
+    jsonschema.Draft202012Validator(schema).validate(data)
+    assert schema["properties"]["soc"]["type"] == ["number", "null"]
+    back = codec.load(codec.dump(msg))
+    assert back.volts == 24.9 and back.soc != back.soc  # NaN again
