@@ -58,6 +58,11 @@ EXAMPLES: dict[str, list[str]] = {
     ],
     "idrive soak": ["idrive soak --hours 1 --jobs 2                     # an hour of field work, random faults"],
     "idrive paper": ["idrive paper --json                               # the paper's figures, simulated"],
+    "idrive fleet": ["idrive fleet simulate configs/fields/fleet-9.toml --robots 3"],
+    "idrive fleet run": ["idrive fleet run configs/fields/fleet-9.toml --broker mqtt://10.0.0.2:1883"
+                         "   # share the rows"],
+    "idrive fleet simulate": ["idrive fleet simulate configs/fields/fleet-9.toml --robots 3 --json"],
+    "idrive fleet bench": ["idrive fleet bench --robots 3 --tries 20          # e-stop latency to every robot"],
 }
 
 

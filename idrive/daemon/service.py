@@ -3,9 +3,10 @@
 Two loops on real time. The **control loop** runs on a thread of its own (``idrive-control``):
 the supervisor's TaskGroup with the devices, the tick, the failsafe and the recorder's hand-off.
 The **front** runs on the main thread: the JSON-RPC server, the readiness announcement, the
-signal handlers. The front reaches the control loop only through the ``ControlPort``
-(``idrive.daemon.port``), so a client that floods the socket costs the front, never a tick (the
-GIL gives the control thread the interpreter at least every 5 ms). A failure on either side
+signal handlers, and when configured the Foxglove live view and the operator page. The front
+reaches the control loop only through the ``ControlPort`` (``idrive.daemon.port``), so a client
+that floods the socket costs the front, never a tick (the GIL gives the control thread the
+interpreter at least every 5 ms). A failure on either side
 stops both through the supervisor's one safe-stop path.
 
 On virtual time (``--sim-speed``, and the in-process tests) both sides share the one loop and the
@@ -44,6 +45,7 @@ from idrive.control.supervisor import MissionFinished, Supervisor
 from idrive.daemon.gcwatch import GcWatch
 from idrive.daemon.live import LiveServer
 from idrive.daemon.methods import build_dispatcher
+from idrive.daemon.operator import OperatorServer
 from idrive.daemon.port import ControlPort
 from idrive.daemon.sdnotify import Notifier
 from idrive.daemon.server import RpcServer
@@ -130,6 +132,8 @@ class Daemon:
         self.sup: Supervisor | None = None
         self.server: RpcServer | None = None
         self.live: LiveServer | None = None  # the Foxglove live view, when [live] enabled
+        self.operator: OperatorServer | None = None  # the operator page, when [operator] enabled
+        self.fleet: Any = None  # idrive.fleet.robot.FleetClient, when [fleet] is set
         self.recorder: Any = None
         self._stop: asyncio.Event | None = None
         self.stop_reason = ""
@@ -213,6 +217,13 @@ class Daemon:
             self.live = LiveServer(self.bus, self.port, clock, self.cfg.live, software_version(),
                                    geo_origin=self.cfg.field.geo_origin)
             server.extra["live"] = self.live
+        if self.cfg.operator.enabled:
+            self.operator = OperatorServer(server, self.cfg.operator, self.rpc_cfg)
+            server.extra["operator"] = self.operator
+        if self.cfg.fleet is not None:  # the robot's seat in a swarm: an MQTT client on the front
+            from idrive.fleet.robot import FleetClient
+
+            self.fleet = server.extra["fleet"] = FleetClient(server, self.cfg.fleet)
         if self.recorder is not None:
             server.extra["recorder"] = self.recorder
             rec = self.recorder
@@ -275,6 +286,12 @@ class Daemon:
             if self.live is not None:
                 live = self.live
                 extra.append(lambda _s: live.run())
+            if self.operator is not None:
+                page = self.operator
+                extra.append(lambda _s: page.run())
+            if self.fleet is not None:
+                fleet = self.fleet
+                extra.append(lambda _s: fleet.run())
             await self.sup.run(None, until_done=False, extra_tasks=extra)
         except* Exception as eg:
             for failure in eg.exceptions:
@@ -326,6 +343,10 @@ class Daemon:
                 tg.create_task(stopper(), name="stopper")
                 if self.live is not None:
                     tg.create_task(self.live.run(), name="live")
+                if self.operator is not None:
+                    tg.create_task(self.operator.run(), name="operator")
+                if self.fleet is not None:
+                    tg.create_task(self.fleet.run(), name="fleet")
 
                 async def watch_control() -> None:
                     nonlocal code
