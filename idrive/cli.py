@@ -8,11 +8,12 @@ from __future__ import annotations
 import argparse
 import errno
 import importlib
+import io
 import json
 import os
 import sys
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, ClassVar, TextIO, cast
 
 from hal.errors import HalError
 from idrive.cliargs import number, seed, with_exit_table, writable_file
@@ -102,6 +103,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         except FaultScheduleError as exc:
             raise InputError(exc.source, exc.errors) from None
     result = simulate(cfg, mission, speed=args.speed, log_path=args.log, faults=faults)
+    if args.log:
+        result = _as_recorded(result, args.log)
     if args.json:
         print(json.dumps(result, sort_keys=True))
     else:
@@ -109,6 +112,20 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
         print_summary(result)
     return Exit.OK if result["final_state"] == "IDLE" and not result["faults"] else Exit.MISSION
+
+
+def _as_recorded(result: dict[str, Any], path: str) -> dict[str, Any]:
+    """With ``--log``, the run's figures as ``idrive log info`` computes them from the file, so the two
+    agree to the last digit: the recording keeps each quantity at its stated precision (0.1 mm,
+    0.001°...; ``idrive.recording.codec``), and the same code over the same numbers gives the same
+    figures. A file that did not keep every message (recorder down, dropped) keeps the run's own."""
+    from idrive.review.logs import info
+
+    rec = info(path)
+    if not rec["complete"] or rec.get("partial") or rec["dropped"]:
+        return result
+    figures: dict[str, Any] = rec["summary"]
+    return {**result, **figures}
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
@@ -222,11 +239,59 @@ def build_parser() -> argparse.ArgumentParser:
     return with_exit_table(p)
 
 
+class _ConsoleFrom:
+    """structlog's last processor for the tools: render events of ``level`` and above to stderr and
+    drop the rest. Last, so that the recorder's tap (inserted before it) still puts every INFO event
+    of a simulated run on ``/log``, while stdout stays the command's own (``simulate --json``)."""
+
+    ORDER: ClassVar[dict[str, int]] = {"debug": 10, "info": 20, "warning": 30, "warn": 30, "error": 40,
+                                       "critical": 50, "exception": 40}
+
+    def __init__(self, level: int) -> None:
+        import structlog
+
+        self.level = level
+        self.render = structlog.dev.ConsoleRenderer(colors=False)
+
+    def __call__(self, logger: Any, method: str, event: Any) -> Any:
+        import structlog
+
+        if self.ORDER.get(str(event.get("level", method)), 20) < self.level:
+            raise structlog.DropEvent
+        return self.render(logger, method, event)
+
+
+def _tool_logging() -> None:
+    """Logging for every verb but the daemon (``idrive run`` configures its JSON journal itself)."""
+    import logging
+
+    import structlog
+
+    level = logging.DEBUG if os.environ.get("IDRIVE_DEBUG") else logging.ERROR
+    structlog.configure(processors=[structlog.processors.add_log_level,
+                                    structlog.processors.TimeStamper(fmt="%H:%M:%S", utc=True),
+                                    _ConsoleFrom(level)],
+                        wrapper_class=structlog.make_filtering_bound_logger(logging.INFO),
+                        logger_factory=lambda *_a: structlog.PrintLogger(cast(TextIO, _Stderr())),
+                        cache_logger_on_first_use=False)
+
+
+class _Stderr(io.TextIOBase):
+    """Whatever ``sys.stderr`` is when a line is written (not when logging was set up)."""
+
+    def write(self, text: str) -> int:
+        return sys.stderr.write(text)
+
+    def flush(self) -> None:
+        sys.stderr.flush()
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
     except SystemExit as exc:  # --help (0) or a usage error argparse has printed (2): a code, not an exit
         return exc.code if isinstance(exc.code, int) else Exit.USAGE
+    _tool_logging()
     try:
         return int(args.fn(args))
     except InputError as exc:

@@ -214,7 +214,8 @@ class Daemon:
         if self.cfg.live.enabled:
             from idrive.recording.recorder import software_version
 
-            self.live = LiveServer(self.bus, self.port, clock, self.cfg.live, software_version())
+            self.live = LiveServer(self.bus, self.port, clock, self.cfg.live, software_version(),
+                                   geo_origin=self.cfg.field.geo_origin)
             server.extra["live"] = self.live
         if self.cfg.operator.enabled:
             self.operator = OperatorServer(server, self.cfg.operator, self.rpc_cfg)
