@@ -287,6 +287,10 @@ def summarise(runs: list[dict[str, Any]]) -> dict[str, Any]:
     return worst
 
 
+def _deg(v: float | None) -> str:
+    return "-" if v is None else f"{v:+.3f}"
+
+
 def _cm(v: Any) -> str:
     return f"{100 * v:6.2f}" if isinstance(v, int | float) and math.isfinite(v) else "     -"
 
@@ -341,7 +345,7 @@ def main(args: Any) -> int:
     out(f"worst of {s['rows']} rows against the truth: cross-track RMS {_cm(s['truth_rms_m_max'])} cm, "
         f"max {_cm(s['truth_max_m_max'])} cm; row end {_cm(s['end_error_m_max'])} cm; the daemon's own "
         f"figures within {_cm(s['daemon_vs_truth_m_max'])} cm of the truth's; field: worst row max "
-        f"{_cm(s.get('field_row_max_m_max'))} cm, final heading error {s.get('field_final_heading_error_deg')}°; "
+        f"{_cm(s.get('field_row_max_m_max'))} cm, final heading error {_deg(s.get('field_final_heading_error_deg'))}°; "
         f"{res['wall_s']} s wall on {res['jobs']} jobs")
     if args.json:
         print(json.dumps(res, sort_keys=True, default=str))
