@@ -125,6 +125,11 @@ class NavConfig(_Strict):
     deadband_deg: float = Field(0.15, ge=0, le=10, description="smaller corrections are not worth a stroke")
     max_correction_deg: float = Field(8.0, gt=0, le=20)
     turn_efficiency: float = Field(0.85, gt=0, le=1.5, description="measured / modelled turn of a correction")
+    end_overshoot_m: float = Field(0.02, ge=0, le=0.5, description="a row's last contraction travels at most what "
+                                   "is left plus this (blind in a dropout, it falls short, never far past)")
+    end_fresh_sigma_m: float = Field(0.005, gt=0, le=0.5, description="near a row's end, decide only when dead "
+                                     "reckoning has added no more doubt than this since the last fix")
+    end_wait_s: float = Field(60.0, gt=0, le=3600, description="... waiting this long for such a fix, then pause")
 
 
 # The failsafe table is evaluated on the supervisor's tick; its shortest stale bound is 0.2 s
@@ -166,6 +171,8 @@ class EstimatorConfig(_Strict):
     grip_travel_m: float = Field(0.3, ge=0, le=2, description="slide travel in which the spikes may still slip")
     lateral_m_per_rtm: float = Field(0.001, ge=0, le=0.1, description="sideways slip per sqrt(m) of slide travel")
     pivot_m_per_rtrad: float = Field(0.01, ge=0, le=1, description="doubt of the turning spike's place per sqrt(rad)")
+    still_m_per_rts: float = Field(5e-5, ge=0, le=0.01, description="a standing frame settles this much per sqrt(s) "
+                                   "(more doubt here makes the estimate under-confident: issue 14's NEES)")
     max_position_sigma_m: float = Field(0.15, gt=0, le=5, description="dead reckoning beyond this: pause")
     resume_position_sigma_m: float = Field(0.03, gt=0, le=5, description="... and resume once back under this")
 

@@ -5,6 +5,7 @@ is honest about its uncertainty (NEES). Short missions: seconds of CPU each."""
 
 from __future__ import annotations
 
+import asyncio
 import itertools
 import math
 from pathlib import Path
@@ -13,11 +14,12 @@ from typing import Any
 import pytest
 
 from hal.messages import SlideCommand
-from idrive.bench.inject import fault_task
+from idrive.bench.inject import fault_task, injector_for, resume_when_clear
 from idrive.bench.nav import CHI2_3_95, TruthLog, config_for, nav_run
 from idrive.bench.simulate import simulate
 from idrive.bus import Bus
 from idrive.config import validate_config
+from idrive.control._state import Phase
 from idrive.control.mission import parse_mission
 from idrive.control.records import EstimateRecord, FaultRecord, StatusRecord
 from idrive.control.sequence import Transition
@@ -129,11 +131,6 @@ def test_heading_after_a_180_degree_turn_right_on_the_spot_with_a_biased_gyro() 
     assert abs(imu_err) > 1.5 and log.truth[-1].t > 150.0  # the IMU alone: well over the estimate's 1°
 
 
-@pytest.mark.xfail(strict=True, reason="since the force model (issue 17) the filter is under-confident: the mean "
-                   "NEES of epochs a minute apart is 1.12 against a band of 1.55-4.92 (chi-square(3): 3). Each "
-                   "epoch passes (94 % in band, 0.4 % above), and so does the mean over every epoch (1.77). The "
-                   "motion noise (lateral_m_per_rtm, grip_travel_m, pivot, gyro) moves it by at most 0.15 (swept "
-                   "0-0.01 m/sqrt(m), 0-1.5 m), so the doubt comes from elsewhere (issue 14 left open)")
 def test_the_estimate_is_honest_about_its_uncertainty_nees() -> None:
     """A 6 m row (~8 simulated minutes, 2500 prism epochs) with the bench's hard sensors (0.01 °/s bias with a walk,
     rate noise, 5 s dropouts every minute, 1 % outliers, 0.1 s latency): the NEES of (x, y,
@@ -157,3 +154,55 @@ def test_config_for_gives_the_hard_sensors() -> None:
     cfg = config_for(2)
     assert cfg.sim.imu_gyro_bias_fixed_dps == -0.01 and cfg.sim.prism_dropout_s == 5.0
     assert cfg.estimator.prism_latency_s == cfg.sim.prism_latency_s == 0.1
+
+
+
+@pytest.mark.parametrize("blind_s", [12.0, 35.0, 90.0])
+def test_a_dropout_in_the_rows_last_contraction_does_not_carry_it_past_the_end(blind_s: float) -> None:
+    """The prism goes blind as the row's last contraction starts (at a stroke's start the filter
+    does not yet know how well the spikes grip, so dead reckoning alone has the frame stand still
+    while it moves: before this, seed 5 ended a 100 m row 9 cm past its end that way). The
+    slide's travel is capped at what is left plus the spikes' measured slip, and the robot stands
+    and waits for a fix before it decides: the row ends within 3 cm. Blind for longer than
+    ``nav.end_wait_s`` (60 s), it pauses naming the row's end; resumed with fixes back, it ends."""
+    cfg = config_for(3, True, prism_dropout_s=0.0, prism_dropout_every_s=0.0, prism_outlier_p=0.0)
+    seen: list[Any] = []
+    blind: dict[str, float] = {}
+
+    async def blind_at_the_end(sup: Supervisor) -> None:
+        await sup.wait_ready()
+        inj = injector_for(sup)
+        while not (sup.fsm.row is not None and sup.fsm.phase is Phase.SET_CONTRACT
+                   and sup.fsm.row.final_goal() is not None):
+            await asyncio.sleep(0.05)
+        spec = FaultSpec(sup.now(), "position", "lost", blind_s)
+        blind["t"] = sup.now()
+        inj.apply(spec)
+        await sup.clock.sleep_until(spec.end_s)
+        inj.revert(spec)
+        await resume_when_clear(sup)
+
+    def setup(sup: Supervisor, bus: Bus) -> None:
+        log.attach(bus)
+        bus.listen(lambda t, m: seen.append(m), ["/fsm/transition", "/fault"])
+
+    log = TruthLog()
+    r = simulate(cfg, row_mission(6.0), setup=setup, truth=True, extra_tasks=[blind_at_the_end])
+    assert r["final_state"] == "IDLE" and "t" in blind
+    (fig,) = log.rows()
+    assert abs(fig["end_error_m"]) < 0.03
+    moves = [m for m in seen if isinstance(m, Transition)]
+    waits = [m for m in moves if m.to_state == "await_fix" and m.from_state == "cycle_end"]
+    pauses = [m for m in moves if m.table == "supervisor" and m.to_state == "PAUSED" and m.from_state != "PAUSED"]
+    if blind_s > 30.0:  # still blind when the cycle ended (spikes in and out 8 s each, strokes 6 s): it waited
+        assert waits and all(w.t > blind["t"] for w in waits)
+    if blind_s > 60.0:
+        (p,) = pauses
+        assert "row end: no usable prism fix for 60 s" in p.reason and p.t - waits[0].t == pytest.approx(60.0, abs=0.5)
+    else:
+        assert pauses == []
+
+
+def row_mission(length_m: float) -> Any:
+    return parse_mission({"name": "row", "field": {"origin": [0.0, 0.0], "heading_deg": 37.0},
+                          "steps": [{"maneuver": "row", "length_m": length_m}]}, 1.0)

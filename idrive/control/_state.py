@@ -47,6 +47,7 @@ class Event(StrEnum):
     HEADING_REACHED = "heading_reached"
     DISTANCE_REACHED = "distance_reached"
     TRACTION_LOST = "traction_lost"  # the failsafe's spike_tearout (retry): the spikes tore out
+    FIX = "fix"  # a prism epoch, fed only while the row's end waits for one (Phase.AWAIT_FIX)
     STROKE_TIMEOUT = "stroke_timeout"
     ACTUATOR_TIMEOUT = "actuator_timeout"
     FAULT = "fault"
@@ -54,6 +55,7 @@ class Event(StrEnum):
     BEGIN_STEP = "begin_step"
     CORRECT = "correct"  # a row's contraction reached the point where one spike is lifted
     NEXT_CYCLE = "next_cycle"
+    WAIT_FIX = "wait_fix"  # near a row's end with no fresh fix: the end is decided on one
     STEP_DONE = "step_done"
     NEXT_STEP = "next_step"
     MISSION_DONE = "mission_done"
@@ -72,6 +74,7 @@ class Phase(StrEnum):
     SET_EXPAND = "set_expand"  # spikes to their expansion modes
     EXPANDING = "expanding"  # slide to the front
     CYCLE_END = "cycle_end"
+    AWAIT_FIX = "await_fix"  # near a row's end, standing: its end is decided on a fresh prism fix
     STEP_END = "step_end"
 
 
@@ -152,8 +155,9 @@ DEVICE_EVENTS = (
     Event.HEADING_REACHED,
     Event.DISTANCE_REACHED,
     Event.TRACTION_LOST,
+    Event.FIX,
 )
-SEQUENCE_EVENTS = (*DEVICE_EVENTS, Event.BEGIN_STEP, Event.CORRECT, Event.NEXT_CYCLE, Event.STEP_DONE,
+SEQUENCE_EVENTS = (*DEVICE_EVENTS, Event.BEGIN_STEP, Event.CORRECT, Event.NEXT_CYCLE, Event.WAIT_FIX, Event.STEP_DONE,
                    Event.NEXT_STEP)
 
 # ---------------------------------------------------------------------------------------------
@@ -264,6 +268,11 @@ SEQUENCE: dict[tuple[Phase, Event], Outcome] = {
     (P.EXPANDING, E.HEADING_REACHED): Go(P.STEP_END, "end_step"),
     (P.CYCLE_END, E.NEXT_CYCLE): Go(P.SET_CONTRACT, "set_contract"),
     (P.CYCLE_END, E.STEP_DONE): Go(P.STEP_END, "end_step"),
+    # a row's end is decided on a fresh fix: standing, the robot waits for one (a dropout)
+    (P.CYCLE_END, E.WAIT_FIX): Go(P.AWAIT_FIX, "await_fix"),
+    (P.AWAIT_FIX, E.FIX): Go(P.AWAIT_FIX, "await_fix"),
+    (P.AWAIT_FIX, E.NEXT_CYCLE): Go(P.SET_CONTRACT, "set_contract"),
+    (P.AWAIT_FIX, E.STEP_DONE): Go(P.STEP_END, "end_step"),
     (P.STEP_END, E.NEXT_STEP): Go(P.PREPARE, "prepare"),
 }
 for _ph, _ev in product(Phase, SEQUENCE_EVENTS):

@@ -74,7 +74,7 @@ class FilterParams:
     lateral_m_per_rtm: float = 0.001  # sideways noise per sqrt(metre of slide travel)
     pivot_m_per_rtrad: float = 0.01  # how wrong the pivot may be, per sqrt(radian turned)
     free_turn_radius_m: float = 1.0  # no slide telemetry: the pivot may be this far
-    still_m_per_rts: float = 0.0003  # a standing frame settles this much per sqrt(s)
+    still_m_per_rts: float = 5e-5  # a standing frame settles this much per sqrt(s) (0.3 mm was too much doubt)
     still_speed_mps: float = 0.001  # a slide slower than this stands
     slide_timeout_s: float = 0.5  # no slide telemetry for this long: its speed is unknown
     free_mps: float = 0.05  # without slide telemetry the frame may move this fast in any direction

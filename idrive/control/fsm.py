@@ -45,6 +45,7 @@ class Machine(Sequencer):
     # ---- observations (no transition of the supervisor; they update what the machine knows) ---
     def observe_slide(self, position_m: float) -> None:
         """Seed the slide state from telemetry before the first command."""
+        self.slide_m = position_m
         if self.slide is SlideState.UNKNOWN:
             if position_m >= self.front_m - 1e-3:
                 self.slide = SlideState.AT_FRONT
@@ -63,6 +64,10 @@ class Machine(Sequencer):
 
     def observe_heading(self, heading_deg: float) -> None:
         self.heading_deg = heading_deg
+
+    def observe_drift(self, sigma_m: float) -> None:
+        """The position doubt dead reckoning has added since the last fix (a row's end waits for a fix)."""
+        self.drift_sigma_m = sigma_m
 
     def observe_pose(self, pose: PoseRecord) -> None:
         if pose.valid:
@@ -172,7 +177,7 @@ class Machine(Sequencer):
             Phase.PREPARE: "prepare", Phase.SET_CONTRACT: "set_contract", Phase.SET_EXPAND: "set_expand",
             Phase.TO_FRONT: "to_front", Phase.CONTRACTING: "contract", Phase.EXPANDING: "expand",
             Phase.SET_CORRECT: "set_correct", Phase.CORRECTING: "correct",
-            Phase.REGRIP: "regrip", Phase.SET_REGRIP: "set_regrip",
+            Phase.REGRIP: "regrip", Phase.SET_REGRIP: "set_regrip", Phase.AWAIT_FIX: "await_fix",
         }.get(self.phase)
         if action in ("contract", "expand", "correct"):
             # reached while it was stopping? then the stroke is over: go on from there

@@ -141,6 +141,7 @@ class Intake:
         self.heading = heading
         self.fsm.observe_heading(heading)
         self.fsm.observe_pose(pose)
+        self.fsm.observe_drift(self.pose.drift_sigma_m)
         self._mark_seen("imu")
         self._last_seen[msg.device] = msg.t
         tgt = self.ctrl.target
@@ -161,6 +162,11 @@ class Intake:
         if msg.valid:
             self._last_seen[msg.device] = msg.t
         self.bus.publish(TOPIC_ESTIMATE, self.pose.on_fix(msg))
+        self.fsm.observe_drift(self.pose.drift_sigma_m)
+        if self.fsm.awaiting_fix:  # a row's end waits for this: decided on the pose the fix corrected
+            assert self.pose.last is not None
+            self.fsm.observe_pose(self.pose.current(self.pose.last.t))
+            self._apply(self.fsm.handle(Event.FIX, self.now()))
         pose = self.pose.last
         if msg.valid and pose is not None:  # the frame's follow of the slide, judged on corrected poses
             lost = self.traction.on_pose(pose)

@@ -42,7 +42,8 @@ def filter_params(cfg: EstimatorConfig) -> FilterParams:
         reset_after_gated=cfg.reset_after_gated, gyro_noise_dps_rthz=cfg.gyro_noise_dps_rthz,
         gyro_bias_sigma_dps=cfg.gyro_bias_sigma_dps, gyro_bias_walk_dps_rts=cfg.gyro_bias_walk_dps_rts,
         initial_heading_sigma_deg=cfg.initial_heading_sigma_deg, grip_travel_m=cfg.grip_travel_m,
-        lateral_m_per_rtm=cfg.lateral_m_per_rtm, pivot_m_per_rtrad=cfg.pivot_m_per_rtrad)
+        lateral_m_per_rtm=cfg.lateral_m_per_rtm, pivot_m_per_rtrad=cfg.pivot_m_per_rtrad,
+        still_m_per_rts=cfg.still_m_per_rts)
 
 
 class PoseEstimator:
@@ -63,9 +64,14 @@ class PoseEstimator:
         roll, pitch = msg.roll_deg, msg.pitch_deg
         f.imu(msg.t, msg.rate_z, roll * _RAD, pitch * _RAD, msg.yaw_deg * _RAD)
         self.roll_deg, self.pitch_deg = roll, pitch
+        return self.current(msg.t)
+
+    def current(self, t: float) -> PoseRecord:
+        """The pose at ``t`` from the filter's head as it is now (after a fix: corrected by it)."""
+        f = self.filter
         h = f.head
         valid = f.position_ok and f.drift_sigma_m <= self._bound
-        self.last = PoseRecord(msg.t, h[0], h[1], 0.0, h[2] * _DEG, roll, pitch, valid)
+        self.last = PoseRecord(t, h[0], h[1], 0.0, h[2] * _DEG, self.roll_deg, self.pitch_deg, valid)
         return self.last
 
     def on_slide(self, msg: SlideTelemetry) -> None:

@@ -15,6 +15,11 @@ estimated — never the IMU's own yaw, which drifts by degrees over a row.
 A row ends at its length: once what is left is within one cycle's advance, the last contraction
 is stopped closed loop on the estimated pose where the row ends (a shortened stroke), so the row
 ends at ``length_m`` to within the estimate and the slide's stopping distance, not to half a cycle.
+Two things keep a prism dropout from carrying the robot past the end, where dead reckoning alone
+would place it (at a stroke's start the estimator cannot yet know how well the spikes grip):
+the end is decided only on a fresh fix (the robot stands and waits for one, ``end_fresh_sigma_m``),
+and the last contraction's slide travel is capped at what is left plus ``end_overshoot_m`` —
+with the spikes gripping, the frame never advances further than the slide travels.
 """
 
 from __future__ import annotations
@@ -62,6 +67,9 @@ class NavGains:
     advance_m: float = 1.0  # first guess of one cycle's advance, before one is measured
     end_tolerance_m: float = 0.01  # a row within this of its end is done
     end_margin_m: float = 0.05  # the last cycle: when what is left is within one advance and this
+    end_overshoot_m: float = 0.02  # the last contraction's slide travel: what is left plus at most this
+    end_fresh_sigma_m: float = 0.005  # near the end, decide only with no more dead-reckoned doubt than this
+    end_wait_s: float = 60.0  # ... waiting this long for such a fix, then pause (the operator decides)
 
 
 @dataclass(frozen=True, slots=True)
@@ -98,6 +106,8 @@ class RowController:
     pose: PoseRecord | None = None
     advance_m: float | None = None
     _stroke_start: PoseRecord | None = None
+    _slide_start: float | None = None
+    slips: list[float] = field(default_factory=list)  # slide travel lost at the last strokes' starts
     corrections: int = 0
 
     def on_pose(self, pose: PoseRecord) -> None:
@@ -120,16 +130,23 @@ class RowController:
             return self.length_m
         return self.end_along - self.line.along(self.pose.x_m, self.pose.y_m)
 
-    def begin_contraction(self) -> None:
+    def begin_contraction(self, slide_m: float | None = None) -> None:
         self._stroke_start = self.pose
+        self._slide_start = slide_m
 
-    def end_straight_part(self) -> None:
-        """The straight part of a contraction ended (robot stationary): learn the advance per cycle."""
+    def end_straight_part(self, slide_m: float | None = None) -> None:
+        """The straight part of a contraction ended (robot stationary): learn the advance per cycle,
+        and how much of the slide's travel the spikes lost before they gripped (the soil gives)."""
         p0, p1 = self._stroke_start, self.pose
         if p0 is None or p1 is None:
             return
         dist = math.hypot(p1.x_m - p0.x_m, p1.y_m - p0.y_m)
         self.advance_m = dist if dist > 0.3 else self.advance_m
+        if slide_m is not None and self._slide_start is not None:
+            travel = self._slide_start - slide_m  # a contraction pulls the slide back
+            if travel > 0.3 and dist > 0.3:
+                self.slips = [*self.slips[-2:], max(0.0, travel - dist)]
+        self._slide_start = None
 
     def final_goal(self) -> float | None:
         """At the start of a contraction: the distance left if this one can end the row, else None."""
@@ -138,6 +155,15 @@ class RowController:
         left = self.remaining()
         adv = self.advance_m or self.gains.advance_m
         return max(0.0, left) if left <= adv + self.gains.end_margin_m else None
+
+    def final_travel(self, goal: float, stroke_m: float) -> float:
+        """The slide travel of the row's last contraction, for ``goal`` metres left: the stroke's
+        cap when the closed loop on the pose cannot see the end (a dropout). What is left, plus
+        the least the spikes lost at a stroke's start lately (the frame does not move until they
+        grip), plus the margin; a full stroke until a slip has been measured."""
+        if not self.slips:
+            return stroke_m
+        return min(stroke_m, max(0.0, goal) + min(self.slips) + self.gains.end_overshoot_m)
 
     def plan(self) -> Correction | None:
         """At the start of a contraction: which spike to lift at the end of it, and where."""

@@ -153,6 +153,9 @@ class Sequencer:
         self._retry_target: SlideTo | None = None
         self._event_payload: dict[str, Any] = {}
         self._tool_lifted = False  # the tool was raised for a row correction
+        self.slide_m: float | None = None  # measured
+        self.drift_sigma_m = math.inf  # what dead reckoning added to the position since the last fix
+        self._await_since: float | None = None  # a row's end waits for a fresh fix since then
 
     @property
     def front_m(self) -> float:
@@ -361,13 +364,15 @@ class Sequencer:
         cmd = self._stroke_cmd("contraction")
         step = self.step
         if self.row is not None and not resumed:
-            self.row.begin_contraction()
+            self.row.begin_contraction(self.slide_m)
             goal = self.row.final_goal()
             self._correction = None
             if goal is not None and self.pose is not None:
-                # the row's last contraction: stopped where the row ends, closed loop on the pose
+                # the row's last contraction: stopped where the row ends, closed loop on the pose,
+                # and never more slide travel than what is left (plus a margin): blind, it falls short
                 h = math.radians(self.row.line.heading_deg)
-                cmd = SlideTo(cmd.target_m, "contraction",
+                travel = self.row.final_travel(goal, self._stroke_length())
+                cmd = SlideTo(max(self.back_m, self.front_m - travel), "contraction",
                               distance=(self.pose.x_m, self.pose.y_m, math.cos(h), math.sin(h), goal))
             else:
                 self._correction = self.row.plan()
@@ -392,13 +397,13 @@ class Sequencer:
 
     def _s_correct(self, result: Result, resumed: bool = False) -> None:
         if self.row is not None:
-            self.row.end_straight_part()  # stationary while the spike lifted
+            self.row.end_straight_part(self.slide_m)  # stationary while the spike lifted
         self._correction = None
         self._send_slide(SlideTo(self.back_m, "correction"), result)
 
     def _s_expand(self, result: Result, resumed: bool = False) -> None:
         if self.row is not None:
-            self.row.end_straight_part()
+            self.row.end_straight_part(self.slide_m)
         if self._heading_done():
             self._queue.append((Event.HEADING_REACHED, {}))
             return
@@ -453,6 +458,33 @@ class Sequencer:
 
     def _s_end_cycle(self, result: Result, resumed: bool = False) -> None:
         self.cycle += 1
+        if self.row is not None and self.row.final_goal() is not None and not self._fix_fresh():
+            self._await_since = self._t  # standing near the row's end, in a dropout: decide on a fix
+            self._queue.append((Event.WAIT_FIX, {}))
+            return
+        self._decide_cycle()
+
+    def _fix_fresh(self) -> bool:
+        return self.drift_sigma_m <= self.limits.nav.end_fresh_sigma_m
+
+    def _s_await_fix(self, result: Result, resumed: bool = False) -> None:
+        """Near the row's end, standing: each prism epoch, is the estimate fresh again? Then the
+        cycle's decision on it; a dropout that outlasts ``end_wait_s`` pauses (resume waits again)."""
+        if resumed or self._await_since is None:
+            self._await_since = self._t
+        if self._fix_fresh():
+            self._await_since = None
+            self._decide_cycle()
+        elif self._t - self._await_since > self.limits.nav.end_wait_s:
+            self._queue.append((Event.PAUSE, {"reason": (
+                f"row end: no usable prism fix for {self.limits.nav.end_wait_s:.0f} s; the row's end is decided "
+                f"on a fix (check the total station's lock on the prism), then resume")}))
+
+    @property
+    def awaiting_fix(self) -> bool:
+        return self.phase is Phase.AWAIT_FIX
+
+    def _decide_cycle(self) -> None:
         step = self.step
         if self.heading_target is not None:
             if self._heading_done():

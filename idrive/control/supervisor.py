@@ -87,7 +87,9 @@ class Supervisor(Intake):
         self.bus = bus or Bus()
         self._clock = clock
         n = cfg.nav
-        gains = NavGains(n.row_control, n.lookahead_m, n.deadband_deg, n.max_correction_deg, n.turn_efficiency)
+        gains = NavGains(n.row_control, n.lookahead_m, n.deadband_deg, n.max_correction_deg, n.turn_efficiency,
+                         end_overshoot_m=n.end_overshoot_m, end_fresh_sigma_m=n.end_fresh_sigma_m,
+                         end_wait_s=n.end_wait_s)
         tr = cfg.traction
         self.fsm = Machine(cfg.robot, Limits(cfg.limits.stroke_end_margin_m, cfg.limits.max_heading_cycles, gains,
                                              tr.max_retries, tr.retry_scale))
