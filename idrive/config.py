@@ -125,7 +125,7 @@ class NavConfig(_Strict):
     deadband_deg: float = Field(0.15, ge=0, le=10, description="smaller corrections are not worth a stroke")
     max_correction_deg: float = Field(8.0, gt=0, le=20)
     turn_efficiency: float = Field(0.85, gt=0, le=1.5, description="measured / modelled turn of a correction")
-    end_overshoot_m: float = Field(0.02, ge=0, le=0.5, description="a row's last contraction travels at most what "
+    end_overshoot_m: float = Field(0.01, ge=0, le=0.5, description="a row's last contraction travels at most what "
                                    "is left plus this (blind in a dropout, it falls short, never far past)")
     end_fresh_sigma_m: float = Field(0.005, gt=0, le=0.5, description="near a row's end, decide only when dead "
                                      "reckoning has added no more doubt than this since the last fix")

@@ -67,7 +67,7 @@ class NavGains:
     advance_m: float = 1.0  # first guess of one cycle's advance, before one is measured
     end_tolerance_m: float = 0.01  # a row within this of its end is done
     end_margin_m: float = 0.05  # the last cycle: when what is left is within one advance and this
-    end_overshoot_m: float = 0.02  # the last contraction's slide travel: what is left plus at most this
+    end_overshoot_m: float = 0.01  # the last contraction's slide travel: what is left plus at most this
     end_fresh_sigma_m: float = 0.005  # near the end, decide only with no more dead-reckoned doubt than this
     end_wait_s: float = 60.0  # ... waiting this long for such a fix, then pause (the operator decides)
 
