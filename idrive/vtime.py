@@ -23,6 +23,7 @@ from collections.abc import Callable
 from typing import Any
 
 EXECUTOR_POLL_S = 0.05
+MAX_JUMP_S = 86400.0  # asyncio.base_events.MAXIMUM_SELECT_TIMEOUT: the longest the loop moves at once
 
 
 class _VirtualSelector(selectors.DefaultSelector):
@@ -88,6 +89,24 @@ class VirtualTimeLoop(asyncio.SelectorEventLoop):
     def advance(self, seconds: float) -> None:
         if seconds > 0:
             self._vtime += seconds
+
+    def jump_to(self, when: float) -> bool:
+        """From inside a callback: move the clock to ``when`` at once, if the loop would run nothing
+        else before a timer due then (no callback ready, no other timer due by then, nothing real to
+        poll). True if it moved; the caller then runs its next step itself instead of scheduling a
+        timer for it. The simulated world steps this way (``sim_backends.world``): one Handle per
+        stretch of ticks with nothing else to do, not one per tick. The clock moves exactly as the
+        selector would move it (``advance`` by ``when - time()``), so a run is the same either way.
+        """
+        if self._ready or self._stopping or self.speed or self.inflight or self.io_grace_s:  # type: ignore[attr-defined]
+            return False
+        sched = self._scheduled  # type: ignore[attr-defined]
+        if sched and sched[0]._when < when + self._clock_resolution:  # type: ignore[attr-defined]
+            return False  # a timer due in the same batch: let the loop order them, as it would
+        if len(self._selector.get_map()) > 1:  # type: ignore[attr-defined]
+            return False  # real descriptors: the selector must poll them
+        self.advance(min(max(0.0, when - self._vtime), MAX_JUMP_S))
+        return True
 
     def run_in_executor(  # type: ignore[override]
         self, executor: Any, func: Callable[..., Any], *args: Any

@@ -14,6 +14,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from hal.errors import DeviceError
 from hal.interfaces import Actuator, DeviceContext, Imu, PositionSensor, SlideDrive
 from hal.messages import ActuatorState, ImuSample, LinkState, PrismFix, SlideTelemetry
+from sim_backends.noise import normals
 from sim_backends.sensors import GyroBias, PrismErrors, PrismTrack
 from sim_backends.world import ROLES, World, rng_for, world_for
 
@@ -42,7 +43,10 @@ class SimSlide(SlideDrive, _SimDevice):
         assert isinstance(self.settings, SimSlideSettings)
         self.world = w = self._attach(self.ctx)
         w.watchdog_s = self.settings.watchdog_ms / 1000.0 or None
-        self._rng = rng_for(self.ctx.sim.seed, self.name)
+        self._z = normals(rng_for(self.ctx.sim.seed, self.name))  # rng.gauss's values, in blocks
+        self._noise = self.ctx.sim.current_noise_a
+        self._cpm = self.ctx.geometry.counts_per_m
+        self._publish = self.ctx.publish
         w.add_sensor(self.ctx.sim.slide_rate_hz, self._emit)
         self.ctx.publish(LinkState(self.ctx.clock.now(), self.name, True, "simulated"))
 
@@ -50,17 +54,21 @@ class SimSlide(SlideDrive, _SimDevice):
         w = self.world
         if self.name in w.muted:
             return
-        noise = self.ctx.sim.current_noise_a
-        counts = round(w.u * self.ctx.geometry.counts_per_m)
-        motor = max(0.0, w.motor_amps + (self._rng.gauss(0.0, noise) if w.motor_amps else 0.0))
-        batt = max(0.0, w.battery_amps_ctrl + (self._rng.gauss(0.0, noise) if w.battery_amps_ctrl else 0.0))
-        self.ctx.publish(
-            SlideTelemetry(
-                t, self.name, counts, counts / self.ctx.geometry.counts_per_m, w.v, motor, batt,
-                round(w.battery.volts - w.battery_sag_v, 2),
-                fault_flags=(16 if w.estopped else 0) | w.slide_fault_flags, command=w.command,
-            )
-        )
+        noise, cpm = self._noise, self._cpm
+        counts = round(w.u * cpm)
+        motor = w.motor_amps
+        if motor:
+            motor = max(0.0, motor + (0.0 + self._z() * noise))
+        else:
+            motor = max(0.0, motor + 0.0)
+        batt = w.battery_amps_ctrl
+        if batt:
+            batt = max(0.0, batt + (0.0 + self._z() * noise))
+        else:
+            batt = max(0.0, batt + 0.0)
+        self._publish(SlideTelemetry(t, self.name, counts, counts / cpm, w.v, motor, batt,
+                                     round(w.battery.volts - w.battery_sag_v, 2),
+                                     (16 if w.estopped else 0) | w.slide_fault_flags, 0, 25.0, w.command))
 
     def drive(self, command: float) -> None:
         self.world.drive(command)
@@ -86,7 +94,8 @@ class SimActuator(Actuator, _SimDevice):
                               f"devices.{self.name}.settings.role")
         self.world = self._attach(self.ctx)
         self.act = self.world.actuator(role)
-        self._rng = rng_for(self.ctx.sim.seed, self.name)
+        self._z = normals(rng_for(self.ctx.sim.seed, self.name))  # rng.gauss's values, in blocks
+        self._publish = self.ctx.publish
         self.world.add_sensor(self.ctx.sim.actuator_rate_hz, self._emit)
         self.ctx.publish(LinkState(self.ctx.clock.now(), self.name, True, "simulated"))
 
@@ -94,13 +103,10 @@ class SimActuator(Actuator, _SimDevice):
         a = self.act
         if self.name in self.world.muted:
             return
-        cur = a.current_a + (self._rng.gauss(0.0, 0.02) if a.current_a else 0.0)
-        self.ctx.publish(
-            ActuatorState(
-                t, self.name, round(a.position_mm, 1), max(0.0, cur), a.moving, a.target_mm,
-                overcurrent=a.current_a > 1.5, error_code=a.error_code,
-            )
-        )
+        current = a.current_a
+        cur = current + ((0.0 + self._z() * 0.02) if current else 0.0)
+        self._publish(ActuatorState(t, self.name, round(a.position_mm, 1), max(0.0, cur), a.moving, a.target_mm,
+                                    0, a.error_code, current > 1.5))
 
     def move_to(self, position_mm: float, speed_pct: float = 100.0) -> None:
         self.act.move_to(position_mm, speed_pct)
@@ -113,36 +119,36 @@ class SimImu(Imu, _SimDevice):
     async def start(self) -> None:
         self.world = self._attach(self.ctx)
         sim = self.ctx.sim
-        self._rng = rng_for(sim.seed, self.name)
-        self._rng.gauss(0.0, sim.imu_gyro_bias_dps)  # the stream's first draw is the bias (GyroBias)
+        rng = rng_for(sim.seed, self.name)
+        rng.gauss(0.0, sim.imu_gyro_bias_dps)  # the stream's first draw is the bias (GyroBias)
+        self._z = normals(rng)  # then rng.gauss's values, in blocks
         self.gyro = GyroBias(sim, self.name)
+        self._publish = self.ctx.publish
         self.world.add_sensor(sim.imu_rate_hz, self._emit)
         self.ctx.publish(LinkState(self.ctx.clock.now(), self.name, True, "simulated"))
 
     def _emit(self, t: float) -> None:
-        w, sim, g = self.world, self.ctx.sim, self._rng.gauss
+        w, sim, z = self.world, self.ctx.sim, self._z
         if self.name in w.muted:
             return
-        yaw = math.degrees(w.pose.theta) + self.gyro.drift_deg(t) + g(0.0, sim.imu_yaw_noise_deg)
+        yaw = math.degrees(w.pose.theta) + self.gyro.drift_deg(t) + (0.0 + z() * sim.imu_yaw_noise_deg)
         yaw = (yaw + 180.0) % 360.0 - 180.0
-        pitch = math.degrees(w.pitch) + g(0.0, sim.imu_tilt_noise_deg)
-        roll = math.degrees(w.roll) + g(0.0, sim.imu_tilt_noise_deg)
+        wp, wr = w.pitch, w.roll
+        tilt = sim.imu_tilt_noise_deg
+        pitch = math.degrees(wp) + (0.0 + z() * tilt)
+        roll = math.degrees(wr) + (0.0 + z() * tilt)
         grav = 9.80665
-        rate_noise = g(0.0, sim.imu_gyro_noise_dps) if sim.imu_gyro_noise_dps else 0.0
-        self.ctx.publish(
-            ImuSample(
-                t, self.name, yaw, pitch, roll,
-                rate_z=w.yaw_rate + math.radians(self.gyro.bias_dps(t) + rate_noise),
-                accel_x=grav * math.sin(w.pitch), accel_y=-grav * math.sin(w.roll),
-                accel_z=grav * math.cos(w.roll) * math.cos(w.pitch),
-            )
-        )
+        gyro_noise = sim.imu_gyro_noise_dps
+        rate_noise = (0.0 + z() * gyro_noise) if gyro_noise else 0.0
+        self._publish(ImuSample(t, self.name, yaw, pitch, roll, 0.0, 0.0,
+                                w.yaw_rate + math.radians(self.gyro.bias_dps(t) + rate_noise),
+                                grav * math.sin(wp), -grav * math.sin(wr), grav * math.cos(wr) * math.cos(wp)))
 
 
 class SimPosition(PositionSensor, _SimDevice):
     async def start(self) -> None:
         self.world = self._attach(self.ctx)
-        self._rng = rng_for(self.ctx.sim.seed, self.name)
+        self._z = normals(rng_for(self.ctx.sim.seed, self.name))  # rng.gauss's values, in blocks
         self.errors = PrismErrors(self.ctx.sim, self.name)
         self.track = PrismTrack(self.world, self.ctx.sim.prism_latency_s)
         self.world.add_sensor(self.ctx.sim.prism_rate_hz, self._emit)
@@ -151,12 +157,13 @@ class SimPosition(PositionSensor, _SimDevice):
     def _emit(self, t: float) -> None:
         if self.name in self.world.muted:
             return
-        x, y, z = self.track.at(t)
+        x, y, h = self.track.at(t)
         n = self.ctx.sim.prism_noise_m
-        g = self._rng.gauss
+        z = self._z
         ox, oy = self.errors.outlier()
         if self.world.prism_lost or self.errors.in_dropout(t):  # no lock: a no-fix output, never an old one
             self.errors.lost_epochs += 1
             self.ctx.publish(PrismFix(t, self.name, 0.0, 0.0, 0.0, 0, 0.0, valid=False))
             return
-        self.ctx.publish(PrismFix(t, self.name, x + ox + g(0.0, n), y + oy + g(0.0, n), z + g(0.0, n), 3, n))
+        self.ctx.publish(PrismFix(t, self.name, x + ox + (0.0 + z() * n), y + oy + (0.0 + z() * n),
+                                  h + (0.0 + z() * n), 3, n))

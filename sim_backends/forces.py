@@ -44,9 +44,16 @@ def electrics(drive: DriveConfig, speed_mps: float, amps: float, volts: float) -
     """Duty and battery current of a motor turning at the slide speed with ``amps`` in it."""
     if amps <= 0.0 or volts <= 0.0:
         return Electrics(max(0.0, amps), 0.0, 0.0)
+    return Electrics(amps, *duty_and_battery(drive, speed_mps, amps, volts))
+
+
+def duty_and_battery(drive: DriveConfig, speed_mps: float, amps: float, volts: float) -> tuple[float, float]:
+    """``electrics``' duty and battery amps without the record (the simulator's tick calls it)."""
+    if amps <= 0.0 or volts <= 0.0:
+        return 0.0, 0.0
     duty = (drive.torque_constant_nm_per_a * motor_omega(drive, speed_mps) + amps * drive.resistance_ohm) / volts
     duty = min(1.0, max(0.0, duty))
-    return Electrics(amps, duty, duty * amps)
+    return duty, duty * amps
 
 
 def max_speed(drive: DriveConfig, amps: float, volts: float) -> float:

@@ -84,10 +84,14 @@ class Ground:
 
     def castor_load_n(self) -> float:
         """Weight on the castors: the robot's, less what set spikes press into the ground."""
-        press = sum(self.soil.press_n for g in self.grips.values() if g.capable)
-        return max(0.1 * self.geo.weight_n, self.geo.weight_n - press)
+        press = 0.0  # sum() of the set spikes' press, without the generator
+        for g in self.grips.values():
+            if g.capable:
+                press += self.soil.press_n
+        weight = self.geo.weight_n
+        return max(0.1 * weight, weight - press)
 
-    def frame_resistance(self, gripping: frozenset[str], direction: int) -> float:
+    def frame_resistance(self, gripping: tuple[str, ...], direction: int) -> float:
         """What the ground resists the frame with when the ``gripping`` spikes hold (docs/model.md §2)."""
         soil, geo = self.soil, self.geo
         draft = soil.draft_n(geo.tool_depth_m, self.v) if self.tool_lowered() else 0.0
@@ -124,17 +128,17 @@ class Ground:
     def _bottomed(self, g: SpikeGrip) -> bool:
         return g.depth >= self.geo.spike_max_depth_m / self.geo.spike_depth_m - 1e-9
 
-    def _step_spikes(self, u0: float, du: float) -> tuple[float, bool]:
-        """Who holds after this tick, and the frame's move. Returns (force of spikes dragged through
-        the soil with nothing holding, whether one spike alone holds)."""
+    def _step_spikes(self, u0: float, du: float, depths: tuple[float, ...]) -> tuple[float, bool]:
+        """Who holds after this tick, and the frame's move; ``depths``: each spike's ``_depth``, in the
+        grips' order. Returns (force of spikes dragged through the soil with nothing holding, whether
+        one spike alone holds)."""
         direction = 0 if abs(du) < 1e-12 else (1 if du > 0 else -1)
-        tol = self.geo.actuators.tolerance_mm
+        set_depth = 2.0 - self.geo.actuators.tolerance_mm / 50.0
         capable: list[tuple[str, SpikeGrip]] = []
-        for role, g in self.grips.items():
+        for (role, g), depth in zip(self.grips.items(), depths, strict=True):
             act = self.actuators[role]
-            depth = self._depth(role)
-            active = depth >= 2.0 - tol / 50.0 and not act.moving
-            passive = 1.0 - 0.1 <= depth < 2.0 - tol / 50.0
+            active = depth >= set_depth and not act.moving
+            passive = 1.0 - 0.1 <= depth < set_depth
             can = active or (passive and direction < 0) or (passive and g.gripping and direction <= 0)
             if not can:
                 g.capable = g.gripping = g.torn = False
@@ -149,9 +153,9 @@ class Ground:
         if direction != 0 and capable:
             holding = [(r, g) for r, g in capable if g.gripping]
             if holding:
-                self.frame_force_n = frame = self.frame_resistance(frozenset(r for r, _ in holding), direction)
+                self.frame_force_n = frame = self.frame_resistance(tuple(r for r, _ in holding), direction)
                 if len(holding) < len(capable):
-                    share = self.frame_resistance(frozenset(r for r, _ in capable), direction) / len(capable)
+                    share = self.frame_resistance(tuple(r for r, _ in capable), direction) / len(capable)
                     for _r, g in capable:
                         if not g.gripping:
                             self._slipping(g, ds)
@@ -161,7 +165,7 @@ class Ground:
                 self._hold(holding, max(0.0, frame - dragged) / len(holding), ds)
                 dragged = 0.0  # the frame moves: the chain pulls the frame's resistance, not the drag
             else:
-                demand = self.frame_resistance(frozenset(r for r, _ in capable), direction) / len(capable)
+                demand = self.frame_resistance(tuple(r for r, _ in capable), direction) / len(capable)
                 self.frame_force_n = 0.0
                 for _r, g in capable:
                     self._slipping(g, ds)
@@ -175,7 +179,7 @@ class Ground:
                         if not g.lost:
                             g.lost = True
                             self.tearouts += 1
-        single = sum(1 for g in self.grips.values() if g.gripping) == 1
+        single = [g.gripping for g in self.grips.values()].count(True) == 1
         self._move_frame(u0, direction)
         return dragged, single
 

@@ -79,10 +79,11 @@ class ActuatorSim:
         return step
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class _Sensor:
     period: float
     fn: Callable[[float], None]
+    due: float  # its next sample time
 
 
 class World(Ground):
@@ -124,12 +125,13 @@ class World(Ground):
             "tool": ActuatorSim(sim.actuator_speed_mmps, pos.tool_raised_mm),
         }
         self.grips = {"spike_left": SpikeGrip(+1), "spike_right": SpikeGrip(-1)}
+        self._grip_pair = (self.grips["spike_left"], self.grips["spike_right"])
         self._anchor: Anchor | None = None
         self._anchor_role = ""
         self._theta_model = 0.0
         self._both_at: tuple[Pose, float] | None = None
         self._creep = 0.0  # what the holding spikes crept since both gripped
-        self._anchor_key: tuple[frozenset[str], int] = (frozenset(), 0)
+        self._anchor_key: tuple[tuple[str, ...], int] = ((), 0)
         self.castor = 0.0  # -1 .. 1: swivelled for turning clockwise .. counter-clockwise; 0 = in line
         # forces, for the currents and the record (the simulator's truth)
         self.frame_force_n = 0.0  # what the ground resists the frame with
@@ -146,14 +148,15 @@ class World(Ground):
             a = wrng.uniform(0, 2 * math.pi)
             self._waves.append((1 / 3 ** 0.5, k * math.cos(a), k * math.sin(a), wrng.uniform(0, 2 * math.pi)))
         self._sensors: list[_Sensor] = []
-        self._due: list[float] = []
+        self._due = [math.inf]  # the soonest of the sensors' due times
         self.t = 0.0
         self.ticks = 0
 
     # ---- set-up ------------------------------------------------------------------------------
     def add_sensor(self, rate_hz: float, fn: Callable[[float], None]) -> None:
-        self._sensors.append(_Sensor(1.0 / rate_hz, fn))
-        self._due.append(self.clock.now())
+        t = self.clock.now()
+        self._sensors.append(_Sensor(1.0 / rate_hz, fn, t))
+        self._due[0] = min(self._due[0], t)
 
     def actuator(self, role: str) -> ActuatorSim:
         return self.actuators[role]
@@ -174,25 +177,34 @@ class World(Ground):
     # ---- the tick ----------------------------------------------------------------------------
     async def run(self) -> None:
         """Step every ``tick_s`` from a timer callback rather than a sleeping task: a simulated day is
-        millions of ticks, and a bare timer costs a fraction of a task wake-up. A failing step
-        fails this task, so it still reaches the supervisor's TaskGroup and its safe-stop path."""
+        millions of ticks, and a bare timer costs a fraction of a task wake-up. On a loop that offers
+        ``jump_to`` (``idrive.vtime``: virtual time), a callback goes on stepping while nothing else
+        is due before the next tick, so most ticks cost no timer at all; the order of everything that
+        runs is the same. A failing step fails this task, so it still reaches the supervisor's
+        TaskGroup and its safe-stop path."""
         loop = asyncio.get_running_loop()
         failed: asyncio.Future[None] = loop.create_future()
         tick = self.cfg.tick_s
         offset = loop.time() - self.clock.now()  # clock time -> loop time
         next_t = self.clock.now() + tick
         handle: asyncio.TimerHandle | None = None
+        jump: Callable[[float], bool] | None = getattr(loop, "jump_to", None)
+        step = self.step
 
         def on_tick() -> None:
             nonlocal next_t, handle
-            try:
-                self.step(tick)
-            except BaseException as exc:  # handed to the awaiting task, so the group sees it
-                if not failed.done():
-                    failed.set_exception(exc)
-                return
-            next_t += tick
-            handle = loop.call_at(next_t + offset, on_tick)
+            while True:
+                try:
+                    step(tick)
+                except BaseException as exc:  # handed to the awaiting task, so the group sees it
+                    if not failed.done():
+                        failed.set_exception(exc)
+                    return
+                next_t += tick
+                when = next_t + offset
+                if jump is None or not jump(when):
+                    break
+            handle = loop.call_at(when, on_tick)
 
         handle = loop.call_at(next_t + offset, on_tick)
         try:
@@ -206,20 +218,28 @@ class World(Ground):
         self.ticks += 1
         act_current = 0.0
         for role, act in self.actuators.items():
+            if not act.stalled and not act.extra_current_a and -1e-6 < act.target_mm - act.position_mm < 1e-6:
+                act.moving = False  # at rest: what step and _actuator_current would conclude, cheaper
+                act.current_a = 0.0
+                continue
             travel = act.step(dt)
             act_current += self._actuator_current(role, act, travel)
         u0 = self.u
         self._step_slide(now, dt)
         du = self.u - u0
         theta0 = self.pose.theta
-        dragged, single = self._step_spikes(u0, du)
+        depths = (self._depth("spike_left"), self._depth("spike_right"))
+        dragged, single = self._step_spikes(u0, du, depths)
         self.yaw_rate = (self.pose.theta - theta0) / dt
-        self._step_tilt(dt, du)
+        self._step_tilt(dt, du, depths)
         self._step_power(dt, act_current, dragged, single)
-        for i, s in enumerate(self._sensors):
-            while self._due[i] <= now + 1e-9:
-                s.fn(self._due[i])
-                self._due[i] += s.period
+        due = self._due
+        if due[0] <= now + 1e-9:  # the soonest sensor is due: serve every one that is, in their order
+            for s in self._sensors:
+                while s.due <= now + 1e-9:
+                    s.fn(s.due)
+                    s.due += s.period
+            due[0] = min(s.due for s in self._sensors)
 
     def _step_slide(self, now: float, dt: float) -> None:
         if self.watchdog_s is not None and now - self.command_t > self.watchdog_s:
@@ -256,7 +276,7 @@ class World(Ground):
         return self.actuators["tool"].position_mm > (p.tool_raised_mm + p.tool_lowered_mm) / 2
 
     def _move_frame(self, u0: float, direction: int) -> None:
-        gripping = frozenset(r for r, g in self.grips.items() if g.gripping)
+        gripping = tuple(r for r, g in self.grips.items() if g.gripping)  # in the grips' order
         geo = self.geo
         if not gripping:
             self._anchor = None
@@ -316,8 +336,8 @@ class World(Ground):
             y = z = 0.0
         return geo.spike_lateral_m - side * z, geo.pivot_x(u) - (geo.resistance_x_m + y)
 
-    def _step_tilt(self, dt: float, du: float) -> None:
-        d_l, d_r = self._depth("spike_left"), self._depth("spike_right")
+    def _step_tilt(self, dt: float, du: float, depths: tuple[float, float]) -> None:
+        d_l, d_r = depths
         roll_t = math.radians(ROLL_PER_SPIKE_DEG) * (max(0.0, d_l - 1.0) - max(0.0, d_r - 1.0))
         single = self._anchor is not None and du > 0
         pitch_t = math.radians(PITCH_SINGLE_DEG) if single else 0.0
@@ -357,7 +377,8 @@ class World(Ground):
     def _step_power(self, dt: float, act_current: float, dragged: float, single: bool) -> None:
         cfg, drive = self.cfg, self.geo.drive
         moving = abs(self.v) >= 1e-5
-        frame = self.frame_force_n if any(g.gripping for g in self.grips.values()) else 0.0
+        g_l, g_r = self._grip_pair
+        frame = self.frame_force_n if g_l.gripping or g_r.gripping else 0.0
         self.chain_force_n = forces.chain_force(drive, self.geo.spike_lateral_m, frame, dragged, single) \
             if moving else 0.0
         if self.stalled:
@@ -367,8 +388,7 @@ class World(Ground):
         else:
             motor = forces.motor_amps(drive, self.chain_force_n)
         if motor > 0.0:
-            el = forces.electrics(drive, self.v, motor, self.battery.volts)
-            self.duty, self.battery_amps_ctrl = el.duty, el.battery_a
+            self.duty, self.battery_amps_ctrl = forces.duty_and_battery(drive, self.v, motor, self.battery.volts)
         else:
             self.duty = self.battery_amps_ctrl = 0.0
         self.motor_amps = motor + self.extra_motor_a

@@ -1,0 +1,64 @@
+"""Standard normal draws in blocks: the sensors' noise, at a fraction of ``random.gauss``'s cost.
+
+``random.Random.gauss`` is Python code, and the simulated sensors call it hundreds of times per
+simulated second. ``normals(rng)`` gives the same stream, value for value: the draws
+``rng.gauss(0.0, 1.0)`` would return one by one (Box-Muller on ``rng.random()``, as CPython does it,
+the pending second value first), made a block at a time. ``mu + z() * sigma`` is then exactly
+``rng.gauss(mu, sigma)``, so a seed gives the same noise, bit for bit, as before the blocks. The
+stream is drawn ahead: the generator owns ``rng`` from then on (nothing else may draw from it).
+
+If this interpreter's ``gauss`` ever differs from the formula (checked once, at import), the blocks
+are made by calling ``gauss`` itself: slower, never different.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from collections.abc import Callable, Iterator
+
+BLOCK = 256
+_TWOPI = 2.0 * math.pi
+
+
+def _box_muller(rng: random.Random, n: int) -> list[float]:
+    """The next ``n`` (or ``n`` + 1) values of ``rng.gauss(0.0, 1.0)``, computed as it computes them."""
+    out: list[float] = []
+    pending = rng.gauss_next  # type: ignore[attr-defined]
+    if pending is not None:
+        out.append(pending)
+        rng.gauss_next = None  # type: ignore[attr-defined]
+    uniform = rng.random
+    sqrt, log, cos, sin = math.sqrt, math.log, math.cos, math.sin
+    for _ in range(n // 2):
+        x2pi = uniform() * _TWOPI
+        g2rad = sqrt(-2.0 * log(1.0 - uniform()))
+        out.append(cos(x2pi) * g2rad)
+        out.append(sin(x2pi) * g2rad)
+    return out
+
+
+def _by_gauss(rng: random.Random, n: int) -> list[float]:
+    g = rng.gauss
+    return [g(0.0, 1.0) for _ in range(n)]
+
+
+def _same_as_gauss() -> bool:
+    a, b = random.Random(12345), random.Random(12345)
+    a.gauss(0.0, 1.0)  # a pending second value, as a stream that has been used has
+    b.gauss(0.0, 1.0)
+    block = _box_muller(a, 64)
+    return all(z == b.gauss(0.0, 1.0) for z in block) and a.random() == b.random()
+
+
+_make = _box_muller if _same_as_gauss() else _by_gauss
+
+
+def normals(rng: random.Random, block: int = BLOCK) -> Callable[[], float]:
+    """A function returning the stream's next standard normal draw (see the module's docstring)."""
+
+    def stream() -> Iterator[float]:
+        while True:
+            yield from _make(rng, block)
+
+    return stream().__next__
