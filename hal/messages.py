@@ -8,8 +8,46 @@ The recorder derives JSON Schemas from these classes, so keep fields to plain ty
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from enum import StrEnum
+from typing import Any, TypeVar
+
+T = TypeVar("T")
+
+
+def quick_init(cls: type[T]) -> type[T]:
+    """Give a frozen slotted dataclass an ``__init__`` that fills its slots through their descriptors.
+
+    The generated frozen ``__init__`` calls ``object.__setattr__`` once per field, which made
+    building messages a tenth of a simulation's time. This one sets each slot through its member
+    descriptor (what ``object.__setattr__`` ends up doing), about twice as fast, with the same
+    signature, defaults and default factories. The class stays frozen: ``__setattr__`` still raises,
+    equality, hashing, ``repr``, ``replace``, pickling and ``fields`` are the dataclass's own.
+    """
+    fs = dataclasses.fields(cls)  # type: ignore[arg-type]
+    if not all(f.init and not f.kw_only for f in fs) or hasattr(cls, "__post_init__"):
+        raise TypeError(f"quick_init: {cls.__name__} has fields it cannot fill positionally")
+    ns: dict[str, Any] = {"_FACTORY": object()}
+    params, body = [], []
+    for i, f in enumerate(fs):
+        if f.default is not dataclasses.MISSING:
+            ns[f"_d{i}"] = f.default
+            params.append(f"{f.name}=_d{i}")
+        elif f.default_factory is not dataclasses.MISSING:
+            ns[f"_f{i}"] = f.default_factory
+            params.append(f"{f.name}=_FACTORY")
+            body.append(f"    if {f.name} is _FACTORY: {f.name} = _f{i}()")
+        else:
+            params.append(f.name)
+        ns[f"_s{i}"] = getattr(cls, f.name).__set__  # the slot's member descriptor
+        body.append(f"    _s{i}(self, {f.name})")
+    exec(f"def __init__(self, {', '.join(params)}) -> None:\n" + "\n".join(body), ns)  # noqa: S102
+    init = ns["__init__"]
+    init.__qualname__ = f"{cls.__qualname__}.__init__"
+    init.__doc__ = cls.__init__.__doc__
+    cls.__init__ = init  # type: ignore[misc]
+    return cls
 
 
 class SpikeMode(StrEnum):
@@ -23,6 +61,7 @@ class ToolMode(StrEnum):
     LOWERED = "lowered"
 
 
+@quick_init
 @dataclass(frozen=True, slots=True)
 class SlideTelemetry:
     t: float
@@ -39,6 +78,7 @@ class SlideTelemetry:
     command: float = 0.0  # the setpoint the controller is applying, -1..1
 
 
+@quick_init
 @dataclass(frozen=True, slots=True)
 class ActuatorState:
     t: float
@@ -52,6 +92,7 @@ class ActuatorState:
     overcurrent: bool = False
 
 
+@quick_init
 @dataclass(frozen=True, slots=True)
 class ImuSample:
     """Orientation in the local frame: yaw counter-clockwise from the local x axis (ENU convention).
@@ -73,6 +114,7 @@ class ImuSample:
     accel_z: float = 0.0
 
 
+@quick_init
 @dataclass(frozen=True, slots=True)
 class PrismFix:
     """Prism position in the total station's local grid. ``valid`` False means no fix: never reuse
@@ -107,6 +149,7 @@ class DeviceFault:
     values: dict[str, float] = field(default_factory=dict)
 
 
+@quick_init
 @dataclass(frozen=True, slots=True)
 class SlideCommand:
     t: float
@@ -115,6 +158,7 @@ class SlideCommand:
     value: float = 0.0  # for drive: -1..1, positive moves the slide to the front
 
 
+@quick_init
 @dataclass(frozen=True, slots=True)
 class ActuatorCommand:
     t: float
@@ -124,6 +168,7 @@ class ActuatorCommand:
     speed_pct: float = 100.0
 
 
+@quick_init
 @dataclass(frozen=True, slots=True)
 class RawFrame:
     """Bytes or a CAN frame as seen on the wire, so a replay can re-run the codecs."""
@@ -135,6 +180,7 @@ class RawFrame:
     can_id: int | None = None
 
 
+@quick_init
 @dataclass(frozen=True, slots=True)
 class SimTruth:
     """The simulated world's ground truth, for review beside the estimate (``/sim/truth``).

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from hal.messages import quick_init
+
 TOPIC_TRANSITION = "/fsm/transition"
 TOPIC_REJECTED = "/fsm/rejected"
 TOPIC_POSE = "/pose"
@@ -19,6 +21,7 @@ TOPIC_FAULT_INJECTED = "/sim/fault"
 TOPIC_RECORDER = "/recorder/state"
 
 
+@quick_init
 @dataclass(frozen=True, slots=True)
 class PoseRecord:
     """The robot's reference point in the local grid and its heading, from the pose estimator
@@ -35,6 +38,7 @@ class PoseRecord:
     valid: bool = True
 
 
+@quick_init
 @dataclass(frozen=True, slots=True)
 class EstimateRecord:
     """The pose estimator after one prism epoch: what the fix did (used, gated, invalid...), the
@@ -66,6 +70,7 @@ class EstimateRecord:
     resets: int
 
 
+@quick_init
 @dataclass(frozen=True, slots=True)
 class PowerRecord:
     t: float
@@ -110,6 +115,7 @@ class Rejected:
     source: str = ""
 
 
+@quick_init
 @dataclass(frozen=True, slots=True)
 class StatusRecord:
     t: float
@@ -180,6 +186,7 @@ class LegRecord:
     end_along_m: float = float("nan")  # where on its line the row is to end (begin of a row)
 
 
+@quick_init
 @dataclass(frozen=True, slots=True)
 class PowerStatus:
     """The power monitor at 1 Hz: what is drawn, what was used, what is left (idrive.control.power)."""
