@@ -230,5 +230,14 @@ TOPIC_SUFFIX: dict[type, str] = {
 }
 
 
+_TOPICS: dict[tuple[type, str], str] = {}  # (type, device) -> topic: built once, not per message
+
+
 def topic_for(msg: Message) -> str:
-    return f"/{msg.device}/{TOPIC_SUFFIX[type(msg)]}"
+    key = (type(msg), msg.device)
+    topic = _TOPICS.get(key)
+    if topic is None:
+        if len(_TOPICS) > 4096:  # devices come from the config; bounded anyway
+            _TOPICS.clear()
+        topic = _TOPICS[key] = f"/{msg.device}/{TOPIC_SUFFIX[type(msg)]}"
+    return topic

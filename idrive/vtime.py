@@ -23,6 +23,7 @@ from collections.abc import Callable
 from typing import Any
 
 EXECUTOR_POLL_S = 0.05
+SELF_PIPE_POLL_EVERY = 64  # iterations with callbacks ready and nothing real to poll, per look at the self-pipe
 MAX_JUMP_S = 86400.0  # asyncio.base_events.MAXIMUM_SELECT_TIMEOUT: the longest the loop moves at once
 
 
@@ -30,6 +31,7 @@ class _VirtualSelector(selectors.DefaultSelector):
     def __init__(self) -> None:
         super().__init__()
         self.loop: VirtualTimeLoop | None = None
+        self._skipped = 0
 
     def _grace(self, seconds: float) -> bool:
         """Real wait of ``seconds`` on the registered readers (not the loop's own pipe)."""
@@ -47,11 +49,18 @@ class _VirtualSelector(selectors.DefaultSelector):
     def select(self, timeout: float | None = None) -> list[Any]:
         loop = self.loop
         assert loop is not None
-        if timeout and not loop.speed and not loop.inflight and len(self.get_map()) <= 1:
+        if not loop.speed and not loop.inflight and len(self._fd_to_key) <= 1:  # type: ignore[attr-defined]
             # only the loop's own wake-up pipe is registered: nothing real can be ready that a
             # thread has not already queued a callback for, so skip the poll and jump ahead
-            loop.advance(timeout)
-            return []
+            if timeout:
+                loop.advance(timeout)
+                return []
+            if timeout == 0:
+                # callbacks ready: the pipe only wakes a sleeping loop, a thread's call_soon_threadsafe
+                # has queued its callback already; drain it now and then, not on every iteration
+                self._skipped += 1
+                if self._skipped % SELF_PIPE_POLL_EVERY:
+                    return []
         ready = super().select(0)
         if ready or timeout == 0:
             return ready
@@ -103,8 +112,8 @@ class VirtualTimeLoop(asyncio.SelectorEventLoop):
         sched = self._scheduled  # type: ignore[attr-defined]
         if sched and sched[0]._when < when + self._clock_resolution:  # type: ignore[attr-defined]
             return False  # a timer due in the same batch: let the loop order them, as it would
-        if len(self._selector.get_map()) > 1:  # type: ignore[attr-defined]
-            return False  # real descriptors: the selector must poll them
+        if len(self._selector._fd_to_key) > 1:  # type: ignore[attr-defined]
+            return False  # real descriptors: the selector must poll them (get_map(), without the view)
         self.advance(min(max(0.0, when - self._vtime), MAX_JUMP_S))
         return True
 

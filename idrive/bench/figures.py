@@ -42,6 +42,7 @@ EXTRA: dict[str, tuple[str, str, dict[str, Any]]] = {
     "recorder_throughput": ("idrive.bench.recorder", "bench_throughput", {}),
     "recorder_mb_per_field_hour": ("idrive.bench.recorder", "bench_mb_per_hour", {}),
     "rpc_estop_to_wire": ("idrive.bench.daemon", "bench_estop", {"samples": 200, "subscribers": 10}),
+    "simulate_speed": ("idrive.bench.simspeed", "bench_simulate_speed", {}),  # issue 15: with and without --log
 }
 
 # --quick: which EXTRA entries run, with these kwargs instead (small workloads, same code paths).
@@ -53,6 +54,7 @@ QUICK: dict[str, dict[str, Any]] = {
     "gsof_decode": {"seconds": 0.1},
     "la25_decode": {"seconds": 0.1},
     "recorder_throughput": {"n": 10_000},
+    "simulate_speed": {"field_minutes": 2.0, "straight": "paper-straight"},
 }
 
 FULL_RATES = {"sim.imu_rate_hz": 400.0, "sim.prism_rate_hz": 20.0}  # the sensors' fastest configured rates
@@ -209,6 +211,10 @@ def headline(figures: dict[str, Any]) -> dict[str, float]:
         value = figures.get(fig, {}).get(field) if isinstance(figures.get(fig), dict) else None
         if isinstance(value, int | float) and not isinstance(value, bool):
             out[key] = round(float(value), 6)
+    for key, run in (figures.get("simulate_speed") or {}).get("runs", {}).items():  # issue 15's four figures
+        slug = key.replace(" --log", "_log").replace("-", "_")
+        out[f"simulate_x_{slug}"] = run["x_real_time"]
+        out[f"simulate_cpu_ms_per_sim_s_{slug}"] = run["cpu_ms_per_sim_s"]
     return out
 
 
@@ -227,6 +233,10 @@ def _line(name: str, f: dict[str, Any]) -> str:
     if name == "field":
         return (f"field ({f['mission']}.toml): {f['wall_s']} s wall for {f['simulated_h']} simulated h "
                 f"({f['sim_per_wall']}x)")
+    if name == "simulate_speed":
+        from idrive.bench.simspeed import describe
+
+        return describe(f)
     if name == "peak_rss":
         return f"peak RSS: {f['mb']} MB"
     return f"{name}: {json.dumps(f, default=str)}"

@@ -154,22 +154,27 @@ class Summary:
     def feed(self, topic: str, msg: Any) -> None:
         t = getattr(msg, "t", self._t)
         self._t = t
-        if topic == self.imu_topic and isinstance(msg, ImuSample):
-            self.heading.update(msg.yaw_deg)
-            for s in self.spans():
-                s.heading1 = self.heading.value
-                s.t1 = t
+        # the frequent kinds first (a pose and an IMU sample at the IMU's rate): the branches exclude
+        # each other by type, so their order changes nothing but the cost
+        if isinstance(msg, PoseRecord):
+            for s in (self.mission, self.step, self.row):
+                if s is not None:
+                    s.add_pose(msg)
+        elif topic == self.imu_topic and isinstance(msg, ImuSample):
+            heading = self.heading.update(msg.yaw_deg)
+            for s in (self.mission, self.step, self.row):
+                if s is not None:
+                    s.heading1 = heading
+                    s.t1 = t
+        elif isinstance(msg, PowerRecord):
+            for s in (self.mission, self.step, self.row):
+                if s is not None:
+                    s.add_power(msg)
+                    s.t1 = t
         elif topic == self.fix_topic and isinstance(msg, PrismFix):
             if msg.valid:
                 for s in self.spans():
                     s.prism.append((msg.x_m, msg.y_m))
-        elif isinstance(msg, PoseRecord):
-            for s in self.spans():
-                s.add_pose(msg)
-        elif isinstance(msg, PowerRecord):
-            for s in self.spans():
-                s.add_power(msg)
-                s.t1 = t
         elif isinstance(msg, Transition):
             self._on_transition(msg)
         elif isinstance(msg, StrokeRecord):

@@ -1,0 +1,94 @@
+"""``idrive simulate``'s speed for ``idrive bench``: simulated seconds per wall second, with and without
+``--log``, on the paper's straight run and the field mission (issue 15's figures, printed, never asserted).
+
+Every run is at the default config's sensor rates (``configs/sim.toml``: the rates the daemon sees on
+the robot), never a coarser mode. The paper-straight run is the whole mission; the field mission runs
+for hours of simulated time, so it is measured over its first ``field_minutes`` simulated minutes (the
+first row and its headland turn at the default 45), which the printed row says. CPU is the process's
+(the recorder's writer thread included), so "ms CPU per simulated s" is also the share of a core the
+daemon and the simulated world would take in real time. On a loaded machine the figures are noisy.
+"""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from idrive.config import ROOT, load_config
+from idrive.control.mission import load_mission
+from idrive.control.supervisor import MissionFinished, Supervisor
+
+GOAL_NO_LOG = 2000.0  # simulated s per wall s (issue 15)
+GOAL_LOG = 1000.0
+FIELD_MINUTES = 45.0
+
+
+def _stop_after(seconds: float) -> Any:
+    async def stop(sup: Supervisor) -> None:
+        await sup.clock.sleep_until(seconds)
+        raise MissionFinished
+
+    stop.__name__ = "stop_after"
+    return stop
+
+
+def run_one(mission: str, log: bool, minutes: float | None = None) -> dict[str, Any]:
+    """One timed simulation of ``configs/missions/<mission>.toml`` (its first ``minutes`` if given)."""
+    from idrive.bench.simulate import simulate
+
+    cfg = load_config(None)
+    m = load_mission(ROOT / "configs" / "missions" / f"{mission}.toml", cfg.robot.stroke_m)
+    extra = [_stop_after(minutes * 60.0)] if minutes is not None else None
+    with tempfile.TemporaryDirectory() as d:
+        path = str(Path(d) / "run.mcap") if log else None
+        w0, c0 = time.perf_counter(), time.process_time()
+        result = simulate(cfg, m, log_path=path, extra_tasks=extra)
+        wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+        mb = Path(path).stat().st_size / 1e6 if path is not None else None
+    sim_s = float(result["duration_s"])
+    goal = GOAL_LOG if log else GOAL_NO_LOG
+    x = sim_s / wall if wall > 0 else float("inf")
+    out: dict[str, Any] = {
+        "mission": mission, "log": log, "simulated_s": round(sim_s, 1), "wall_s": round(wall, 3),
+        "cpu_s": round(cpu, 3), "x_real_time": round(x, 1), "cpu_ms_per_sim_s": round(cpu * 1000.0 / sim_s, 3),
+        "goal_x": goal, "ratio_to_goal": round(x / goal, 3), "goal_met": x >= goal,
+        "final_state": result["final_state"],
+    }
+    if minutes is not None:
+        out["first_minutes"] = minutes
+    if mb is not None:
+        out["mcap_mb"] = round(mb, 2)
+    return out
+
+
+def bench_simulate_speed(field_minutes: float = FIELD_MINUTES, straight: str = "paper-straight") -> dict[str, Any]:
+    """The four figures: ``straight`` and the field mission, each without and with ``--log``."""
+    runs = {}
+    for key, mission, log, minutes in (
+        (f"{straight}", straight, False, None),
+        (f"{straight} --log", straight, True, None),
+        ("field", "field", False, field_minutes),
+        ("field --log", "field", True, field_minutes),
+    ):
+        runs[key] = run_one(mission, log, minutes)
+    return {"runs": runs, "goal_no_log_x": GOAL_NO_LOG, "goal_log_x": GOAL_LOG,
+            "all_met": all(r["goal_met"] for r in runs.values()),
+            "rates": "configs/sim.toml defaults (full sensor rates)"}
+
+
+def describe(fig: dict[str, Any]) -> str:
+    """The figures as ``idrive bench`` prints them: one row per run, beside its goal."""
+    rows = ["simulate speed (default rates; CPU includes the recorder's thread):"]
+    for key, r in fig.get("runs", {}).items():
+        where = f", first {r['first_minutes']:g} simulated min" if "first_minutes" in r else ""
+        mark = "ok" if r["goal_met"] else "below goal"
+        rows.append(f"  {key:<24} {r['x_real_time']:>8.1f}x real time (goal >= {r['goal_x']:.0f}x: {mark}), "
+                    f"{r['cpu_ms_per_sim_s']:.2f} ms CPU per simulated s "
+                    f"({r['simulated_s']:.0f} s simulated in {r['wall_s']} s{where})")
+    return "\n".join(rows)
+
+
+if __name__ == "__main__":  # pragma: no cover - a manual run: python -m idrive.bench.simspeed
+    print(describe(bench_simulate_speed()))
