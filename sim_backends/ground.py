@@ -153,9 +153,9 @@ class Ground:
         if direction != 0 and capable:
             holding = [(r, g) for r, g in capable if g.gripping]
             if holding:
-                self.frame_force_n = frame = self.frame_resistance(tuple(r for r, _ in holding), direction)
+                self.frame_force_n = frame = self.frame_resistance(tuple([r for r, _ in holding]), direction)
                 if len(holding) < len(capable):
-                    share = self.frame_resistance(tuple(r for r, _ in capable), direction) / len(capable)
+                    share = self.frame_resistance(tuple([r for r, _ in capable]), direction) / len(capable)
                     for _r, g in capable:
                         if not g.gripping:
                             self._slipping(g, ds)
@@ -165,7 +165,7 @@ class Ground:
                 self._hold(holding, max(0.0, frame - dragged) / len(holding), ds)
                 dragged = 0.0  # the frame moves: the chain pulls the frame's resistance, not the drag
             else:
-                demand = self.frame_resistance(tuple(r for r, _ in capable), direction) / len(capable)
+                demand = self.frame_resistance(tuple([r for r, _ in capable]), direction) / len(capable)
                 self.frame_force_n = 0.0
                 for _r, g in capable:
                     self._slipping(g, ds)

@@ -41,6 +41,9 @@ ROLL_PER_SPIKE_DEG = 1.5
 PITCH_SINGLE_DEG = 0.4
 TILT_TAU_S = 1.0
 STALLED_ACTUATOR_A = 1.8  # an LA25 held against something it cannot move: past its over-current flag
+_LEFT, _RIGHT, _BOTH = ("spike_left",), ("spike_right",), ("spike_left", "spike_right")
+_ROLL_PER_SPIKE = math.radians(ROLL_PER_SPIKE_DEG)
+_PITCH_SINGLE = math.radians(PITCH_SINGLE_DEG)
 
 
 def rng_for(seed: int, name: str) -> random.Random:
@@ -235,11 +238,14 @@ class World(Ground):
         self._step_power(dt, act_current, dragged, single)
         due = self._due
         if due[0] <= now + 1e-9:  # the soonest sensor is due: serve every one that is, in their order
+            soonest = math.inf
             for s in self._sensors:
                 while s.due <= now + 1e-9:
                     s.fn(s.due)
                     s.due += s.period
-            due[0] = min(s.due for s in self._sensors)
+                if s.due < soonest:
+                    soonest = s.due
+            due[0] = soonest
 
     def _step_slide(self, now: float, dt: float) -> None:
         if self.watchdog_s is not None and now - self.command_t > self.watchdog_s:
@@ -276,7 +282,11 @@ class World(Ground):
         return self.actuators["tool"].position_mm > (p.tool_raised_mm + p.tool_lowered_mm) / 2
 
     def _move_frame(self, u0: float, direction: int) -> None:
-        gripping = tuple(r for r, g in self.grips.items() if g.gripping)  # in the grips' order
+        g_l, g_r = self._grip_pair  # who grips, in the grips' order
+        if g_l.gripping:
+            gripping: tuple[str, ...] = _BOTH if g_r.gripping else _LEFT
+        else:
+            gripping = _RIGHT if g_r.gripping else ()
         geo = self.geo
         if not gripping:
             self._anchor = None
@@ -338,9 +348,9 @@ class World(Ground):
 
     def _step_tilt(self, dt: float, du: float, depths: tuple[float, float]) -> None:
         d_l, d_r = depths
-        roll_t = math.radians(ROLL_PER_SPIKE_DEG) * (max(0.0, d_l - 1.0) - max(0.0, d_r - 1.0))
+        roll_t = _ROLL_PER_SPIKE * (max(0.0, d_l - 1.0) - max(0.0, d_r - 1.0))
         single = self._anchor is not None and du > 0
-        pitch_t = math.radians(PITCH_SINGLE_DEG) if single else 0.0
+        pitch_t = _PITCH_SINGLE if single else 0.0
         k = min(1.0, dt / TILT_TAU_S)
         self.roll += (roll_t + self.roll_offset - self.roll) * k
         self.pitch += (pitch_t - self.pitch) * k

@@ -92,15 +92,28 @@ def tool_mm(cfg: AppConfig, mode: ToolMode) -> float:
 def mode_at(cfg: AppConfig, role: str, position_mm: float) -> str | None:
     """The spike mode or tool position an actuator stands at, or None if between."""
     a = cfg.robot.actuators
-    table = (
-        {"raised": a.tool_raised_mm, "lowered": a.tool_lowered_mm}
-        if role == "tool"
-        else {"retracted": a.retracted_mm, "passive": a.passive_mm, "active": a.active_mm}
-    )
-    for mode, mm in table.items():
-        if abs(position_mm - mm) <= a.tolerance_mm:
+    table = _mode_tables(a)[role == "tool"]
+    tol = a.tolerance_mm
+    for mode, mm in table:
+        if abs(position_mm - mm) <= tol:
             return mode
     return None
+
+
+_TABLES: dict[int, tuple[Any, tuple[tuple[tuple[str, float], ...], ...]]] = {}
+
+
+def _mode_tables(a: Any) -> tuple[tuple[tuple[str, float], ...], ...]:
+    """(spike modes, tool positions) of one actuator config, built once per config object (an actuator
+    state arrives 30 times a second); the object is kept so its id cannot be reused."""
+    hit = _TABLES.get(id(a))
+    if hit is None or hit[0] is not a:
+        if len(_TABLES) > 64:
+            _TABLES.clear()
+        spikes = (("retracted", a.retracted_mm), ("passive", a.passive_mm), ("active", a.active_mm))
+        tool = (("raised", a.tool_raised_mm), ("lowered", a.tool_lowered_mm))
+        hit = _TABLES[id(a)] = (a, (spikes, tool))
+    return hit[1]
 
 
 async def start_simulators(cfg: AppConfig, ctx: DeviceContext) -> tuple[list[DeviceSimulator], dict[str, dict]]:

@@ -26,6 +26,8 @@ from dataclasses import dataclass, field, replace
 from enum import IntEnum, StrEnum
 from typing import Any
 
+from hal.messages import quick_init
+
 
 class Action(IntEnum):
     NONE = 0
@@ -202,6 +204,7 @@ class Limits:
         return window + rule.debounce_s + period + self.tick_s + 1e-6
 
 
+@quick_init
 @dataclass(frozen=True, slots=True)
 class SlideInput:
     motor_amps: float
@@ -210,6 +213,7 @@ class SlideInput:
     fault_flags: int = 0
 
 
+@quick_init
 @dataclass(frozen=True, slots=True)
 class ActuatorInput:
     current_a: float
@@ -277,17 +281,26 @@ class Failsafe:
         self._since: dict[Key, float] = {}
         self._count: int | None = None
         self._count_t = 0.0
+        self._stale: tuple[Limits, dict[str, float]] | None = None
+
+    def _stale_after(self) -> dict[str, float]:
+        """``limits.stale_after`` per stream, computed once per ``limits`` (evaluated at every tick)."""
+        lim = self.limits
+        if self._stale is None or self._stale[0] is not lim:
+            self._stale = (lim, {s: lim.stale_after(s) for s in lim.periods})
+        return self._stale[1]
 
     # ---- conditions ---------------------------------------------------------------------------
     def _conditions(self, now: float, inp: Inputs) -> dict[Key, tuple[str, dict[str, float], float]]:
         """Present conditions: key -> (reason, values, onset hint)."""
         lim = self.limits
         out: dict[Key, tuple[str, dict[str, float], float]] = {}
+        stale_after = self._stale_after()
         for stream, seen in inp.last_seen.items():
             if stream in inp.links_down or stream not in lim.periods:
                 continue  # a link that is down is its own, more severe, condition
             age = now - seen
-            if age > lim.stale_after(stream):
+            if age > stale_after[stream]:
                 cause = _STALE_CAUSE.get(stream, "stale_actuator")
                 out[(cause, stream)] = (f"{stream}: no data for {age:.2f} s (bound {lim.stale_after(stream):.2f} s)",
                                         {"age_s": age}, seen + lim.periods[stream])
@@ -347,18 +360,19 @@ class Failsafe:
         soc, volts = inp.soc, inp.volts
         if soc is None and volts is None:
             return
-        vals = {k: v for k, v in (("soc", soc), ("volts", volts)) if v is not None}
         # hysteresis: once active, the level must recover by soc_hysteresis to count as gone
         low_active = ("battery_low", "battery") in self.active
         h = lim.soc_hysteresis if low_active else 0.0
         crit = (soc is not None and soc < lim.crit_soc) or (volts is not None and volts < lim.crit_v)
         low = (soc is not None and soc < lim.warn_soc + h) or (volts is not None and volts < lim.warn_v + 10 * h)
+        if not (low or crit):
+            return  # the common case: nothing to say, so nothing formatted
+        vals = {k: v for k, v in (("soc", soc), ("volts", volts)) if v is not None}
         what = f"soc {soc:.0%}" if soc is not None else ""
         what += f"{', ' if what else ''}{volts:.2f} V" if volts is not None else ""
         if crit:
             out[("battery_critical", "battery")] = (f"battery critical: {what}", vals, now)
-        if low or crit:
-            out[("battery_low", "battery")] = (f"battery low: {what}", vals, now)
+        out[("battery_low", "battery")] = (f"battery low: {what}", vals, now)
 
     def _from_report(self, r: Report) -> Key | None:
         cause: str | None = r.kind if r.kind in RULES else FAULT_KINDS.get(r.kind, "device_fault")
