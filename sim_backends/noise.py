@@ -22,7 +22,7 @@ _TWOPI = 2.0 * math.pi
 
 
 def _box_muller(rng: random.Random, n: int) -> list[float]:
-    """The next ``n`` (or ``n`` + 1) values of ``rng.gauss(0.0, 1.0)``, computed as it computes them."""
+    """The next values of ``rng.gauss(0.0, 1.0)`` (about ``n``), computed as it computes them."""
     out: list[float] = []
     pending = rng.gauss_next  # type: ignore[attr-defined]
     if pending is not None:
@@ -30,7 +30,7 @@ def _box_muller(rng: random.Random, n: int) -> list[float]:
         rng.gauss_next = None  # type: ignore[attr-defined]
     uniform = rng.random
     sqrt, log, cos, sin = math.sqrt, math.log, math.cos, math.sin
-    for _ in range(n // 2):
+    for _ in range(max(1, n // 2)):  # at least one pair: a block is never empty
         x2pi = uniform() * _TWOPI
         g2rad = sqrt(-2.0 * log(1.0 - uniform()))
         out.append(cos(x2pi) * g2rad)

@@ -10,11 +10,13 @@ from typing import Any
 from tests.daemon_helpers import ROOT
 
 QUICK_FIGURES = ["simulation", "cpu_full_rate", "peak_rss", "nmea_gga", "gsof_decode", "vn100_decode",
-                 "roboteq_decode", "roboteq_round_trip", "la25_decode", "recorder_throughput"]
+                 "roboteq_decode", "roboteq_round_trip", "la25_decode", "recorder_throughput", "simulate_speed"]
 QUICK_HEADLINE = ["sim_per_wall", "cpu_s_per_sim_s", "cpu_s_per_sim_s_full_rate", "peak_rss_mb", "nmea_gga_per_s",
                   "gsof_mb_per_s", "vn100_mb_per_s", "vn100_line_rate_multiple", "roboteq_decode_mb_per_s",
                   "roboteq_round_trip_p50_ms", "roboteq_telemetry_round_p99_ms", "la25_frames_per_s",
-                  "recorder_msg_per_s", "recorder_vs_bare_writer"]
+                  "recorder_msg_per_s", "recorder_vs_bare_writer",
+                  "simulate_x_paper_straight", "simulate_x_paper_straight_log", "simulate_x_field",
+                  "simulate_x_field_log", "simulate_cpu_ms_per_sim_s_field_log"]
 
 
 def test_bench_quick_json_has_every_figure() -> None:
@@ -40,6 +42,14 @@ def test_bench_quick_json_has_every_figure() -> None:
         assert (isinstance(gga[lib], float) and gga[lib] > 0) or gga[lib].startswith("not installed"), gga
     if isinstance(gga["pynmea2"], float):
         assert gga["ratio"] > 0  # ours / the best measured baseline
+    speed = figures["simulate_speed"]  # issue 15: four runs, each beside its goal
+    assert set(speed["runs"]) == {"paper-straight", "paper-straight --log", "field", "field --log"}
+    for key, run in speed["runs"].items():
+        assert run["goal_x"] == (1000.0 if run["log"] else 2000.0), key
+        assert run["simulated_s"] > 30.0 and run["cpu_ms_per_sim_s"] > 0, run
+        assert run["goal_met"] == (run["x_real_time"] >= run["goal_x"]), run
+        assert ("mcap_mb" in run) == run["log"] and run["first_minutes"] == 1.0, run
+    assert "paper-straight --log" in p.stderr and "goal >= 1000x" in p.stderr
     # progress went to stderr, one line per figure
     assert "simulation (one-cycle" in p.stderr and "peak RSS" in p.stderr
 

@@ -54,7 +54,7 @@ QUICK: dict[str, dict[str, Any]] = {
     "gsof_decode": {"seconds": 0.1},
     "la25_decode": {"seconds": 0.1},
     "recorder_throughput": {"n": 10_000},
-    "simulate_speed": {"field_minutes": 2.0, "straight": "paper-straight"},
+    "simulate_speed": {"field_minutes": 1.0, "straight_minutes": 1.0},
 }
 
 FULL_RATES = {"sim.imu_rate_hz": 400.0, "sim.prism_rate_hz": 20.0}  # the sensors' fastest configured rates

@@ -63,12 +63,14 @@ def run_one(mission: str, log: bool, minutes: float | None = None) -> dict[str, 
     return out
 
 
-def bench_simulate_speed(field_minutes: float = FIELD_MINUTES, straight: str = "paper-straight") -> dict[str, Any]:
-    """The four figures: ``straight`` and the field mission, each without and with ``--log``."""
+def bench_simulate_speed(field_minutes: float = FIELD_MINUTES, straight: str = "paper-straight",
+                         straight_minutes: float | None = None) -> dict[str, Any]:
+    """The four figures: ``straight`` (whole, or its first ``straight_minutes``: ``--quick``) and the
+    field mission, each without and with ``--log``."""
     runs = {}
     for key, mission, log, minutes in (
-        (f"{straight}", straight, False, None),
-        (f"{straight} --log", straight, True, None),
+        (f"{straight}", straight, False, straight_minutes),
+        (f"{straight} --log", straight, True, straight_minutes),
         ("field", "field", False, field_minutes),
         ("field --log", "field", True, field_minutes),
     ):
