@@ -42,11 +42,12 @@ def quick_init(cls: type[T]) -> type[T]:
             params.append(f.name)
         ns[f"_s{i}"] = getattr(cls, f.name).__set__  # the slot's member descriptor
         body.append(f"    _s{i}(self, {f.name})")
-    exec(f"def __init__(self, {', '.join(params)}) -> None:\n" + "\n".join(body), ns)  # noqa: S102
+    # built from the class's own field names only, as dataclasses builds its __init__
+    exec(f"def __init__(self, {', '.join(params)}) -> None:\n" + "\n".join(body), ns)
     init = ns["__init__"]
     init.__qualname__ = f"{cls.__qualname__}.__init__"
     init.__doc__ = cls.__init__.__doc__
-    cls.__init__ = init  # type: ignore[misc]
+    cls.__init__ = init  # type: ignore[method-assign]
     return cls
 
 
