@@ -15,7 +15,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from hal.messages import quick_init
 
+
+@quick_init  # a pose every tick: built through its slots
 @dataclass(frozen=True, slots=True)
 class Pose:
     x: float
@@ -27,6 +30,7 @@ class Pose:
         return self.x + c * bx - s * by, self.y + s * bx + c * by
 
 
+@quick_init  # a pose every tick: built through its slots
 @dataclass(frozen=True, slots=True)
 class Anchor:
     """One spike gripping the soil at a world point, with the stroke's reference direction.
