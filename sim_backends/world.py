@@ -192,13 +192,12 @@ class World(Ground):
         next_t = self.clock.now() + tick
         handle: asyncio.TimerHandle | None = None
         jump: Callable[[float], bool] | None = getattr(loop, "jump_to", None)
-        step = self.step
 
         def on_tick() -> None:
             nonlocal next_t, handle
             while True:
                 try:
-                    step(tick)
+                    self.step(tick)  # looked up each time: a test may wrap it while the world runs
                 except BaseException as exc:  # handed to the awaiting task, so the group sees it
                     if not failed.done():
                         failed.set_exception(exc)

@@ -54,7 +54,9 @@ def test_a_row_stays_on_the_line_and_ends_at_its_length(rows: dict[tuple[int, bo
     assert r["cross_track_rms_m"] <= 0.02
     assert r["cross_track_max_m"] <= 0.05
     assert r["distance_m"] == pytest.approx(ROW_M, abs=0.03)  # the last stroke shortened to the row's end
-    assert r["distance_m"] / r["cycles"] == pytest.approx(1.0, abs=0.05)  # the paper's ~1 m per cycle
+    # the paper's ~1 m per cycle, and at most one short cycle more at the end: the last contraction's travel
+    # is capped near what is left (a dropout must not carry it past), so a slip may leave a little for one more
+    assert ROW_M / 1.05 <= r["cycles"] <= ROW_M / 0.95 + 1
 
 
 @pytest.mark.parametrize("seed", SEEDS)

@@ -159,17 +159,17 @@ class Summary:
         # the frequent kinds first (a pose and an IMU sample at the IMU's rate): the branches exclude
         # each other by type, so their order changes nothing but the cost
         if isinstance(msg, PoseRecord):
-            for s in (self.mission, self.step, self.row):
+            for s in (None if self._over else self.mission, self.step, self.row):
                 if s is not None:
                     s.add_pose(msg)
         elif topic == self.imu_topic and isinstance(msg, ImuSample):
             heading = self.heading.update(msg.yaw_deg)
-            for s in (self.mission, self.step, self.row):
+            for s in (None if self._over else self.mission, self.step, self.row):
                 if s is not None:
                     s.heading1 = heading
                     s.t1 = t
         elif isinstance(msg, PowerRecord):
-            for s in (self.mission, self.step, self.row):
+            for s in (None if self._over else self.mission, self.step, self.row):
                 if s is not None:
                     s.add_power(msg)
                     s.t1 = t

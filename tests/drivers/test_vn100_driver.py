@@ -269,7 +269,7 @@ def test_samples_at_configured_rate(rate: float, divisor: int) -> None:
 def test_yaw_pitch_roll_in_hal_convention() -> None:
     async def main() -> None:
         async with rig(SimConfig(start_heading_deg=30.0)) as r:
-            r.world._step_tilt = lambda dt, du: None  # type: ignore[method-assign]  # hold the tilt
+            r.world._step_tilt = lambda dt, du, depths: None  # type: ignore[method-assign]  # hold the tilt
             r.world.pitch, r.world.roll = math.radians(2.0), math.radians(-3.0)
             await asyncio.sleep(2.0)
             s = r.of(ImuSample, 0.5)
