@@ -22,7 +22,7 @@ from idrive.fleet.broker import COORDINATOR_USER, VIEWER_USER, Broker, available
 from idrive.fleet.codec import NODELAY, Topics, dumps
 from idrive.fleet.plan import FieldPlan, swept
 from idrive.fleet.robot import CONTRACTION, EXPANSION
-from idrive.fleet.simulate import Fleet, robot_config
+from idrive.fleet.simulate import Fleet, robot_config, stop_processes
 
 pytestmark = [pytest.mark.skipif(available() is not None, reason=str(available())), pytest.mark.timeout(400)]
 ROW_M = 2.5
@@ -154,15 +154,7 @@ class Robots:
         return self
 
     def close(self) -> None:
-        for p in self.procs.values():
-            if p.poll() is None:
-                p.terminate()
-        for p in self.procs.values():
-            try:
-                p.wait(10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait(5)
+        stop_processes(self.procs.values())
         self.broker.close()
 
     def client(self, user: str | None = COORDINATOR_USER, password: str | None = None) -> aiomqtt.Client:

@@ -50,6 +50,8 @@ def bench_estop(samples: int = 200, subscribers: int = 10, wire: bool | None = N
                    for m in ("drivers.roboteq.backend", "sim_backends.roboteq_sim"))
     data: dict[str, Any] = {"devices": {"slide": {"backend": "roboteq", "simulator": "roboteq",
                                                   "settings": {"port": "/dev/roboteq-simulated"}}}} if wire else {}
+    # the subscribers and the e-stop client are one process of one uid: let them all in
+    data["rpc"] = {"max_clients_per_uid": subscribers + 2, "max_clients": max(16, subscribers + 2)}
     cfg = validate_config(data, "bench")
     wire_t: list[float] = []
     restore: Any = None
@@ -84,7 +86,10 @@ def bench_estop(samples: int = 200, subscribers: int = 10, wire: bool | None = N
     def clients(path: str) -> None:
         """In a separate process, so the clients do not share the daemon's GIL (as on the robot)."""
         r = subprocess.run([sys.executable, "-m", "idrive.bench.daemon", "--clients", path, str(samples),
-                            str(subscribers)], capture_output=True, text=True, timeout=600, check=True)
+                            str(subscribers)], capture_output=True, text=True, timeout=600)
+        if r.returncode != 0:  # say what the client process said, not only its exit code
+            tail = (r.stderr or r.stdout).strip().splitlines()[-3:]
+            raise RuntimeError(f"the bench's client process exited {r.returncode}: {' | '.join(tail)}")
         out = json.loads(r.stdout)
         sent.extend(out["sent"])
         replied.extend(out["replied"])

@@ -232,12 +232,10 @@ def bench_recorder_mix(path: Path, n: int = 100_000) -> dict[str, Any]:
     from mcap.well_known import MessageEncoding, SchemaEncoding
     from mcap.writer import CompressionType, IndexType, Writer
 
-    from hal.clock import Clock
-    from idrive.bus import Bus
+    from idrive.bench.recorder import time_recorder
     from idrive.control.records import PoseRecord
     from idrive.recording import foxglove, foxjson
     from idrive.recording.codec import codec_for
-    from idrive.recording.recorder import Recorder
 
     base = _bus_messages(path)
     if not base:
@@ -281,20 +279,7 @@ def bench_recorder_mix(path: Path, n: int = 100_000) -> dict[str, Any]:
             w.finish()
         bare = time.perf_counter() - t0
 
-        async def record() -> tuple[float, float, int]:
-            clock = Clock(wall_epoch=1.75e9)
-            bus = Bus()
-            rec = Recorder.for_run(Path(d) / "rec.mcap", clock=clock, queue_max=n + 10)
-            rec.attach(bus, logs=False)
-            rec.start()
-            t0 = time.perf_counter()
-            for topic, m in msgs:
-                bus.publish(topic, m)
-            publish = time.perf_counter() - t0
-            rec.close()
-            return publish, time.perf_counter() - t0, rec.dropped
-
-        publish, total, dropped = asyncio.run(record())
+        publish, total, dropped = time_recorder(msgs, Path(d) / "rec.mcap")
     return {"messages": n, "mix": {k: round(v / n, 3) for k, v in mix.most_common(8)}, "from": "a recording of "
             "the daemon on real drivers", "bare_writer_s": round(bare, 3), "recorder_s": round(total, 3),
             "ratio": round(total / bare, 2), "goal_ratio": GOAL_RECORDER_RATIO,

@@ -37,6 +37,25 @@ def _messages(n: int) -> list[tuple[str, Any]]:
     return out
 
 
+def time_recorder(msgs: list[tuple[str, Any]], path: Path) -> tuple[float, float, int]:
+    """Publish ``msgs`` on a bus with the recorder attached: (publish s, until closed s, dropped).
+    The baseline each recorder figure is compared with is a bare writer on the same messages."""
+
+    async def record() -> tuple[float, float, int]:
+        bus = Bus()
+        rec = Recorder.for_run(path, clock=Clock(wall_epoch=1.75e9), queue_max=len(msgs) + 10)
+        rec.attach(bus, logs=False)
+        rec.start()
+        t0 = time.perf_counter()
+        for topic, m in msgs:
+            bus.publish(topic, m)
+        publish = time.perf_counter() - t0
+        rec.close()
+        return publish, time.perf_counter() - t0, rec.dropped
+
+    return asyncio.run(record())
+
+
 def bench_throughput(n: int = 100_000) -> dict[str, Any]:
     msgs = _messages(n)
     with tempfile.TemporaryDirectory() as d:
@@ -57,20 +76,7 @@ def bench_throughput(n: int = 100_000) -> dict[str, Any]:
             w.finish()
         bare = time.perf_counter() - t0
 
-        async def record() -> tuple[float, float, int]:
-            clock = Clock(wall_epoch=1.75e9)
-            bus = Bus()
-            rec = Recorder.for_run(Path(d) / "rec.mcap", clock=clock, queue_max=n + 10)
-            rec.attach(bus, logs=False)
-            rec.start()
-            t0 = time.perf_counter()
-            for topic, m in msgs:
-                bus.publish(topic, m)
-            publish = time.perf_counter() - t0
-            rec.close()
-            return publish, time.perf_counter() - t0, rec.dropped
-
-        publish, total, dropped = asyncio.run(record())
+        publish, total, dropped = time_recorder(msgs, Path(d) / "rec.mcap")
     return {"messages": n, "bare_writer_s": round(bare, 3), "recorder_s": round(total, 3),
             "ratio": round(total / bare, 2), "aim_ratio": 1.5, "publish_us_per_msg": round(publish / n * 1e6, 2),
             "recorder_msg_per_s": round(n / total), "dropped": dropped}

@@ -20,6 +20,7 @@ import sys
 import tempfile
 import time
 import tomllib
+from collections.abc import Iterable
 from pathlib import Path
 from statistics import mean
 from typing import Any
@@ -143,16 +144,7 @@ class Fleet:
             p.wait(10)
 
     def close(self) -> None:
-        for p in self.procs.values():
-            if p.poll() is None:
-                with contextlib.suppress(ProcessLookupError):
-                    p.terminate()
-        for p in self.procs.values():
-            try:
-                p.wait(10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait(5)
+        stop_processes(self.procs.values())
         self.broker.close()
         if self._tmp is not None:
             self._tmp.cleanup()
@@ -205,3 +197,19 @@ def summary(coord: Coordinator, wall_s: float) -> dict[str, Any]:
             "ratio_to_one_robot": round(field / one, 3) if field and one else None,
             "energy_wh": st["energy_wh"], "m_per_h": st["m_per_h"], "wall_s": round(wall_s, 1),
             "overlap_m": st["overlap_m"], "spans": st["spans"], "finished": st["finished"]}
+
+
+def stop_processes(procs: Iterable[subprocess.Popen[bytes]]) -> None:
+    """SIGTERM every robot still running (each stops its motion and closes its recording), then wait;
+    one that does not end in 10 s is killed."""
+    procs = list(procs)
+    for p in procs:
+        if p.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                p.terminate()
+    for p in procs:
+        try:
+            p.wait(10)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait(5)
