@@ -17,7 +17,7 @@ from idrive.control import _state
 from idrive.control._state import Event, Go, Phase
 from idrive.control.mission import load_mission
 from idrive.errors import Exit
-from idrive.review.logs import check, export_csv, info, recover
+from idrive.review.logs import check, export_csv, export_jsonl, info, recover
 
 # its module fixtures are costly: under xdist every test of the file runs on one worker
 pytestmark = pytest.mark.xdist_group("test_logreview")
@@ -98,6 +98,46 @@ def test_export_csv(demo_log: tuple[Path, dict[str, Any]], tmp_path: Path) -> No
     assert main(["log", "export", str(demo_log[0]), "--topic", "/power", "--csv", "--out", str(out)]) == 0
     assert out.read_text().splitlines()[0].startswith("log_time_s,t,volts")
     assert main(["log", "export", str(demo_log[0]), "--topic", "/nope", "--csv"]) == 2
+
+
+def test_export_json_lines_are_the_csv_rows_unflattened(demo_log: tuple[Path, dict[str, Any]], tmp_path: Path,
+                                                          capsys: pytest.CaptureFixture[str]) -> None:
+    buf = io.StringIO()
+    n = export_jsonl(demo_log[0], "/power", buf)
+    objs = [json.loads(line) for line in buf.getvalue().splitlines()]
+    assert n == len(objs) > 100
+    assert all(set(o) == {"topic", "log_time_ns", "log_time_s", "message"} and o["topic"] == "/power" for o in objs)
+    ns = [o["log_time_ns"] for o in objs]
+    assert ns == sorted(ns) and ns[0] > 1_000_000_000 * 10**9  # Unix nanoseconds, in order
+    rows = list(csv.DictReader(io.StringIO(export_csv_text(demo_log[0], "/power"))))
+    assert len(rows) == n  # the same messages as the CSV, the same times, the same values
+    for o, r in zip(objs, rows, strict=True):
+        assert o["log_time_s"] == float(r["log_time_s"])
+        assert o["message"]["volts"] == float(r["volts"]) and o["message"]["t"] == float(r["t"])
+    # a nested message stays nested (the CSV dots it): /pose is a foxglove.PoseInFrame
+    pose = io.StringIO()
+    export_jsonl(demo_log[0], "/pose", pose)
+    first = json.loads(pose.getvalue().splitlines()[0])["message"]
+    assert set(first["pose"]["orientation"]) == {"x", "y", "z", "w"}
+
+    out = tmp_path / "power.jsonl"
+    capsys.readouterr()
+    assert main(["log", "export", str(demo_log[0]), "--topic", "/power", "--json", "--out", str(out)]) == 0
+    assert out.read_text() == buf.getvalue()
+    assert f"{n} messages (JSON lines) to {out}" in capsys.readouterr().err
+    assert main(["log", "export", str(demo_log[0]), "--topic", "/power", "--json"]) == 0
+    assert capsys.readouterr().out == buf.getvalue()
+    assert main(["log", "export", str(demo_log[0]), "--topic", "/nope", "--json"]) == 2
+    assert "/nope" in capsys.readouterr().err
+    # one format or the other: a usage error naming both
+    assert main(["log", "export", str(demo_log[0]), "--topic", "/power", "--csv", "--json"]) == 2
+    assert "--json: not allowed with argument --csv" in capsys.readouterr().err
+
+
+def export_csv_text(path: Path, topic: str) -> str:
+    buf = io.StringIO()
+    export_csv(path, topic, buf)
+    return buf.getvalue()
 
 
 def test_plot_writes_the_four_figures_and_the_estimates_error(demo_log: tuple[Path, dict[str, Any]],

@@ -65,14 +65,15 @@ def cmd_recover(args: argparse.Namespace) -> int:
 
 
 def cmd_export(args: argparse.Namespace) -> int:
-    from idrive.review.logs import export_csv
+    from idrive.review.logs import export_csv, export_jsonl
 
+    export, what = (export_jsonl, "messages (JSON lines)") if args.json else (export_csv, "rows")
     if args.out in (None, "-"):
-        export_csv(args.file, args.topic, sys.stdout)
+        export(args.file, args.topic, sys.stdout)
     else:
         with open(args.out, "w", encoding="utf-8", newline="") as f:
-            n = export_csv(args.file, args.topic, f)
-        print(f"{n} rows to {args.out}", file=sys.stderr)
+            n = export(args.file, args.topic, f)
+        print(f"{n} {what} to {args.out}", file=sys.stderr)
     return 0
 
 
@@ -201,10 +202,11 @@ def add_commands(sub: Any) -> None:
     lg = sub.add_parser("log", help="review MCAP recordings")
     ls = lg.add_subparsers(dest="log_command", required=True)
 
-    def file_cmd(name: str, fn: Any, help: str) -> argparse.ArgumentParser:
+    def file_cmd(name: str, fn: Any, help: str, json_flag: bool = True) -> argparse.ArgumentParser:
         p = ls.add_parser(name, help=help)
         p.add_argument("file", help="an MCAP recording")
-        p.add_argument("--json", action="store_true", help="print one JSON object")
+        if json_flag:
+            p.add_argument("--json", action="store_true", help="print one JSON object")
         p.set_defaults(fn=fn)
         return p
 
@@ -214,9 +216,13 @@ def add_commands(sub: Any) -> None:
                                    "(exit 4 if any, 6 if the file is partial)")
     p = file_cmd("plot", cmd_plot, "PNG figures like the paper's figs. 6-9 (needs matplotlib)")
     p.add_argument("--out", required=True, metavar="DIR", help="where the PNG files go (created if missing)")
-    p = file_cmd("export", cmd_export, "one topic as CSV")
+    p = file_cmd("export", cmd_export, "one topic as CSV, or as JSON lines (--json)", json_flag=False)
     p.add_argument("--topic", required=True, help="the topic to export, e.g. /slide/telemetry (log info lists them)")
-    p.add_argument("--csv", action="store_true", help="CSV (the only format, for now)")
+    fmt = p.add_mutually_exclusive_group()
+    fmt.add_argument("--csv", action="store_true", help="CSV, one row per message, nested fields dotted (the default)")
+    fmt.add_argument("--json", action="store_true", help="JSON lines instead: one object per message, "
+                                                         '{"topic", "log_time_ns", "log_time_s", "message"}, '
+                                                         "the message as recorded (for jq)")
     p.add_argument("--out", default=None, metavar="FILE", help="default: stdout")
     r = ls.add_parser("recover", help="copy every readable record of a damaged or truncated file into a new, "
                                       "indexed one (exit 6 if anything could not be copied)")

@@ -32,8 +32,8 @@ from idrive.review.reader import (
 )
 from idrive.review.recover import recover
 
-__all__ = ["RECOVER_METADATA", "Decoder", "Progress", "Recording", "check", "export_csv", "info", "iter_messages",
-           "read_messages", "recover", "scan", "skipped_report"]
+__all__ = ["RECOVER_METADATA", "Decoder", "Progress", "Recording", "check", "export_csv", "export_jsonl", "info",
+           "iter_messages", "read_messages", "recover", "scan", "skipped_report"]
 
 
 # ---- decoding ----------------------------------------------------------------------------------
@@ -209,6 +209,28 @@ def export_csv(path: str | Path, topic: str, out: IO[str]) -> int:
     w.writeheader()
     w.writerows(rows)
     return len(rows)
+
+
+def export_jsonl(path: str | Path, topic: str, out: IO[str]) -> int:
+    """One JSON object a line per message of ``topic``, as recorded (nothing flattened, arrays whole):
+    ``topic``, ``log_time_ns`` (Unix), ``log_time_s`` (the run's clock, as the CSV's column) and
+    ``message``, the recorded JSON (NaN is null there already). Written while reading: a long
+    recording is never held in memory, and ``jq`` can start at once."""
+    n = [0]
+    dumps = json.JSONEncoder(separators=(",", ":"), allow_nan=False).encode
+
+    def on(rec: Recording, ch: Channel, m: Message) -> None:
+        if ch.topic == topic:
+            n[0] += 1
+            out.write(dumps({"topic": topic, "log_time_ns": m.log_time,
+                             "log_time_s": round(m.log_time / 1e9 - epoch_of(rec), 6),
+                             "message": json.loads(m.data)}) + "\n")
+
+    rec = scan(path, on)
+    if not n[0]:
+        known = sorted({c.topic for c in rec.channels.values()})
+        raise InputError(str(path), [f"--topic: no messages on {topic!r}; topics: {', '.join(known)}"])
+    return n[0]
 
 
 def export_to_string(path: str | Path, topic: str) -> str:
