@@ -21,6 +21,36 @@ Why it is built this way:
   binary frame gets ``{"op": "status", "level": 2, ...}`` as the spec says; the daemon goes on and
   logs no traceback.
 - Read-only: no ``clientPublish``, no services, no parameters. Nothing a viewer sends moves the robot.
+
+Why not foxglove-sdk (issue 16 asked for it unless measurement shows it does not fit; measured by
+``python -m idrive.bench.livesdk``, three runs on the 2-CPU development VM at load 1.6-3.0, the SDK
+0.30.3 wired as we would: one bus subscription, each message converted once, ``Channel.log``):
+
+- **No CPU to gain at the rates a viewer gets.** With the daemon's 20 Hz cap, the process's CPU
+  above a control-tick-only baseline, per message the control loop publishes (``/pose`` 200 Hz,
+  ``/status`` 10 Hz; ``/tf`` from the pose): ours 177-231 µs with 1 viewer, 280-310 µs with 4;
+  the SDK 203-242 and 185-280 µs (about 4-6 % of a core for both). Uncapped, 4 viewers: 597-754
+  against 531-725 µs. The SDK moves the per-client sends off the Python thread (front thread 2.7-3.5 %
+  against our 5.1-5.3 % with 4 viewers at 20 Hz) onto two tokio threads that do not take the GIL to
+  send; but the control tick's p99 lateness was within noise of its baseline for both (ours
+  1.20-1.52 ms, the SDK 1.25-2.28 ms, baseline 1.21-1.27 ms): neither delays the control loop.
+- **It turns viewers away.** The SDK's server accepts only the subprotocol ``foxglove.sdk.v1`` and
+  answers HTTP 400 to a viewer offering ``foxglove.websocket.v1`` alone (Lichtblick, Foxglove Studio
+  1.x, any plain client written to the published spec); ours serves ``foxglove.websocket.v1``, which
+  the current Foxglove app still offers.
+- **It cannot do what this server promises.** No per-client rate limit (a cap is ours to apply before
+  ``log``, the same for everyone), no limit on clients (``live.max_clients``), no per-client send (so
+  no latched ``/field/rows`` for a late subscriber without re-sending it to all), and a slow client's
+  losses are not told: with one viewer stalled for 60 s, 2.8 MB piled up in the kernel for it under
+  both, then ours dropped and counted 5308-5507 messages (``status``: ``live.queue_dropped``) while
+  the SDK dropped from its 1024-message backlog with no count and no log line at INFO; the other viewers
+  kept 400-410 frames/s under both.
+- **Size**: 55.7 MB installed (one native library that also carries a WebRTC remote-access
+  gateway), against websockets' 1.7 MB, which the operator page needs anyway.
+
+What both do alike: the recording's schemas (name, JSON schema and encoding the same, every message
+valid, the layout in ``configs/foxglove/`` finds its topics), and a listener on 127.0.0.1 only (the
+loopback rule is ``LiveConfig``'s either way).
 """
 
 from __future__ import annotations
