@@ -232,7 +232,7 @@ def bench_recorder_mix(path: Path, n: int = 100_000) -> dict[str, Any]:
     from mcap.well_known import MessageEncoding, SchemaEncoding
     from mcap.writer import CompressionType, IndexType, Writer
 
-    from idrive.bench.recorder import time_recorder
+    from idrive.bench.rectime import time_recorder
     from idrive.control.records import PoseRecord
     from idrive.recording import foxglove, foxjson
     from idrive.recording.codec import codec_for

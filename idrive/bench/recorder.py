@@ -9,7 +9,6 @@
 
 from __future__ import annotations
 
-import asyncio
 import tempfile
 import time
 from pathlib import Path
@@ -18,11 +17,9 @@ from typing import Any
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 
-from hal.clock import Clock
 from hal.messages import ImuSample, SlideTelemetry
-from idrive.bus import Bus
+from idrive.bench.rectime import time_recorder
 from idrive.recording.codec import codec_for
-from idrive.recording.recorder import Recorder
 
 
 def _messages(n: int) -> list[tuple[str, Any]]:
@@ -35,25 +32,6 @@ def _messages(n: int) -> list[tuple[str, Any]]:
         else:
             out.append(("/imu/imu", ImuSample(t, "imu", 10.0 + i * 1e-4, 0.3, -0.2, rate_z=0.001 * (i % 7))))
     return out
-
-
-def time_recorder(msgs: list[tuple[str, Any]], path: Path) -> tuple[float, float, int]:
-    """Publish ``msgs`` on a bus with the recorder attached: (publish s, until closed s, dropped).
-    The baseline each recorder figure is compared with is a bare writer on the same messages."""
-
-    async def record() -> tuple[float, float, int]:
-        bus = Bus()
-        rec = Recorder.for_run(path, clock=Clock(wall_epoch=1.75e9), queue_max=len(msgs) + 10)
-        rec.attach(bus, logs=False)
-        rec.start()
-        t0 = time.perf_counter()
-        for topic, m in msgs:
-            bus.publish(topic, m)
-        publish = time.perf_counter() - t0
-        rec.close()
-        return publish, time.perf_counter() - t0, rec.dropped
-
-    return asyncio.run(record())
 
 
 def bench_throughput(n: int = 100_000) -> dict[str, Any]:
