@@ -29,7 +29,7 @@ from idrive.config import DEFAULT_CONFIG
 from idrive.fleet.broker import COORDINATOR_USER, Broker
 from idrive.fleet.codec import NODELAY, Topics, dumps
 from idrive.fleet.plan import FieldPlan
-from idrive.fleet.simulate import robot_config
+from idrive.fleet.simulate import robot_config, stop_processes
 
 
 def _pct(xs: list[float], q: float) -> float:
@@ -68,14 +68,7 @@ async def bench_estop(robots: int = 3, tries: int = 50) -> dict[str, Any]:
                                                   stdout=out, stderr=subprocess.STDOUT, env={**os.environ}))
             return await _measure(broker, ids, tries)
         finally:
-            for p in procs:
-                p.terminate()
-            for p in procs:
-                try:
-                    p.wait(10)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-                    p.wait(5)
+            stop_processes(procs)
             broker.close()
 
 
