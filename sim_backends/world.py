@@ -151,7 +151,7 @@ class World(Ground):
             a = wrng.uniform(0, 2 * math.pi)
             self._waves.append((1 / 3 ** 0.5, k * math.cos(a), k * math.sin(a), wrng.uniform(0, 2 * math.pi)))
         self._sensors: list[_Sensor] = []
-        self._due = [math.inf]  # the soonest of the sensors' due times
+        self._next_due = math.inf  # the soonest of the sensors' due times
         self.t = 0.0
         self.ticks = 0
 
@@ -159,7 +159,7 @@ class World(Ground):
     def add_sensor(self, rate_hz: float, fn: Callable[[float], None]) -> None:
         t = self.clock.now()
         self._sensors.append(_Sensor(1.0 / rate_hz, fn, t))
-        self._due[0] = min(self._due[0], t)
+        self._next_due = min(self._next_due, t)
 
     def actuator(self, role: str) -> ActuatorSim:
         return self.actuators[role]
@@ -235,8 +235,7 @@ class World(Ground):
         self.yaw_rate = (self.pose.theta - theta0) / dt
         self._step_tilt(dt, du, depths)
         self._step_power(dt, act_current, dragged, single)
-        due = self._due
-        if due[0] <= now + 1e-9:  # the soonest sensor is due: serve every one that is, in their order
+        if self._next_due <= now + 1e-9:  # the soonest sensor is due: serve every one that is, in their order
             soonest = math.inf
             for s in self._sensors:
                 while s.due <= now + 1e-9:
@@ -244,7 +243,7 @@ class World(Ground):
                     s.due += s.period
                 if s.due < soonest:
                     soonest = s.due
-            due[0] = soonest
+            self._next_due = soonest
 
     def _step_slide(self, now: float, dt: float) -> None:
         if self.watchdog_s is not None and now - self.command_t > self.watchdog_s:

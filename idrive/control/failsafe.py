@@ -300,9 +300,10 @@ class Failsafe:
             if stream in inp.links_down or stream not in lim.periods:
                 continue  # a link that is down is its own, more severe, condition
             age = now - seen
-            if age > stale_after[stream]:
+            bound = stale_after[stream]
+            if age > bound:
                 cause = _STALE_CAUSE.get(stream, "stale_actuator")
-                out[(cause, stream)] = (f"{stream}: no data for {age:.2f} s (bound {lim.stale_after(stream):.2f} s)",
+                out[(cause, stream)] = (f"{stream}: no data for {age:.2f} s (bound {bound:.2f} s)",
                                         {"age_s": age}, seen + lim.periods[stream])
         for dev, why in inp.links_down.items():
             out[("link_down", dev)] = (f"{dev}: link down: {why}".rstrip(": "), {}, now)

@@ -30,7 +30,6 @@ from idrive.control.sequence import Result
 log = structlog.get_logger("idrive.journal")
 
 ENDED = (State.IDLE, State.FAULT, State.ESTOP)
-FAULT_EVENTS = (Event.FAULT.value, Event.STROKE_TIMEOUT.value, Event.ACTUATOR_TIMEOUT.value)
 ERROR_ACTIONS = ("safe_stop", "estop")
 
 

@@ -149,9 +149,13 @@ class Summary:
         return [self.imu_topic, self.fix_topic, r.TOPIC_POSE, r.TOPIC_POWER, r.TOPIC_POWER_STATUS,
                 r.TOPIC_TRANSITION, r.TOPIC_STROKE, r.TOPIC_FAULT, r.TOPIC_FAULT_INJECTED, r.TOPIC_LEG]
 
+    def _open(self) -> tuple[_Span | None, _Span | None, _Span | None]:
+        """The spans still open, None where there is none: an ended mission takes nothing more (a
+        recording goes on after it). A tuple, not a filtered list: ``feed`` asks at the IMU's rate."""
+        return None if self._over else self.mission, self.step, self.row
+
     def spans(self) -> list[_Span]:
-        """The spans still open: an ended mission takes nothing more (a recording goes on after it)."""
-        return [s for s in (None if self._over else self.mission, self.step, self.row) if s is not None]
+        return [s for s in self._open() if s is not None]
 
     def feed(self, topic: str, msg: Any) -> None:
         t = getattr(msg, "t", self._t)
@@ -159,17 +163,17 @@ class Summary:
         # the frequent kinds first (a pose and an IMU sample at the IMU's rate): the branches exclude
         # each other by type, so their order changes nothing but the cost
         if isinstance(msg, PoseRecord):
-            for s in (None if self._over else self.mission, self.step, self.row):
+            for s in self._open():
                 if s is not None:
                     s.add_pose(msg)
         elif topic == self.imu_topic and isinstance(msg, ImuSample):
             heading = self.heading.update(msg.yaw_deg)
-            for s in (None if self._over else self.mission, self.step, self.row):
+            for s in self._open():
                 if s is not None:
                     s.heading1 = heading
                     s.t1 = t
         elif isinstance(msg, PowerRecord):
-            for s in (None if self._over else self.mission, self.step, self.row):
+            for s in self._open():
                 if s is not None:
                     s.add_power(msg)
                     s.t1 = t

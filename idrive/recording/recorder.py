@@ -335,17 +335,22 @@ class Recorder:
             self._pose_models(p, now_ns, pub_ns, seq)
             return
         self._put(TOPIC_POSE, "foxglove.PoseInFrame", foxjson.pose_in_frame_json(pub_ns, v), now_ns, pub_ns, seq)
+        if self._tf_due(pub_ns):
+            self._put(TOPIC_TF, "foxglove.FrameTransform", foxjson.frame_transform_json(pub_ns, v), now_ns, pub_ns,
+                      seq)
+
+    def _tf_due(self, pub_ns: int) -> bool:
+        """``/tf`` follows ``/pose`` at ``tf_hz`` at most (the 3D panel needs no more); True: write one now."""
         if pub_ns - self._last_tf_ns < self._tf_period_ns:
-            return
+            return False
         self._last_tf_ns = pub_ns
-        self._put(TOPIC_TF, "foxglove.FrameTransform", foxjson.frame_transform_json(pub_ns, v), now_ns, pub_ns, seq)
+        return True
 
     def _pose_models(self, p: PoseRecord, now_ns: int, pub_ns: int, seq: int) -> None:
         pose = foxglove.pose_in_frame(p, pub_ns)
         self._put(TOPIC_POSE, "foxglove.PoseInFrame", pose.model_dump_json().encode(), now_ns, pub_ns, seq)
-        if pub_ns - self._last_tf_ns < self._tf_period_ns:
+        if not self._tf_due(pub_ns):
             return
-        self._last_tf_ns = pub_ns
         tf = foxglove.FrameTransform(timestamp=pose.timestamp, parent_frame_id=foxglove.WORLD_FRAME,
                                      child_frame_id=foxglove.ROBOT_FRAME, translation=pose.pose.position,
                                      rotation=pose.pose.orientation)
