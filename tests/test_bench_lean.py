@@ -45,3 +45,27 @@ def test_the_real_driver_set_up_drives_and_records_every_device(tmp_path: Path) 
         assert rate(f"/{n}/state") >= 0.5 * RATES["actuator_hz"], n
     raw_can = [t for t in counts if t.endswith("/raw") and t.split("/")[1] in ("spike_left", "spike_right", "tool")]
     assert raw_can and sum(counts[t] for t in raw_can) / span >= 0.5 * 3 * RATES["actuator_hz"]
+
+
+def test_the_grid_floor_wakes_once_per_grid_instant_and_closes_its_ports() -> None:
+    """The floor's loop keeps a schedule: 0.1 s on a 20 ms grid is five wake-ups however late each
+    one comes, and its pipes are closed after (the bench runs it in a child, but it must not leak)."""
+    import asyncio
+    import os
+
+    from idrive.bench.wakefloor import _grid_loop
+
+    before = len(os.listdir("/proc/self/fd"))
+    ticks = asyncio.run(_grid_loop(0.1, 0.02, 3))
+    assert ticks in (5, 6)  # t0 + k * 0.02 < t0 + 0.1 for k = 0..4, a sixth where the sum rounds under
+    assert len(os.listdir("/proc/self/fd")) == before
+
+
+def test_the_bench_line_puts_the_grid_floor_beside_the_goal() -> None:
+    from idrive.bench.lean import line
+
+    f = {"idle_pct": 7.1, "mission_pct": 7.5, "mb_per_field_hour": 80.0, "msg_per_s": 690.0,
+         "loadavg_1m_at_start": 0.5, "grid_floor": {"pct": 1.12, "us_per_wake": 224.5, "grid_s": 0.02, "ports": 4}}
+    text = line(f)
+    assert "only wakes on the 20 ms grid and reads 4 ports takes 1.12 %" in text
+    assert "224.5 us a wake-up" in text

@@ -211,6 +211,7 @@ def headline(figures: dict[str, Any]) -> dict[str, float]:
         "estop_to_wire_p99_ms": ("rpc_estop_to_wire", "p99_ms"),
         "daemon_cpu_idle_pct_real_drivers": ("daemon_real_drivers", "idle_pct"),
         "daemon_cpu_mission_pct_real_drivers": ("daemon_real_drivers", "mission_pct"),
+        "grid_floor_pct": ("daemon_real_drivers", "grid_floor_pct"),
         "recording_mb_per_field_hour_real_drivers": ("daemon_real_drivers", "mb_per_field_hour"),
         "recorder_vs_bare_writer_real_mix": ("daemon_real_drivers", "recorder_ratio"),
     }

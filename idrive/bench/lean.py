@@ -39,6 +39,7 @@ from pathlib import Path
 from typing import Any
 
 from idrive.bench.serve import ALL_DEVICES, device_sections
+from idrive.bench.wakefloor import bench_grid_floor
 from idrive.config import ROOT
 
 RATES = {"imu_hz": 200.0, "prism_hz": 20.0, "roboteq_hz": 50.0, "actuator_hz": 20.0}
@@ -296,6 +297,8 @@ def bench_real_drivers(idle_s: float = 20.0, mission_s: float = 20.0, n: int = 1
         out["recorder_mix"] = bench_recorder_mix(keep, n) if keep.exists() else {"error": "no recording kept"}
     off = bench_daemon(idle_s / 2, mission_s / 2, record=False)  # the same daemon, recording off
     out["recording_off"] = {"idle_pct": off["idle_pct"], "mission_pct": off["mission_pct"]}
+    out["grid_floor"] = bench_grid_floor()  # what the grid alone costs on this machine
+    out["grid_floor_pct"] = out["grid_floor"].get("pct")
     mix = out["recorder_mix"]
     out["recorder_ratio"] = mix.get("ratio")
     out["recorder_ok"] = isinstance(mix.get("ratio"), float) and mix["ratio"] <= GOAL_RECORDER_RATIO
@@ -312,6 +315,10 @@ def line(f: dict[str, Any]) -> str:
     off = f.get("recording_off")
     if isinstance(off, dict) and "idle_pct" in off:
         text += f"; with recording off {off['idle_pct']} % idle, {off['mission_pct']} % in a mission"
+    floor = f.get("grid_floor")
+    if isinstance(floor, dict) and "pct" in floor:
+        text += (f"; a process that only wakes on the {floor['grid_s'] * 1000:.0f} ms grid and reads {floor['ports']} "
+                 f"ports takes {floor['pct']} % here ({floor['us_per_wake']} us a wake-up): the floor under the goal")
     mix = f.get("recorder_mix")
     if isinstance(mix, dict) and "ratio" in mix:
         text += (f"; recorder on that run's messages {mix['ratio']}x the bare mcap writer (goal <= "
