@@ -39,7 +39,7 @@ async def _grid_loop(seconds: float, grid: float, ports: int) -> int:
             t += grid
             await asyncio.sleep(max(0.0, t - loop.time()))
             for r in readers:
-                try:
+                try:  # noqa: SIM105 — suppress() would add its own cost to the floor
                     os.read(r, 65536)
                 except BlockingIOError:
                     pass
