@@ -11,6 +11,7 @@ from __future__ import annotations
 import asyncio
 import math
 import time
+from collections.abc import Callable
 
 
 def grid_after(t: float, period: float) -> float:
@@ -62,3 +63,9 @@ class Clock:
 
     def to_unix_ns(self, t: float) -> int:
         return int((self.wall_epoch + t) * 1e9)
+
+    def stamp_parts(self) -> tuple[Callable[[], float], float, float]:
+        """(the loop's time, this clock's start on it, its wall epoch): for a hot path that stamps every
+        message, ``int((epoch + (time() - start)) * 1e9)`` is ``to_unix_ns(now())``, the same float
+        operations, without the two calls."""
+        return self._loop.time, self._t0, self.wall_epoch

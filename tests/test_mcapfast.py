@@ -93,3 +93,19 @@ def test_a_higher_zstd_level_is_smaller_and_reads_back() -> None:
     assert len(high) < 0.97 * len(low)
     got = [(m.log_time, m.data) for _s, _c, m in make_reader(io.BytesIO(high)).iter_messages(log_time_order=False)]
     assert got == [(t, d) for _c, t, d, _s in msgs]
+
+
+@pytest.mark.parametrize("index", [IndexType.ALL & ~IndexType.MESSAGE, IndexType.ALL], ids=["no-message-index", "all"])
+def test_put_says_when_a_chunk_reached_the_stream(index: IndexType) -> None:
+    """The recorder confirms messages as on disk from ``put``'s answer instead of the stream's position."""
+    out = io.BytesIO()
+    w = FastWriter(out, chunk_size=1000, compression=CompressionType.ZSTD, index_types=index)
+    w.start(profile="idrive", library="test")
+    cid = w.register_channel("/c", "json", w.register_schema("s", "jsonschema", b"{}"))
+    answers = []
+    for i in range(60):
+        before = out.tell()
+        answers.append((w.put(cid, i, bytes(100), i), out.tell() != before))
+    assert all(said == grew for said, grew in answers)
+    assert sum(said for said, _ in answers) >= 4  # 60 messages of 131 bytes in 1000-byte chunks
+    assert w.chunk_from is not None and w.chunk_from < out.tell()

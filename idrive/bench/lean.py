@@ -258,9 +258,7 @@ def bench_recorder_mix(path: Path, n: int = 100_000, encoding: str = "protobuf")
     ``foxproto`` for ``/pose`` and ``/tf``; json: ``codec_for``, ``foxjson``) and writes them on one
     thread, as the recorder's file does (zstd chunks, no message indexes).
     """
-    from mcap.writer import CompressionType, IndexType, Writer
-
-    from idrive.bench.rectime import bare_write, time_recorder
+    from idrive.bench.rectime import compare
 
     base = _bus_messages(path)
     if not base:
@@ -274,19 +272,11 @@ def bench_recorder_mix(path: Path, n: int = 100_000, encoding: str = "protobuf")
         k += 1
     mix = Counter(tp for tp, _ in msgs)
     with tempfile.TemporaryDirectory() as d:
-        t0 = time.perf_counter()
-        with open(Path(d) / "bare.mcap", "wb") as f:
-            w = Writer(f, compression=CompressionType.ZSTD, index_types=IndexType.ALL & ~IndexType.MESSAGE)
-            w.start()
-            bare_write(w, msgs, encoding)
-            w.finish()
-        bare = time.perf_counter() - t0
-
-        publish, total, dropped = time_recorder(msgs, Path(d) / "rec.mcap", encoding=encoding)
+        res = compare(msgs, Path(d), encoding, message_index=False)  # as the recorder's file: no message indexes
+        one = compare(msgs, Path(d), encoding, message_index=False, one_core=True)
+    res["ratio_one_core"] = one["ratio"]
     return {"messages": n, "encoding": encoding, "mix": {k: round(v / n, 3) for k, v in mix.most_common(8)},
-            "from": "a recording of the daemon on real drivers", "bare_writer_s": round(bare, 3),
-            "recorder_s": round(total, 3), "ratio": round(total / bare, 2), "goal_ratio": GOAL_RECORDER_RATIO,
-            "publish_us_per_msg": round(publish / n * 1e6, 2), "dropped": dropped}
+            "from": "a recording of the daemon on real drivers", **res, "goal_ratio": GOAL_RECORDER_RATIO}
 
 
 def bench_real_drivers(idle_s: float = 20.0, mission_s: float = 20.0, n: int = 100_000) -> dict[str, Any]:
@@ -322,7 +312,8 @@ def line(f: dict[str, Any]) -> str:
     mix = f.get("recorder_mix")
     if isinstance(mix, dict) and "ratio" in mix:
         text += (f"; recorder on that run's messages {mix['ratio']}x the bare mcap writer (goal <= "
-                 f"{GOAL_RECORDER_RATIO}), {mix['publish_us_per_msg']} us per publish")
+                 f"{GOAL_RECORDER_RATIO}; {mix.get('ratio_one_core')}x with both on one core), "
+                 f"{mix['publish_us_per_msg']} us per publish")
     return text
 
 

@@ -10,14 +10,13 @@
 from __future__ import annotations
 
 import tempfile
-import time
 from pathlib import Path
 from typing import Any
 
 from mcap.writer import CompressionType, Writer
 
 from hal.messages import ImuSample, SlideTelemetry
-from idrive.bench.rectime import bare_write, time_recorder
+from idrive.bench.rectime import compare
 
 
 def _messages(n: int) -> list[tuple[str, Any]]:
@@ -35,19 +34,8 @@ def _messages(n: int) -> list[tuple[str, Any]]:
 def bench_throughput(n: int = 100_000, encoding: str = "protobuf") -> dict[str, Any]:
     msgs = _messages(n)
     with tempfile.TemporaryDirectory() as d:
-        # the baseline: serialize with the same encoders and write, on one thread
-        t0 = time.perf_counter()
-        with open(Path(d) / "bare.mcap", "wb") as f:
-            w = Writer(f, compression=CompressionType.ZSTD)
-            w.start()
-            bare_write(w, msgs, encoding)
-            w.finish()
-        bare = time.perf_counter() - t0
-
-        publish, total, dropped = time_recorder(msgs, Path(d) / "rec.mcap", encoding=encoding)
-    return {"messages": n, "encoding": encoding, "bare_writer_s": round(bare, 3), "recorder_s": round(total, 3),
-            "ratio": round(total / bare, 2), "aim_ratio": 1.5, "publish_us_per_msg": round(publish / n * 1e6, 2),
-            "recorder_msg_per_s": round(n / total), "dropped": dropped}
+        res = compare(msgs, Path(d), encoding)  # the baseline: the same encoders, written on one thread
+    return {"messages": n, "encoding": encoding, **res, "aim_ratio": 1.5}
 
 
 def bench_mb_per_hour(mission: str = "demo", encoding: str | None = None) -> dict[str, Any]:

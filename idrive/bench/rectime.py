@@ -6,6 +6,7 @@ recorder benchmarks (``idrive.bench.recorder``, ``idrive.bench.lean``) make. Imp
 from __future__ import annotations
 
 import asyncio
+import os
 import time
 from pathlib import Path
 from typing import Any
@@ -86,3 +87,40 @@ def bare_write(w: Any, msgs: list[tuple[str, Any]], encoding: str) -> None:
                     cid = w.register_channel(tp, MessageEncoding.JSON, sid)
                 channels[tp] = cid
             w.add_message(cid, ns, data, ns, 0)
+
+
+def compare(msgs: list[tuple[str, Any]], folder: Path, encoding: str = "protobuf", message_index: bool = True,
+            rounds: int = 5, one_core: bool = False) -> dict[str, Any]:
+    """The recorder against the bare writer on ``msgs``, alternating ``rounds`` times and keeping each
+    side's best: one pass each swung the ratio by a third between runs on a shared machine.
+    ``message_index`` False writes the bare file as the recorder's is (chunk indexes only).
+
+    ``one_core``: both on one CPU (this thread's affinity, which the writer thread inherits). With
+    the publisher and the writer thread on two cores, each hand-over of the interpreter lock moves
+    the work to the other core's cold cache, which this burst of 100k messages does thousands of
+    times a second: the ratio then ranged 0.9-1.5 between runs of one code, 1.0-1.1 on one core."""
+    from mcap.writer import CompressionType, IndexType, Writer
+
+    if one_core:
+        cpus = os.sched_getaffinity(0)
+        os.sched_setaffinity(0, {min(cpus)})
+        try:
+            return compare(msgs, folder, encoding, message_index, rounds)
+        finally:
+            os.sched_setaffinity(0, cpus)
+
+    index = IndexType.ALL if message_index else IndexType.ALL & ~IndexType.MESSAGE
+    bare, total, publish, dropped = float("inf"), float("inf"), float("inf"), 0
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        with open(folder / "bare.mcap", "wb") as f:
+            w = Writer(f, compression=CompressionType.ZSTD, index_types=index)
+            w.start()
+            bare_write(w, msgs, encoding)
+            w.finish()
+        bare = min(bare, time.perf_counter() - t0)
+        p, t, d = time_recorder(msgs, folder / "rec.mcap", encoding=encoding)
+        publish, total, dropped = min(publish, p), min(total, t), max(dropped, d)
+    return {"bare_writer_s": round(bare, 3), "recorder_s": round(total, 3), "ratio": round(total / bare, 2),
+            "publish_us_per_msg": round(publish / len(msgs) * 1e6, 2), "recorder_msg_per_s": round(len(msgs) / total),
+            "dropped": dropped, "rounds": rounds}

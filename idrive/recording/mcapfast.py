@@ -44,8 +44,12 @@ class FastWriter(Writer):
         own = (zstd_level != LIBRARY_LEVEL and shape and all(hasattr(self, f"_Writer__{a}") for a in _CHUNK_PRIVATE)
                and self._Writer__compression == CompressionType.ZSTD)  # type: ignore[attr-defined]
         self._cctx = zstandard.ZstdCompressor(level=zstd_level) if own else None
+        # where the stream stood when the last chunk began to be written: after a failed ``put``, a
+        # stream past it means that chunk (and every message given before) reached the file
+        self.chunk_from: int | None = None
 
     def _Writer__finalize_chunk(self) -> None:  # the library's own calls land here too (name mangling)
+        self.chunk_from = self._Writer__stream.tell()  # type: ignore[attr-defined]
         if self._cctx is None:
             Writer._Writer__finalize_chunk(self)  # type: ignore[attr-defined]
             return
@@ -80,10 +84,17 @@ class FastWriter(Writer):
 
     def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int,
                     sequence: int = 0) -> None:
+        self.put(channel_id, log_time, data, publish_time, sequence)
+
+    def put(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0) -> bool:
+        """``add_message``, telling whether a chunk was written to the stream by it (the recorder then
+        knows the messages before are on disk without asking the stream where it is, twice a message)."""
         cb = self._Writer__chunk_builder  # type: ignore[attr-defined]
         if not self._fast or cb is None:
+            stream = self._Writer__stream  # type: ignore[attr-defined]
+            before = stream.tell()
             super().add_message(channel_id, log_time, data, publish_time, sequence)
-            return
+            return bool(stream.tell() != before)
         st = self._Writer__statistics  # type: ignore[attr-defined]
         if st.message_count == 0 or log_time < st.message_start_time:
             st.message_start_time = log_time
@@ -101,3 +112,5 @@ class FastWriter(Writer):
         buf.write(data)
         if buf.tell() > self._Writer__chunk_size:  # type: ignore[attr-defined]
             self._Writer__finalize_chunk()
+            return True
+        return False

@@ -136,6 +136,7 @@ class Recorder(FoxgloveViews):
             raise ValueError(f"encoding: {encoding!r} is not one of {', '.join(ENCODINGS)}")
         self._path_for = path_for
         self.clock = clock
+        self._stamp = clock.stamp_parts() if isinstance(clock, Clock) else (clock.now, 0.0, clock.wall_epoch)
         self.config_json = config_json
         self.mission_json = mission_json
         self.queue_max = queue_max
@@ -287,9 +288,10 @@ class Recorder(FoxgloveViews):
                 self.backpressure and self._wait_for_writer()):
             self.dropped += 1
             return
-        now_ns = self.clock.to_unix_ns(self.clock.now())
+        loop_time, start, epoch = self._stamp
+        now_ns = int((epoch + (loop_time() - start)) * 1e9)  # clock.to_unix_ns(clock.now()), inlined
         t = getattr(msg, "t", None)
-        pub_ns = self.clock.to_unix_ns(t) if isinstance(t, float | int) else now_ns
+        pub_ns = int((epoch + t) * 1e9) if isinstance(t, float | int) else now_ns
         if -LOG_TIME_SNAP_NS < now_ns - pub_ns < LOG_TIME_SNAP_NS:
             now_ns = pub_ns  # see LOG_TIME_SNAP_NS
         seq = SEQUENCE

@@ -32,7 +32,7 @@ from typing import IO, Any, Protocol
 import structlog
 from mcap.records import Channel, Schema
 from mcap.well_known import MessageEncoding, SchemaEncoding
-from mcap.writer import CompressionType, Writer
+from mcap.writer import CompressionType
 
 from hal.clock import Clock
 from idrive.recording import foxglove, foxproto
@@ -127,7 +127,7 @@ class _FileWriter:
         self.rec = rec
         self.index = -1
         self.stream: IO[bytes] | None = None
-        self.writer: Writer | None = None
+        self.writer: FastWriter | None = None
         self.path: Path | None = None
         self.schemas: dict[tuple[str, bool], int] = {}  # (schema name, protobuf) -> id
         self.channels: dict[tuple[str, bool], int] = {}  # (topic, protobuf) -> id
@@ -286,23 +286,25 @@ class _FileWriter:
                 self.unconfirmed.append((item, -1, 0))
                 raise
             return
-        _, schema, data, log_ns, pub_ns, seq = item[:6]
         if len(item) > 6:  # latched: written again at the start of every later file
             self.latched[topic] = item[:6]
-        cid = self.channel(topic, schema)
+        schema, log_ns = item[1], item[3]
+        cid = self.by_schema.get((topic, id(schema)))
+        if cid is None:
+            cid = self.channel(topic, schema)
         self.unconfirmed.append((item, cid, log_ns))
-        before = self.stream.tell()
+        w = self.writer
         try:
-            self.writer.add_message(cid, log_ns, data, pub_ns, seq)
+            chunk_out = w.put(cid, log_ns, item[2], item[4], item[5])
         except OSError:
-            if self.stream.tell() != before:  # the chunk got out, what failed came after it (its indexes)
-                self.confirm()
+            if w.chunk_from is not None and self.stream.tell() != w.chunk_from:
+                self.confirm()  # the chunk got out, what failed came after it (its indexes)
             raise
         self.written += 1
         self.last_ns = log_ns
         if self.first_ns is None:
             self.first_ns = log_ns
-        if self.stream.tell() != before:  # the chunk (this message and those before it) reached the file
+        if chunk_out:  # the chunk (this message and those before it) reached the file
             self.confirm()
 
     def confirm(self) -> None:
