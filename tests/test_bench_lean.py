@@ -69,3 +69,23 @@ def test_the_bench_line_puts_the_grid_floor_beside_the_goal() -> None:
     text = line(f)
     assert "only wakes on the 20 ms grid and reads 4 ports takes 1.12 %" in text
     assert "224.5 us a wake-up" in text
+
+
+def test_the_recorder_comparison_writes_both_files_whole_and_gives_the_cores_back(tmp_path: Path) -> None:
+    import os
+
+    from mcap.reader import make_reader
+
+    from idrive.bench.recorder import _messages
+    from idrive.bench.rectime import compare
+
+    msgs = _messages(2000)
+    cores = os.sched_getaffinity(0)
+    res = compare(msgs, tmp_path, rounds=2, one_core=True)
+    assert os.sched_getaffinity(0) == cores  # pinned for the measurement only
+    assert res["rounds"] == 2 and res["dropped"] == 0
+    assert abs(res["ratio"] - res["recorder_s"] / res["bare_writer_s"]) < 0.05  # rounded figures, same ratio
+    for name in ("bare.mcap", "rec.mcap"):
+        with open(tmp_path / name, "rb") as f:
+            topics = [c.topic for _s, c, _m in make_reader(f).iter_messages()]
+        assert topics.count("/imu/imu") == 1600 and topics.count("/slide/telemetry") == 400, name
