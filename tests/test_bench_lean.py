@@ -89,3 +89,13 @@ def test_the_recorder_comparison_writes_both_files_whole_and_gives_the_cores_bac
         with open(tmp_path / name, "rb") as f:
             topics = [c.topic for _s, c, _m in make_reader(f).iter_messages()]
         assert topics.count("/imu/imu") == 1600 and topics.count("/slide/telemetry") == 400, name
+
+
+def test_the_grid_floor_is_measured_in_a_child_of_its_own() -> None:
+    from idrive.bench.wakefloor import bench_grid_floor
+
+    res = bench_grid_floor(seconds=0.2)
+    assert "error" not in res, res
+    assert res["grid_s"] == 0.02 and res["ports"] == 4
+    assert 0 < res["wakes_per_s"] <= 50.5  # on schedule at best, later under load, never sooner
+    assert res["pct"] > 0 and res["us_per_wake"] > 0

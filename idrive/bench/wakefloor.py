@@ -63,8 +63,11 @@ def _child(seconds: float, grid: float, ports: int) -> dict[str, Any]:
 def bench_grid_floor(seconds: float = 8.0, grid: float = WATCH_GRID_S, ports: int = PORTS) -> dict[str, Any]:
     """The floor, measured in a fresh process (as the daemon is one) so the bench's own threads do
     not count."""
+    from idrive.config import ROOT
+
     proc = subprocess.run([sys.executable, "-m", "idrive.bench.wakefloor", "--child", str(seconds), str(grid),
-                           str(ports)], capture_output=True, text=True, timeout=seconds + 60)
+                           str(ports)], capture_output=True, text=True, timeout=seconds + 60, cwd=ROOT,
+                          env={**os.environ, "PYTHONPATH": str(ROOT)})
     if proc.returncode != 0:
         return {"error": (proc.stderr.strip().splitlines() or ["no output"])[-1]}
     return dict(json.loads(proc.stdout))
