@@ -136,7 +136,8 @@ class Recorder(FoxgloveViews):
             raise ValueError(f"encoding: {encoding!r} is not one of {', '.join(ENCODINGS)}")
         self._path_for = path_for
         self.clock = clock
-        self._stamp = clock.stamp_parts() if isinstance(clock, Clock) else (clock.now, 0.0, clock.wall_epoch)
+        # the message stamps' parts (a subclass, which may have its own now(), stamps through it)
+        self._stamp = clock.stamp_parts() if type(clock) is Clock else (clock.now, 0.0, clock.wall_epoch)
         self.config_json = config_json
         self.mission_json = mission_json
         self.queue_max = queue_max
