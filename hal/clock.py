@@ -29,6 +29,13 @@ def grid_after(t: float, period: float) -> float:
 WATCH_GRID_S = 0.02  # the serial ports' and the CAN drain's default read period (the loop's busiest grid)
 
 
+async def sleep_to_grid(period: float) -> None:
+    """Until the running loop's next instant on the grid of ``period``: periodic work on a loop with no
+    ``Clock`` (the daemon's front) wakes with the rest of that loop's work on the same grid."""
+    loop = asyncio.get_running_loop()
+    await asyncio.sleep(grid_after(loop.time(), period) - loop.time())
+
+
 class Clock:
     """Seconds since the clock was started, on the running loop's time base.
 

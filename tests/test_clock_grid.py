@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from hal.clock import WATCH_GRID_S, Clock, grid_after
+from hal.clock import WATCH_GRID_S, Clock, grid_after, sleep_to_grid
 from idrive.vtime import run_virtual
 
 periods = st.sampled_from([0.005, 0.02, 0.25, 0.1, 1 / 3])
@@ -42,3 +42,16 @@ def test_a_watchdog_sleeps_to_the_grid_at_or_after_its_deadline() -> None:
         n = at / WATCH_GRID_S
         assert math.isclose(n, round(n), abs_tol=1e-6), at  # on the loop's grid
     assert woke[-1][1] == pytest.approx(1.0)  # a deadline on the grid is kept to the instant
+
+
+def test_a_loop_without_a_clock_sleeps_to_its_grid() -> None:
+    async def main() -> list[float]:
+        loop = asyncio.get_running_loop()
+        await asyncio.sleep(0.0137)
+        out = []
+        for _ in range(3):
+            await sleep_to_grid(0.25)
+            out.append(loop.time())
+        return out
+
+    assert run_virtual(main()) == pytest.approx([0.25, 0.5, 0.75])  # the next instant each time, never the same

@@ -44,7 +44,7 @@ from typing import TYPE_CHECKING, Any
 
 import structlog
 
-from hal.clock import grid_after
+from hal.clock import sleep_to_grid
 from idrive.bus import Bus
 from idrive.config import ROLE_RANK, RpcConfig
 from idrive.control._state import Event, State
@@ -412,9 +412,8 @@ class RpcServer:
 
     async def _watch_leases(self) -> None:
         lease = self.cfg.lease_s
-        loop = asyncio.get_running_loop()
         while True:
-            await asyncio.sleep(grid_after(loop.time(), lease / 8) - loop.time())  # the heartbeat's grid at 2 s
+            await sleep_to_grid(lease / 8)  # the front heartbeat's grid at the default 2 s
             owner = self.motion_owner
             if owner is None:
                 continue

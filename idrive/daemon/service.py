@@ -38,7 +38,7 @@ from typing import Any, TextIO
 
 import structlog
 
-from hal.clock import Clock, grid_after
+from hal.clock import Clock, sleep_to_grid
 from idrive.bus import Bus
 from idrive.config import DEVICES, AppConfig, RpcConfig
 from idrive.control.supervisor import MissionFinished, Supervisor
@@ -265,11 +265,9 @@ class Daemon:
                 await asyncio.sleep(0.02)
             self.notifier.ready(sup.state.value)
             log.info("ready", socket=str(self.socket_path), state=sup.state.value)
-            loop = asyncio.get_running_loop()
             while True:  # the front's heartbeat, for the watchdog's "front loop alive" check
                 self.front_beat = time.monotonic()
-                # on the front loop's 0.25 s grid, which the lease watch (lease_s / 8) shares at its default
-                await asyncio.sleep(grid_after(loop.time(), FRONT_BEAT_S) - loop.time())
+                await sleep_to_grid(FRONT_BEAT_S)  # the lease watch (lease_s / 8) shares it at its default
 
         async def stopper() -> None:
             await stop.wait()
