@@ -43,7 +43,7 @@ import can
 
 from hal.clock import WATCH_GRID_S, grid_after
 
-FD_DRAIN_MAX = 1000  # frames per readiness callback (recv path): more wait for the next callback
+DRAIN_MAX = 1000  # frames per callback or poll: more wait for the next one, so a flood cannot starve the loop
 
 
 class _Owner(Protocol):
@@ -202,7 +202,7 @@ class BusReaders:
                 msgs = []
                 while (msg := bus.recv(0.0)) is not None:
                     msgs.append(msg)
-                    if len(msgs) >= FD_DRAIN_MAX:
+                    if len(msgs) >= DRAIN_MAX:
                         more = True
                         break
         except Exception as exc:  # CanError, OSError; anything else is a broken bus too: rebuild it
@@ -221,7 +221,7 @@ class BusReaders:
     def _drain(self, q: queue.SimpleQueue[can.Message]) -> None:
         if self._bus is None or self._bus.queue is not q:  # type: ignore[attr-defined]
             return  # a bus torn down since
-        for _ in range(1000):  # bounded, so a flood cannot starve the loop
+        for _ in range(DRAIN_MAX):
             try:
                 msg = q.get_nowait()
             except queue.Empty:
@@ -234,7 +234,7 @@ class BusReaders:
             bus = self._bus
             if bus is None:
                 return
-            for _ in range(1000):  # bounded, so a flood cannot starve the loop
+            for _ in range(DRAIN_MAX):
                 try:
                     msg = bus.recv(timeout=0.0)
                 except (can.CanError, OSError, ValueError) as exc:
