@@ -1,7 +1,7 @@
 """``idrive``: the command line. Every failure a user can cause ends in one clear message and a
 non-zero exit, never a traceback (set IDRIVE_DEBUG=1 to see one). The exit codes are one table for
 every verb (``idrive.errors.Exit``), printed at the end of every ``--help``; every numeric argument
-is range-checked before any work starts (``idrive.cliargs``)."""
+is range-checked before any work starts (``idrive.console.args``)."""
 
 from __future__ import annotations
 
@@ -16,8 +16,8 @@ from collections.abc import Sequence
 from typing import Any, ClassVar, TextIO, cast
 
 from hal.errors import HalError
-from idrive.cliargs import number, seed, with_exit_table, writable_file
 from idrive.config import DEVICES, ROOT, load_config
+from idrive.console.args import number, seed, with_exit_table, writable_file
 from idrive.control.mission import load_mission
 from idrive.errors import Exit, InputError
 
@@ -52,7 +52,7 @@ def cmd_config_check(args: argparse.Namespace) -> int:
     if not args.strict:
         print("ok")
         return Exit.OK
-    from idrive.preflight import run_probes
+    from idrive.config.preflight import run_probes
 
     probes = run_probes(cfg)
     for pr in probes:
@@ -67,7 +67,7 @@ def cmd_config_check(args: argparse.Namespace) -> int:
 
 
 def cmd_config_schema(args: argparse.Namespace) -> int:
-    from idrive.config_doc import json_schema, markdown
+    from idrive.config.doc import json_schema, markdown
 
     if args.markdown:
         sys.stdout.write(markdown())

@@ -19,7 +19,11 @@ from pathlib import Path
 PACKAGES = ("idrive", "hal", "drivers", "sim_backends")
 
 # (importer prefix, forbidden prefixes, why). A module matches the most specific rule first; all
-# matching rules apply.
+# matching rules apply. The floors of idrive, top down: cli; bench and fleet; daemon and review;
+# recording; control; config; the shared ground (bus, errors, vtime, logsetup, console, wire).
+WINGS = ("idrive.cli", "idrive.bench", "idrive.fleet", "idrive.daemon", "idrive.review", "idrive.recording",
+         "idrive.control", "idrive.config")
+SHARED_GROUND = ("idrive.bus", "idrive.errors", "idrive.vtime", "idrive.logsetup", "idrive.console", "idrive.wire")
 RULES: tuple[tuple[str, tuple[str, ...], str], ...] = (
     ("hal", ("idrive", "drivers", "sim_backends"), "hal is the contract: it imports no backend and no daemon"),
     ("drivers", ("idrive", "sim_backends"), "a driver knows its device and the HAL only"),
@@ -31,36 +35,18 @@ RULES: tuple[tuple[str, tuple[str, ...], str], ...] = (
      "recording sits under the daemon and review"),
     ("idrive.review", ("idrive.daemon", "idrive.bench", "idrive.cli", "idrive.fleet"),
      "review tools run without the daemon"),
-    ("idrive.daemon", ("idrive.review", "idrive.bench", "idrive.cli"),
-     "the daemon on the tablet needs no review tool or benchmark"),
-    # The fleet: its robot side (client, codec) sits on the daemon's front; the coordinator, the
-    # broker launcher and the simulation are services of their own that the daemon never loads.
-    ("idrive.daemon", ("idrive.fleet.coordinator", "idrive.fleet.simulate", "idrive.fleet.broker",
-                       "idrive.fleet.plan", "idrive.fleet.cli", "idrive.fleet.bench", "idrive.fleet.progress"),
-     "the daemon carries only the fleet's robot side"),
-    ("idrive.fleet", ("idrive.review", "idrive.bench", "idrive.cli", "idrive.recording"),
-     "the fleet runs daemons as processes; it needs no review tool, benchmark wing or recorder"),
-    ("idrive.fleet.robot", ("idrive.fleet.coordinator", "idrive.fleet.simulate", "idrive.fleet.broker",
-                            "idrive.fleet.plan", "idrive.fleet.cli", "idrive.fleet.bench"),
-     "the robot side knows the messages, not the coordinator"),
-    ("idrive.fleet.codec", ("idrive.daemon", "idrive.control", "idrive.fleet.robot", "idrive.fleet.coordinator"),
-     "the messages are a pure codec"),
-    ("idrive.config", ("idrive.control", "idrive.daemon", "idrive.recording", "idrive.review", "idrive.bench",
-                       "idrive.cli"), "the shared ground imports no wing"),
-    ("idrive.bus", ("idrive.control", "idrive.daemon", "idrive.recording", "idrive.review", "idrive.bench",
-                    "idrive.cli"), "the shared ground imports no wing"),
-    ("idrive.vtime", ("idrive.control", "idrive.daemon", "idrive.recording", "idrive.review", "idrive.bench",
-                      "idrive.cli"), "the shared ground imports no wing"),
-    ("idrive.errors", ("idrive.control", "idrive.daemon", "idrive.recording", "idrive.review", "idrive.bench",
-                       "idrive.cli"), "the shared ground imports no wing"),
-    ("idrive.cliargs", ("idrive.control", "idrive.daemon", "idrive.recording", "idrive.review", "idrive.bench",
-                        "idrive.cli"), "the shared ground imports no wing"),
-    ("idrive.config_doc", ("idrive.control", "idrive.daemon", "idrive.recording", "idrive.review", "idrive.bench",
-                           "idrive.cli"), "the shared ground imports no wing"),
-    ("idrive.config_fleet", ("idrive.control", "idrive.daemon", "idrive.recording", "idrive.review",
-                             "idrive.bench", "idrive.cli", "idrive.fleet"), "the shared ground imports no wing"),
-    ("idrive.preflight", ("idrive.control", "idrive.daemon", "idrive.recording", "idrive.review", "idrive.bench",
-                          "idrive.cli"), "the shared ground imports no wing"),
+    ("idrive.daemon", ("idrive.review", "idrive.bench", "idrive.cli", "idrive.fleet"),
+     "the daemon on the tablet needs no review tool, benchmark or fleet service (its MQTT client is its own)"),
+    ("idrive.fleet", ("idrive.review", "idrive.bench", "idrive.cli", "idrive.recording", "idrive.daemon"),
+     "the fleet talks to daemons over MQTT and JSON-RPC; only its simulation starts them (as processes)"),
+    ("idrive.bench", ("idrive.cli",), "the entry point sits on top"),
+    ("idrive.config", tuple(w for w in WINGS if w != "idrive.config"),
+     "the configuration sits under every wing that reads it"),
+    *((g, WINGS, "the shared ground imports no wing") for g in SHARED_GROUND),
+)
+# Arrows a rule above forbids that the design allows, each with its reason.
+EXCEPTIONS: tuple[tuple[str, str, str], ...] = (
+    ("idrive.fleet.simrobot", "idrive.daemon", "the fleet simulation's robot process runs a daemon in it"),
 )
 # Only these may import the simulator (tests may too; they are not in the tree checked).
 SIM_IMPORTERS = ("idrive.bench", "idrive.cli", "sim_backends")
@@ -131,7 +117,8 @@ def violations(root: Path, packages: Iterable[str] = PACKAGES) -> list[Violation
             continue
         for importer, forbidden, why in RULES:
             if _within(a.importer, importer) and any(_within(a.imported, f) for f in forbidden):
-                out.append(Violation(a, why))
+                if not any(_within(a.importer, i) and _within(a.imported, t) for i, t, _ in EXCEPTIONS):
+                    out.append(Violation(a, why))
         if _within(a.imported, "sim_backends") and not any(_within(a.importer, p) for p in SIM_IMPORTERS):
             out.append(Violation(a, "only idrive.bench and idrive.cli import sim_backends"))
     return out

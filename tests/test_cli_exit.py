@@ -11,7 +11,7 @@ import pytest
 
 import idrive.control.fsm_doc as fsm_doc
 from idrive.cli import build_parser, main
-from idrive.cliargs import exit_table
+from idrive.console.args import exit_table
 from idrive.errors import EXIT_MEANINGS, Exit
 from tests.conftest import ROOT
 

@@ -64,7 +64,7 @@ def test_every_verb_has_an_example_that_parses() -> None:
     """Each verb's --help shows at least one example, and every example is a command line the parser takes."""
     import shlex
 
-    from idrive.cli_examples import EXAMPLES
+    from idrive.console.examples import EXAMPLES
 
     missing = []
     for path, p in verbs(build_parser()):

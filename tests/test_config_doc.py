@@ -9,7 +9,7 @@ import jsonschema
 import pytest
 
 from idrive.cli import main
-from idrive.config_doc import DOC_PATH, json_schema, markdown
+from idrive.config.doc import DOC_PATH, json_schema, markdown
 from tests.conftest import ROOT
 
 

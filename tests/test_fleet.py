@@ -15,18 +15,6 @@ from hypothesis import strategies as st
 from idrive.config import validate_config
 from idrive.control.mission import parse_mission
 from idrive.errors import InputError
-from idrive.fleet.codec import (
-    FLEET_METHODS,
-    FleetMessageError,
-    RobotState,
-    Topics,
-    decode_command,
-    decode_estop,
-    decode_event,
-    decode_state,
-    dumps,
-    offline_state,
-)
 from idrive.fleet.coordinator import TOL_M, Coordinator
 from idrive.fleet.plan import (
     CoordinatorSettings,
@@ -37,6 +25,18 @@ from idrive.fleet.plan import (
     overlap,
     row_parts,
     split_rows,
+)
+from idrive.wire.fleet import (
+    FLEET_METHODS,
+    FleetMessageError,
+    RobotState,
+    Topics,
+    decode_command,
+    decode_estop,
+    decode_event,
+    decode_state,
+    dumps,
+    offline_state,
 )
 
 PLAN = FieldPlan("t", (0.0, 0.0), 90.0, 0.75, 9, 2.5)

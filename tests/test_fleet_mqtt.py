@@ -18,11 +18,11 @@ import aiomqtt
 import pytest
 
 from idrive.config import DEFAULT_CONFIG
+from idrive.daemon.mqtt import CONTRACTION, EXPANSION
 from idrive.fleet.broker import COORDINATOR_USER, VIEWER_USER, Broker, available
-from idrive.fleet.codec import NODELAY, Topics, dumps
 from idrive.fleet.plan import FieldPlan, swept
-from idrive.fleet.robot import CONTRACTION, EXPANSION
 from idrive.fleet.simulate import Fleet, robot_config, stop_processes
+from idrive.wire.fleet import NODELAY, Topics, dumps
 
 pytestmark = [pytest.mark.skipif(available() is not None, reason=str(available())), pytest.mark.timeout(400)]
 ROW_M = 2.5

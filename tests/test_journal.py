@@ -19,7 +19,8 @@ import structlog
 from mcap.reader import make_reader
 
 from idrive.daemon.ctl import Client
-from idrive.daemon.service import Daemon, configure_logging
+from idrive.daemon.service import Daemon
+from idrive.logsetup import configure_logging
 from tests.daemon_helpers import run_in_process, sim_cfg
 
 STRAIGHT = {"name": "one", "steps": [{"maneuver": "straight", "cycles": 1}]}

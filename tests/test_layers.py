@@ -67,7 +67,14 @@ def _tree(tmp_path: Path, files: dict[str, str]) -> Path:
     ("hal/bad.py", "from drivers.roboteq import backend\n", "hal is the contract"),
     ("drivers/x/bad.py", "from sim_backends.world import World\n", "a driver knows"),
     ("sim_backends/bad.py", "from idrive.config import load_config\n", "never imports the daemon"),
-    ("idrive/config.py", "from idrive.daemon import protocol\n", "the shared ground"),
+    ("idrive/config/__init__.py", "from idrive.daemon import server\n", "the configuration sits under"),
+    ("idrive/config/fleet.py", "def f():\n    import idrive.daemon.server\n", "the configuration sits under"),
+    ("idrive/daemon/bad.py", "from idrive.fleet.coordinator import Coordinator\n", "the daemon on the tablet"),
+    ("idrive/daemon/bad.py", "from idrive.fleet import plan\n", "the daemon on the tablet"),
+    ("idrive/fleet/coordinator.py", "from idrive.daemon.surface import Session\n", "only its simulation"),
+    ("idrive/console/args.py", "from idrive.config import load_config\n", "the shared ground"),
+    ("idrive/wire/jsonrpc.py", "from idrive.daemon import server\n", "the shared ground"),
+    ("idrive/bench/bad.py", "from idrive.cli import main\n", "the entry point sits on top"),
 ])
 def test_a_forbidden_import_is_caught_with_its_place(tmp_path: Path, module: str, line: str, why: str) -> None:
     root = _tree(tmp_path, {
@@ -76,6 +83,9 @@ def test_a_forbidden_import_is_caught_with_its_place(tmp_path: Path, module: str
         "idrive/recording/__init__.py": "", "idrive/recording/recorder.py": "", "idrive/review/__init__.py": "",
         "idrive/review/logs.py": "", "idrive/bench/__init__.py": "", "idrive/bench/soak.py": "",
         "drivers/roboteq/__init__.py": "", "drivers/roboteq/backend.py": "", "sim_backends/world.py": "",
+        "idrive/fleet/__init__.py": "", "idrive/fleet/coordinator.py": "", "idrive/fleet/plan.py": "",
+        "idrive/daemon/surface.py": "", "idrive/config/__init__.py": "", "idrive/cli.py": "",
+        **{module: line},
     })
     found = violations(root)
     texts = [str(v) for v in found]
@@ -90,9 +100,14 @@ def test_allowed_arrows_pass(tmp_path: Path) -> None:
         "idrive/cli.py": "def main():\n    from sim_backends import world\n",
         "idrive/daemon/server.py": "from idrive.control import fsm\nfrom idrive.recording import recorder\n",
         "idrive/control/fsm.py": "from idrive import config\nfrom hal import messages\n",
-        "idrive/recording/recorder.py": "", "idrive/config.py": "", "hal/messages.py": "",
+        "idrive/recording/recorder.py": "", "idrive/config/__init__.py": "", "hal/messages.py": "",
         "sim_backends/world.py": "from drivers.la25 import j1939\n",
         "drivers/la25/j1939.py": "from hal import messages\n",
+        "idrive/fleet/simrobot.py": "def main():\n    from idrive.daemon import server\n",
+        "idrive/fleet/coordinator.py": "from idrive.wire import fleet\nfrom idrive.config import fleet as cf\n",
+        "idrive/daemon/mqtt.py": "from idrive.wire.fleet import Topics\nfrom idrive.console import args\n",
+        "idrive/wire/__init__.py": "", "idrive/wire/fleet.py": "from idrive.errors import InputError\n",
+        "idrive/config/fleet.py": "", "idrive/console/args.py": "", "idrive/errors.py": "",
     })
     assert violations(root) == []
     assert cycles(root) == []

@@ -27,10 +27,10 @@ from idrive.control.mission import load_mission
 from idrive.daemon.ctl import Client, CtlError
 from idrive.daemon.missions import field_rows, list_missions
 from idrive.daemon.operator import OperatorServer, load_static
-from idrive.daemon.protocol import AppError
 from idrive.daemon.service import Daemon
 from idrive.daemon.webpeer import loopback_owner, socket_owner_uid
 from idrive.errors import InputError
+from idrive.wire.jsonrpc import AppError
 from tests.daemon_helpers import run_in_process, sim_cfg
 from tests.test_live import free_port
 

@@ -17,7 +17,7 @@ import pytest
 
 from idrive.bench import figures
 from idrive.config import ROOT
-from idrive.progress import Progress
+from idrive.console.progress import Progress
 
 
 def _read_all(fd: int, proc: subprocess.Popen[bytes], timeout_s: float = 90.0) -> bytes:

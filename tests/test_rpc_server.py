@@ -14,8 +14,8 @@ import pytest
 
 from idrive.control.records import TOPIC_TRANSITION
 from idrive.daemon.ctl import Client, CtlError
-from idrive.daemon.protocol import TOPIC_RPC_REPLY, TOPIC_RPC_REQUEST
 from idrive.daemon.service import Daemon
+from idrive.wire.jsonrpc import TOPIC_RPC_REPLY, TOPIC_RPC_REQUEST
 from tests.daemon_helpers import raw_call, run_in_process, sim_cfg
 
 UID = str(os.getuid())

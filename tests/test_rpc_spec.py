@@ -8,7 +8,7 @@ from typing import Any
 
 from pydantic import Field
 
-from idrive.daemon.protocol import (
+from idrive.wire.jsonrpc import (
     TOPIC_RPC_REPLY,
     TOPIC_RPC_REQUEST,
     AppError,

@@ -28,9 +28,9 @@ from pathlib import Path
 from typing import Any
 
 from idrive.config import ROOT, AppConfig, load_config
+from idrive.console.progress import Progress
 from idrive.control.mission import Mission, load_mission, parse_mission
 from idrive.errors import Exit
-from idrive.progress import Progress
 
 # Optional figures from other packages: name -> (module, function, kwargs). Missing ones are skipped.
 EXTRA: dict[str, tuple[str, str, dict[str, Any]]] = {

@@ -22,8 +22,8 @@ from typing import Any
 from hal.messages import SlideTelemetry
 from idrive.bench.simulate import simulate
 from idrive.bus import Bus
-from idrive.cliargs import seed
 from idrive.config import AppConfig, load_config
+from idrive.console.args import seed
 from idrive.control.mission import Mission, StraightStep, TurnStep
 from idrive.control.records import TOPIC_POWER, TOPIC_STROKE, PowerRecord, StrokeRecord
 from idrive.control.supervisor import Supervisor

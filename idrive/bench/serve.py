@@ -74,7 +74,7 @@ def simulator_for(cfg: AppConfig, name: str) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from idrive.cliargs import with_exit_table
+    from idrive.console.args import with_exit_table
 
     p = argparse.ArgumentParser(prog="python -m idrive.bench.serve",
                                 description="the protocol simulators in a process of their own")

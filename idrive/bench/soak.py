@@ -36,12 +36,12 @@ from idrive.bench.inject import EXPECTED, injector_for, needs_command, resume_wh
 from idrive.bench.simulate import SIM_EPOCH
 from idrive.bus import Bus
 from idrive.config import ROOT, AppConfig, load_config
+from idrive.console.progress import Progress
 from idrive.control._state import Event, State
 from idrive.control.mission import Mission, load_mission
 from idrive.control.records import TOPIC_FAULT_INJECTED, FaultInjected, FaultRecord
 from idrive.control.sequence import Transition
 from idrive.control.supervisor import MissionFinished, Supervisor
-from idrive.progress import Progress
 from idrive.vtime import run_virtual
 from sim_backends.faults import FaultSpec
 from sim_backends.world import world_for
@@ -241,7 +241,7 @@ def run_soak(hours: float, seed: int = 1, faults: str | None = "random", *, reco
             await _drive(s, mon, hours, seed, faults == "random", missions, report)
 
         async def show(s: Supervisor) -> None:
-            """The simulated hours done, on a terminal (``idrive.progress``): every simulated minute."""
+            """The simulated hours done, on a terminal (``idrive.console.progress``): every simulated minute."""
             bar = Progress(hours * 3600.0, f"soak seed {seed}")
             if not bar.on:
                 return

@@ -6,7 +6,7 @@ import argparse
 import json
 from typing import Any
 
-from idrive.cliargs import number, seed
+from idrive.console.args import number, seed
 from idrive.errors import Exit
 
 

@@ -5,12 +5,13 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from idrive.cliargs import number
+from idrive.console.args import number
 
 
 def cmd_run(args: argparse.Namespace) -> int:
     from idrive.config import load_config
-    from idrive.daemon.service import configure_logging, run_daemon, socket_path_for
+    from idrive.daemon.service import run_daemon, socket_path_for
+    from idrive.logsetup import configure_logging
 
     cfg = load_config(args.config)
     configure_logging()

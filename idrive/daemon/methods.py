@@ -21,9 +21,9 @@ from pydantic import Field
 from idrive.control._state import Event
 from idrive.control.mission import parse_mission
 from idrive.daemon.missions import field_rows, list_missions, missions_dir
-from idrive.daemon.protocol import INVALID_PARAMS, AppError, Call, Dispatcher, MethodSpec, Params, RpcError
 from idrive.daemon.surface import Session, Surface
 from idrive.errors import InputError
+from idrive.wire.jsonrpc import INVALID_PARAMS, AppError, Call, Dispatcher, MethodSpec, Params, RpcError
 
 API_VERSION = 1
 

@@ -56,8 +56,8 @@ from websockets.http11 import Request, Response
 
 from idrive.config import ROLE_RANK, OperatorConfig, RpcConfig, is_loopback
 from idrive.daemon.listener import Peer
-from idrive.daemon.protocol import notification
 from idrive.daemon.webpeer import is_loopback_peer, loopback_owner
+from idrive.wire.jsonrpc import notification
 
 if TYPE_CHECKING:
     from idrive.daemon.server import RpcServer

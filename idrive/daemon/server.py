@@ -51,7 +51,8 @@ from idrive.control._state import Event, State
 from idrive.daemon.budget import AcceptGate, TokenBucket
 from idrive.daemon.listener import Listener, Peer
 from idrive.daemon.port import ControlPort
-from idrive.daemon.protocol import (
+from idrive.daemon.surface import Session, TelemetrySub
+from idrive.wire.jsonrpc import (
     TOPIC_RPC_CLIENT,
     AppError,
     Call,
@@ -63,7 +64,6 @@ from idrive.daemon.protocol import (
     jsonable,
     notification,
 )
-from idrive.daemon.surface import Session, TelemetrySub
 
 if TYPE_CHECKING:
     from idrive.control.supervisor import Supervisor

@@ -26,7 +26,6 @@ import asyncio
 import concurrent.futures
 import contextlib
 import importlib.util
-import logging
 import os
 import signal
 import sys
@@ -34,7 +33,7 @@ import threading
 import time
 from collections.abc import Callable, MutableMapping
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any
 
 import structlog
 
@@ -55,39 +54,6 @@ log = structlog.get_logger("idrive.daemon")
 
 SWITCH_INTERVAL_S = 0.001
 FRONT_BEAT_S = 0.25  # the front loop's heartbeat, which the systemd watchdog thread checks
-SYSLOG_LEVEL = {"critical": 2, "exception": 3, "error": 3, "warning": 4, "warn": 4, "info": 6, "debug": 7}
-
-
-class SyslogPrefix:
-    """Wraps a renderer: ``<N>`` in front of each line, which journald turns into PRIORITY."""
-
-    def __init__(self, renderer: Callable[..., Any]) -> None:
-        self.renderer = renderer
-
-    def __call__(self, logger: Any, name: str, event: MutableMapping[str, Any]) -> str:
-        level = SYSLOG_LEVEL.get(str(event.get("level", name)), 6)
-        return f"<{level}>{self.renderer(logger, name, event)}"
-
-
-def configure_logging(stream: TextIO | None = None, level: int = logging.INFO, journal: bool | None = None) -> None:
-    """structlog JSON lines; the syslog prefix when stdout is connected to the journal."""
-    if journal is None:
-        journal = bool(os.environ.get("JOURNAL_STREAM"))
-    renderer: Any = structlog.processors.JSONRenderer(sort_keys=False)
-    structlog.configure(
-        processors=[
-            structlog.contextvars.merge_contextvars,
-            structlog.processors.add_log_level,
-            structlog.processors.TimeStamper(fmt="iso", utc=True),
-            structlog.processors.dict_tracebacks,
-            SyslogPrefix(renderer) if journal else renderer,
-        ],
-        wrapper_class=structlog.make_filtering_bound_logger(level),
-        logger_factory=structlog.PrintLoggerFactory(stream or sys.stdout),
-        cache_logger_on_first_use=False,
-    )
-
-
 def default_socket_path(env: MutableMapping[str, str] | None = None) -> Path:
     """A socket in a directory only its user can write to, never a name others can take first.
 
@@ -134,7 +100,7 @@ class Daemon:
         self.server: RpcServer | None = None
         self.live: LiveServer | None = None  # the Foxglove live view, when [live] enabled
         self.operator: OperatorServer | None = None  # the operator page, when [operator] enabled
-        self.fleet: Any = None  # idrive.fleet.robot.FleetClient, when [fleet] is set
+        self.fleet: Any = None  # idrive.daemon.mqtt.FleetClient, when [fleet] is set
         self.recorder: Any = None
         self._stop: asyncio.Event | None = None
         self.stop_reason = ""
@@ -222,7 +188,7 @@ class Daemon:
             self.operator = OperatorServer(server, self.cfg.operator, self.rpc_cfg)
             server.extra["operator"] = self.operator
         if self.cfg.fleet is not None:  # the robot's seat in a swarm: an MQTT client on the front
-            from idrive.fleet.robot import FleetClient
+            from idrive.daemon.mqtt import FleetClient
 
             self.fleet = server.extra["fleet"] = FleetClient(server, self.cfg.fleet)
         if self.recorder is not None:

@@ -27,9 +27,9 @@ import aiomqtt
 
 from idrive.config import DEFAULT_CONFIG
 from idrive.fleet.broker import COORDINATOR_USER, Broker
-from idrive.fleet.codec import NODELAY, Topics, dumps
 from idrive.fleet.plan import FieldPlan
 from idrive.fleet.simulate import robot_config, stop_processes
+from idrive.wire.fleet import NODELAY, Topics, dumps
 
 
 def _pct(xs: list[float], q: float) -> float:

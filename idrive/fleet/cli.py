@@ -12,13 +12,13 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from idrive.cliargs import number
+from idrive.console.args import number
 from idrive.errors import Exit, InputError
 
 
 async def serve_status(coord: Any, path: str) -> None:
     """The coordinator's progress as JSON-RPC ``status`` on a unix socket (newline-delimited, 0600)."""
-    from idrive.daemon.protocol import Dispatcher, MethodSpec, Params
+    from idrive.wire.jsonrpc import Dispatcher, MethodSpec, Params
 
     class NoParams(Params):
         pass
@@ -56,13 +56,13 @@ async def serve_status(coord: Any, path: str) -> None:
 
 def _logs(level: int) -> None:
     """structlog JSON lines on stderr: stdout holds the command's result."""
-    from idrive.daemon.service import configure_logging
+    from idrive.logsetup import configure_logging
 
     configure_logging(sys.stderr, level=level)
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from idrive.config_fleet import parse_broker
+    from idrive.config.fleet import parse_broker
     from idrive.fleet.coordinator import Coordinator
     from idrive.fleet.plan import load_field
 
@@ -96,7 +96,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from idrive.config_fleet import parse_broker
+    from idrive.config.fleet import parse_broker
     from idrive.fleet.broker import available
     from idrive.fleet.plan import load_field
     from idrive.fleet.simulate import Fleet

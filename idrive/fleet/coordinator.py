@@ -27,8 +27,7 @@ from typing import Any
 import aiomqtt
 import structlog
 
-from idrive.config_fleet import parse_broker
-from idrive.fleet.codec import NODELAY, FleetMessageError, RobotState, Topics, decode_event, decode_state, dumps
+from idrive.config.fleet import parse_broker
 from idrive.fleet.plan import (
     FAR,
     NEAR,
@@ -41,6 +40,7 @@ from idrive.fleet.plan import (
     split_rows,
     swept,
 )
+from idrive.wire.fleet import NODELAY, FleetMessageError, RobotState, Topics, decode_event, decode_state, dumps
 
 log = structlog.get_logger("idrive.fleet.coordinator")
 TOL_M = 0.05

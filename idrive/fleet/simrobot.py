@@ -21,8 +21,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--speed", type=float, required=True)
     args = p.parse_args(argv)
     from idrive.config import load_config
-    from idrive.daemon.service import Daemon, all_simulated, configure_logging, socket_path_for
+    from idrive.daemon.service import Daemon, all_simulated, socket_path_for
     from idrive.errors import InputError
+    from idrive.logsetup import configure_logging
 
     try:
         cfg = load_config(args.config)

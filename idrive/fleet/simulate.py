@@ -26,7 +26,7 @@ from statistics import mean
 from typing import Any
 
 from idrive.config import DEFAULT_CONFIG
-from idrive.config_fleet import parse_broker
+from idrive.config.fleet import parse_broker
 from idrive.fleet.broker import COORDINATOR_USER, Broker
 from idrive.fleet.coordinator import Coordinator
 from idrive.fleet.plan import CoordinatorSettings, FieldPlan

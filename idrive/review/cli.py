@@ -7,7 +7,7 @@ import json
 import sys
 from typing import Any
 
-from idrive.cliargs import number, writable_file
+from idrive.console.args import number, writable_file
 from idrive.errors import Exit
 
 

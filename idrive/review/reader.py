@@ -23,8 +23,8 @@ from typing import IO, Any
 from mcap.reader import make_reader
 from mcap.records import Attachment, Channel, Chunk, DataEnd, Footer, Message, Metadata, Schema, Statistics
 
+from idrive.console.progress import Progress
 from idrive.errors import InputError
-from idrive.progress import Progress
 from idrive.recording.mcapwalk import NotMcap, Skipped, Walk, check_magic
 
 RECOVER_METADATA = "idrive.recover"  # what ``recover`` could not copy, written into the copy

@@ -82,9 +82,9 @@ def _parsers(p: argparse.ArgumentParser) -> Iterator[argparse.ArgumentParser]:
 
 
 def with_exit_table(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """Examples (``idrive.cli_examples``) and the exit-code table as the epilog of ``p`` and of every
+    """Examples (``idrive.console.examples``) and the exit-code table as the epilog of ``p`` and of every
     subcommand under it."""
-    from idrive.cli_examples import examples_for
+    from idrive.console.examples import examples_for
 
     table = exit_table()
     for parser in _parsers(p):

@@ -54,7 +54,7 @@ def _private_file(path: str, what: str) -> str:
 
 class FleetConfig(BaseModel):
     """Optional: without it the daemon knows only itself. Where the broker is, who this robot is, and what
-    it does when the broker is gone (``idrive.fleet.robot``)."""
+    it does when the broker is gone (``idrive.daemon.mqtt``)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
 

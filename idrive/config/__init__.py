@@ -28,10 +28,10 @@ from hal.config import ACTUATOR_MAX_A, MOTOR_MAX_A, RobotGeometry, SimConfig
 from hal.errors import BackendNotFound
 from hal.interfaces import Device
 from hal.registry import backend_class, simulator_class
-from idrive.config_fleet import FleetConfig
+from idrive.config.fleet import FleetConfig
 from idrive.errors import InputError, format_validation_error, read_toml
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_CONFIG = ROOT / "configs" / "sim.toml"
 
 # device name -> HAL kind. The names are the robot's parts; the kinds are the HAL interfaces.
@@ -452,7 +452,7 @@ class AppConfig(_Strict):
     recorder: RecorderConfig = RecorderConfig()
     live: LiveConfig = LiveConfig()
     operator: OperatorConfig = OperatorConfig()
-    fleet: FleetConfig | None = None  # idrive.config_fleet: the robot's seat in a swarm
+    fleet: FleetConfig | None = None  # idrive.config.fleet: the robot's seat in a swarm
     field: FieldConfig = FieldConfig()
 
     @model_validator(mode="after")

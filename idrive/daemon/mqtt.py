@@ -32,10 +32,10 @@ from typing import Any
 import aiomqtt
 import structlog
 
-from idrive.config_fleet import FleetConfig, parse_broker
+from idrive.config.fleet import FleetConfig, parse_broker
 from idrive.control._state import Event, State
 from idrive.daemon.surface import Session
-from idrive.fleet.codec import (
+from idrive.wire.fleet import (
     NODELAY,
     FleetMessageError,
     RobotState,
