@@ -15,9 +15,9 @@ one non-blocking ``os.read`` of everything the port holds, and the loop wakes in
 
 Writes go straight out with ``os.write``; what the port does not take at once is queued and
 flushed by ``loop.add_writer``, so a write never blocks. Close never drains (``tcdrain`` hangs on a
-port that is gone: pyserial-asyncio-fast issue #33); the close itself runs in the executor, bounded
-by ``CLOSE_TIMEOUT_S``, as the kernel may wait for the output to drain. An unplugged USB port (EIO,
-or a hang-up) raises :class:`PortGone` from ``read``.
+port that is gone: pyserial-asyncio-fast's close drains, and hangs there); the close itself runs in the
+executor, bounded by ``CLOSE_TIMEOUT_S``, as the kernel may wait for the output to drain. An unplugged
+USB port (EIO, or a hang-up) raises :class:`PortGone` from ``read``.
 """
 
 from __future__ import annotations

@@ -20,7 +20,8 @@ def grid_after(t: float, period: float) -> float:
     Periodic work started at arbitrary moments wakes the loop at arbitrary phases: on the tablet each
     wake-up costs about as much as a small callback (this 2-core VM: ~60-120 µs of CPU, an empty
     50 Hz asyncio timer alone 0.6 % of a core). Work of one period, or of its multiples, started on
-    this grid wakes the loop once per period for all of it (issue 15)."""
+    this grid wakes the loop once per period for all of it (``idrive.bench.wakefloor`` measures what the wake-ups
+    alone cost)."""
     n = math.floor(t / period) + 1.0
     g = n * period
     return g if g > t else (n + 1.0) * period  # t on the grid, t / period a hair under a whole number

@@ -42,7 +42,7 @@ def test_bench_quick_json_has_every_figure() -> None:
         assert (isinstance(gga[lib], float) and gga[lib] > 0) or gga[lib].startswith("not installed"), gga
     if isinstance(gga["pynmea2"], float):
         assert gga["ratio"] > 0  # ours / the best measured baseline
-    speed = figures["simulate_speed"]  # issue 15: four runs, each beside its goal
+    speed = figures["simulate_speed"]  # four runs, each beside its goal
     assert set(speed["runs"]) == {"paper-straight", "paper-straight --log", "field", "field --log"}
     for key, run in speed["runs"].items():
         assert run["goal_x"] == (1000.0 if run["log"] else 2000.0), key

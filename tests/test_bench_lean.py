@@ -1,4 +1,4 @@
-"""``idrive.bench.lean``: the issue-15 set-up itself — ``idrive run`` on every real driver against the
+"""``idrive.bench.lean``: the tablet's set-up itself — ``idrive run`` on every real driver against the
 protocol simulators in another process (the LA25s behind the simulated SLCAN adapter, interface
 ``lawicel``), recording on — runs from this tree and records what a real daemon records.
 
@@ -72,9 +72,11 @@ def test_the_bench_line_puts_the_grid_floor_beside_the_goal() -> None:
 
 
 def test_the_recorder_comparison_writes_both_files_whole_and_gives_the_cores_back(tmp_path: Path) -> None:
+    import io
     import os
 
     from mcap.reader import make_reader
+    from mcap.writer import MCAP0_MAGIC as MCAP_MAGIC  # a file's last 8 bytes once its writer finished
 
     from idrive.bench.recorder import _messages
     from idrive.bench.rectime import compare
@@ -84,11 +86,18 @@ def test_the_recorder_comparison_writes_both_files_whole_and_gives_the_cores_bac
     res = compare(msgs, tmp_path, rounds=2, one_core=True)
     assert os.sched_getaffinity(0) == cores  # pinned for the measurement only
     assert res["rounds"] == 2 and res["dropped"] == 0
-    assert abs(res["ratio"] - res["recorder_s"] / res["bare_writer_s"]) < 0.05  # rounded figures, same ratio
+    # the printed ratio is the recorder's best time over the bare writer's, from the times as measured
+    assert res["bare_writer_s"] > 0 and res["recorder_s"] > 0
+    assert res["ratio"] == round(res["recorder_s"] / res["bare_writer_s"], 2)
     for name in ("bare.mcap", "rec.mcap"):
-        with open(tmp_path / name, "rb") as f:
-            topics = [c.topic for _s, c, _m in make_reader(f).iter_messages()]
+        data = (tmp_path / name).read_bytes()
+        assert data.endswith(MCAP_MAGIC), f"{name}: no closing magic, the writer did not finish"
+        reader = make_reader(io.BytesIO(data))
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None, f"{name}: no summary section"
+        topics = [c.topic for _s, c, _m in reader.iter_messages()]
         assert topics.count("/imu/imu") == 1600 and topics.count("/slide/telemetry") == 400, name
+        assert summary.statistics.message_count == len(topics), name  # the summary counts what is there
 
 
 def test_the_grid_floor_is_measured_in_a_child_of_its_own() -> None:

@@ -1,6 +1,6 @@
 """Hostile configs: each one refused by ``idrive config check`` with its field named, exit 2, no traceback.
 
-The table holds every value issue 13 found accepted (NaN start pose and geometry, infinite timeouts
+The table holds every value the config once accepted (NaN start pose and geometry, infinite timeouts
 and current limits, a 1e-9 Hz tick, unbounded client buffers, a world-writable socket, "60" for a
 number, a baud the SDC2130 does not have, deep nesting, log_dir = /etc/passwd, a missing device on
 the real robot, an empty file), and more of the same kind. Run in-process (``idrive.cli.main``);
@@ -45,7 +45,7 @@ DEEP_TABLE = "[" + ".".join(["sim"] + ["x"] * 40) + "]\ny = 1\n"
 
 # (id, file text, what the error must name)
 HOSTILE: list[tuple[str, str, str]] = [
-    # --- found by issue 13
+    # --- once accepted
     ("start_x_nan", "[sim]\nstart_x_m = nan\n", "sim.start_x_m: Input should be a finite number"),
     ("geometry_nan", "[robot]\nx1_m = nan\n", "robot.x1_m: Input should be a finite number"),
     ("prism_nan", "[robot.prism]\nz_m = nan\n", "robot.prism.z_m: Input should be a finite number"),

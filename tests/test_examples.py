@@ -1,4 +1,4 @@
-"""The README's ``idrive decode`` examples run on the captures in ``examples/`` (issue 16): each decodes
+"""The README's ``idrive decode`` examples run on the captures in ``examples/``: each decodes
 without a rejected frame, to the message kinds its device sends."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The compiled JSON encoders write what the pydantic serializers write, value for value (issue 15)."""
+"""The compiled JSON encoders write what the pydantic serializers write, value for value."""
 
 from __future__ import annotations
 

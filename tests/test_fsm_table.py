@@ -1,4 +1,5 @@
-"""The state tables: total, and each rule the issue names holds."""
+"""The state tables: total, and each safety rule holds (no motion in ESTOP, which every state accepts and
+only a reset clears; no way from FAULT or ESTOP straight to RUNNING; no stroke towards the end the slide is at)."""
 
 from __future__ import annotations
 

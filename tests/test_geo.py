@@ -1,4 +1,4 @@
-"""The map (issue 16): ``[field] geo_origin`` ties the grid to WGS84; recordings carry LocationFix and the rows.
+"""The map: ``[field] geo_origin`` ties the grid to WGS84; recordings carry LocationFix and the rows.
 
 The conversion (``idrive.recording.geo``: the grid as the origin's tangent plane, rotated by its
 heading, through ECEF on the WGS84 ellipsoid) is checked against ``pymap3d``'s own ENU conversion,

@@ -1,4 +1,4 @@
-"""The journal and ``/log`` tell the story (issue 16): a mission, a lease that runs out, an e-stop and a reset
+"""The journal and ``/log`` tell the story: a mission, a lease that runs out, an e-stop and a reset
 through the daemon, and every event found twice: in the daemon's JSON log (what journald gets) and
 on ``/log`` of its recording (foxglove.Log).
 

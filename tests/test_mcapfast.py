@@ -1,4 +1,4 @@
-"""``FastWriter`` writes the very file mcap's own ``Writer`` writes (issue 15)."""
+"""``FastWriter`` writes the very file mcap's own ``Writer`` writes."""
 
 from __future__ import annotations
 

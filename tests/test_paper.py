@@ -29,7 +29,7 @@ def run_mission(m: Mission, seed: int = 1) -> dict[str, Any]:
     return simulate(load_config(None, {"sim.seed": seed}), m)
 
 
-# the figures the issue names, each within 5 % of the paper's (docs/model.md §6 on the 75 W)
+# the paper's figures the model must reproduce, each within 5 % of the paper's (docs/model.md §6 on the 75 W)
 WITHIN_5_PERCENT = (
     "advance, 5 straight cycles", "turn per cycle (3 cycles for 180°)", "turn per cycle, soil bin",
     "power, straight weeding (while pulling)", "drive current pulling the implement",

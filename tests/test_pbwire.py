@@ -1,4 +1,4 @@
-"""The protobuf encoding of the recorder (issue 15): valid, self-contained schemas, checked against the
+"""The protobuf encoding of the recorder: valid, self-contained schemas, checked against the
 ``protobuf`` package's own parser, and encoders and decoders that agree with it, value for value."""
 
 from __future__ import annotations

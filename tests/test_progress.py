@@ -1,4 +1,4 @@
-"""Progress on a terminal, silence otherwise (issue 16): ``soak`` and ``bench`` show a progress line on
+"""Progress on a terminal, silence otherwise: ``soak`` and ``bench`` show a progress line on
 stderr when it is a tty (tested through a pty), nothing when it is not; ``bench`` prints rounded figures
 for people and every digit under ``--json``."""
 

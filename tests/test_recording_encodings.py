@@ -1,4 +1,4 @@
-"""Both message encodings of a recording (issue 15): protobuf (the default) and JSON (``[recorder] encoding``),
+"""Both message encodings of a recording: protobuf (the default) and JSON (``[recorder] encoding``),
 and the JSON recordings made before protobuf existed, read by the same ``idrive log`` readers."""
 
 from __future__ import annotations

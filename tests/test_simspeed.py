@@ -1,4 +1,4 @@
-"""What makes ``idrive simulate`` fast must not change what it computes (issue 15).
+"""What makes ``idrive simulate`` fast must not change what it computes.
 
 - ``VirtualTimeLoop.jump_to``: the world steps inline while nothing else is due; a run is the same,
   number for number, as one timer per tick, and a callback or a timer due in between is never skipped.

@@ -529,7 +529,7 @@ class RoboteqSlide(SlideDrive):
 
         The SDC2130 resumes the command it held before ``!EX`` once ``!MG`` arrives (until ``^RWD``
         trips, up to ``rwd_ms`` later), so the stop must be the held command *before* the release,
-        and in the same write: a separate one can arrive late under load (issue 12). The trailing
+        and in the same write: a separate one can arrive late under load, and the motor resumes in the gap. The trailing
         stop covers firmware that ignores ``!G`` while latched (the manual does not say); 8 bytes.
         """
         if self._send(release_lines(self.cfg.channel)):

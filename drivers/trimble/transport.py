@@ -8,8 +8,8 @@ all a field engineer changes between the foot-connector cable and the receiver's
   executor, never blocking the loop); kept behind :func:`open_link` so the library can change;
 * ``tcp://192.168.0.50:5018`` — ``asyncio.open_connection`` (receivers stream on a TCP port).
 
-Closing is bounded by ``asyncio.timeout(2)``: pyserial-asyncio-fast's flush can hang on close
-(its issue #33), and a close must never hold up a reconnect or the daemon's exit.
+Closing is bounded by ``asyncio.timeout(2)``: pyserial-asyncio-fast's flush (``tcdrain``) hangs
+on a port that is gone, and a close must never hold up a reconnect or the daemon's exit.
 """
 
 from __future__ import annotations
@@ -115,7 +115,7 @@ def _listen_transport_class() -> type:
     """pyserial-asyncio-fast's transport, but a read error tells the reader at once.
 
     On a read error (unplug) the library closes "gracefully": ``tcdrain`` in the executor, which
-    hangs on a port that is gone (seen on a closed pty; pyserial-asyncio-fast issue #33), then the
+    hangs on a port that is gone (seen on a closed pty), then the
     close in the executor, and only then tells the protocol. This link never writes, so there is
     nothing to flush: hand the error to the protocol now and abort. (Waiting on a thread also lets a
     virtual-time loop jump ahead, so the loss would be seen seconds late in a simulation.)

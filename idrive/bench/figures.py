@@ -43,9 +43,9 @@ EXTRA: dict[str, tuple[str, str, dict[str, Any]]] = {
     "recorder_throughput": ("idrive.bench.recorder", "bench_throughput", {}),
     "recorder_mb_per_field_hour": ("idrive.bench.recorder", "bench_mb_per_hour", {}),
     "rpc_estop_to_wire": ("idrive.bench.daemon", "bench_estop", {"samples": 200, "subscribers": 10}),
-    # issue 15: idrive run on the real drivers, simulators in another process, full rates, recording on
+    # the tablet's set-up: idrive run on the real drivers, simulators in another process, full rates, recording on
     "daemon_real_drivers": ("idrive.bench.lean", "bench_real_drivers", {}),
-    # issue 15: paper-straight, paper-turn and the field, each with and without --log
+    # simulate's speed: paper-straight, paper-turn and the field, each with and without --log
     "simulate_speed": ("idrive.bench.simspeed", "bench_simulate_speed", {"turn": True}),
 }
 
@@ -62,7 +62,7 @@ QUICK: dict[str, dict[str, Any]] = {
 }
 
 FULL_RATES = {"sim.imu_rate_hz": 400.0, "sim.prism_rate_hz": 20.0}  # the sensors' fastest configured rates
-SIM_AIM = 2000  # simulated seconds per wall second (issue 1)
+SIM_AIM = 2000  # simulated seconds per wall second: a field hour's what-if in under two seconds
 ROBOTEQ_TELEMETRY_PERIOD_MS = 50.0  # 20 Hz: one query round must fit well inside
 OPTIONAL_BASELINES = {"pynmea2": "pip install pynmea2", "pynmeagps": "pip install pynmeagps"}
 
@@ -220,7 +220,7 @@ def headline(figures: dict[str, Any]) -> dict[str, float]:
         value = figures.get(fig, {}).get(field) if isinstance(figures.get(fig), dict) else None
         if isinstance(value, int | float) and not isinstance(value, bool):
             out[key] = round(float(value), 6)
-    for key, run in (figures.get("simulate_speed") or {}).get("runs", {}).items():  # issue 15's four figures
+    for key, run in (figures.get("simulate_speed") or {}).get("runs", {}).items():  # each run's speed and CPU
         slug = key.replace(" --log", "_log").replace("-", "_")
         out[f"simulate_x_{slug}"] = run["x_real_time"]
         out[f"simulate_cpu_ms_per_sim_s_{slug}"] = run["cpu_ms_per_sim_s"]

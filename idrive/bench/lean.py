@@ -1,4 +1,4 @@
-"""``idrive bench``'s figures for the daemon on real drivers (issue 15): CPU, recording size, recorder cost.
+"""``idrive bench``'s figures for the daemon on real drivers, as on the tablet: CPU, recording size, recorder cost.
 
 The set-up is the tablet's, with the hardware replaced by its protocol simulators in a process of
 their own (``python -m idrive.bench.serve``: the Roboteq, the VN-100 and the Trimble on ptys, as the
@@ -18,8 +18,10 @@ here, so the CAN part of the figure is, if anything, a little high.)
 - ``bench_recorder_mix``: the recorder against a bare ``mcap.writer.Writer`` on the message mix of
   that recording (the daemon's own messages, read back into their types), in the same run.
 
-Goals (issue 15): ≤ 1 % of a core idle, ≤ 2 % in a mission; ≤ 20 MB per field hour; recorder
-≤ 1.3× the bare writer. Absolute CPU figures on a shared machine are noisy; the load is printed.
+Goals: ≤ 1 % of a core idle, ≤ 2 % in a mission — a tablet on battery in the field has the daemon beside
+the operator page and the journal; ≤ 20 MB per field hour, so a season of recordings fits the tablet's
+storage; recorder ≤ 1.3× the bare writer, so recording costs the control loop little more than the
+file's own writing. Absolute CPU figures on a shared machine are noisy; the load is printed.
 """
 
 from __future__ import annotations

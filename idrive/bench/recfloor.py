@@ -4,7 +4,8 @@ A recording at full rates on real drivers holds the VN-100's packets as read (``
 float32 noise at 200 Hz, 36 MB per field hour before compression. Whatever the message encoding, the
 file cannot be smaller than those bytes compressed: this is that floor, for zstd at the recorder's
 chunking and as one stream at level 19, and for xz (-9e) as a bound, in MB per field hour over the
-recording's span. Printed by ``idrive bench`` beside the recording's size (issue 15).
+recording's span. Printed by ``idrive bench`` beside the recording's size, to tell what an encoding
+can still win from what the noise itself costs.
 """
 
 from __future__ import annotations

@@ -4,7 +4,7 @@
 re-chunks the file's own message records (their payloads, times and channels as written) the way the
 recorder would, and prints MB per field hour for each option, with the top topics alone: what a
 longer chunk (what a power cut may cost), a higher zstd level (the writer thread's CPU), ``/pose`` at a
-control rate, or leaving a topic out would buy (issue 15). Offline and approximate (100 bytes per chunk
+control rate, or leaving a topic out would buy toward 20 MB per field hour. Offline and approximate (100 bytes per chunk
 for its record and index); the recording's own size is ``idrive bench``'s.
 """
 

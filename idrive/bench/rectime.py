@@ -121,6 +121,8 @@ def compare(msgs: list[tuple[str, Any]], folder: Path, encoding: str = "protobuf
         bare = min(bare, time.perf_counter() - t0)
         p, t, d = time_recorder(msgs, folder / "rec.mcap", encoding=encoding)
         publish, total, dropped = min(publish, p), min(total, t), max(dropped, d)
-    return {"bare_writer_s": round(bare, 3), "recorder_s": round(total, 3), "ratio": round(total / bare, 2),
+    # the two times as measured (a run of 2,000 messages is ~17 ms: rounded to the ms they would not give
+    # back their own ratio); people get them rounded by the printer, ``--json`` every digit
+    return {"bare_writer_s": bare, "recorder_s": total, "ratio": round(total / bare, 2),
             "publish_us_per_msg": round(publish / len(msgs) * 1e6, 2), "recorder_msg_per_s": round(len(msgs) / total),
             "dropped": dropped, "rounds": rounds}

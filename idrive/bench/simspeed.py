@@ -1,5 +1,5 @@
 """``idrive simulate``'s speed for ``idrive bench``: simulated seconds per wall second, with and without
-``--log``, on the paper's straight run and the field mission (issue 15's figures, printed, never asserted).
+``--log``, on the paper's straight run and the field mission (printed beside their goals, never asserted).
 
 Every run is at the default config's sensor rates (``configs/sim.toml``: the rates the daemon sees on
 the robot), never a coarser mode. The paper-straight run is the whole mission; the field mission runs
@@ -20,7 +20,7 @@ from idrive.config import ROOT, load_config
 from idrive.control.mission import load_mission
 from idrive.control.supervisor import MissionFinished, Supervisor
 
-GOAL_NO_LOG = 2000.0  # simulated s per wall s (issue 15)
+GOAL_NO_LOG = 2000.0  # simulated s per wall s: a field hour's what-if in under two seconds
 GOAL_LOG = 1000.0
 FIELD_MINUTES = 45.0
 
@@ -85,7 +85,7 @@ def bench_simulate_speed(field_minutes: float = FIELD_MINUTES, straight: str = "
                          straight_minutes: float | None = None, turn: bool = False,
                          calls: bool = False) -> dict[str, Any]:
     """The four figures: ``straight`` (whole, or its first ``straight_minutes``: ``--quick``) and the
-    field mission, each without and with ``--log``; with ``turn`` also paper-turn's two (the issue's
+    field mission, each without and with ``--log``; with ``turn`` also paper-turn's two (the README's
     table has them, with the same goals), with ``calls`` each run's calls per simulated second."""
     runs = {}
     plan = [

@@ -1,7 +1,7 @@
 """The floor under the daemon's CPU figure: what a process costs that only wakes on the daemon's
 read grid and looks at its ports, doing nothing with what it reads.
 
-Issue 15's goal is 1 % of a core. On a VM a wake-up is dear (the sleep, the timer, the cold caches
+The daemon's goal is 1 % of a core idle. On a VM a wake-up is dear (the sleep, the timer, the cold caches
 after it), so part of that 1 % is spent before a single byte is decoded. This measures that part
 on the machine the bench runs on, in the daemon's own shape: one asyncio loop woken on the
 ``hal.clock.WATCH_GRID_S`` grid, one non-blocking ``os.read`` per device port (the Roboteq, the

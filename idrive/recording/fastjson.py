@@ -1,7 +1,7 @@
 """Precompiled JSON encoders for the bus's dataclasses: the recorder's hot path, without pydantic.
 
 A pydantic serializer per message type, with a rounding lambda per float, cost 3-5 µs per message
-on the control loop (issue 15). For a dataclass whose fields are all plain (float, optional float,
+on the control loop, at about 700 messages a second. For a dataclass whose fields are all plain (float, optional float,
 int, bool, str and str enums, bytes, optional int, tuples of str or float) this module writes one
 Python function per type: attribute reads, one sum to see that every float is finite, and one
 ``%`` format into the object's JSON (floats as ``%.Nf``), no intermediate dict, no call per float.

@@ -2,7 +2,7 @@
 
 ``/pose`` (foxglove.PoseInFrame) comes with every IMU sample, 200 a second at full rates, and
 ``/tf`` with a tenth of them: building the pydantic models of ``idrive.recording.foxglove`` and
-dumping them took about a tenth of the daemon's time (issue 15). These functions write the same
+dumping them took about a tenth of the daemon's time. These functions write the same
 JSON text (the models' field order, the same rounding, ``tests/test_foxjson.py`` compares them)
 with one format each. The models stay the schema's source and the reference.
 """

@@ -3,7 +3,7 @@
 ``mcap.writer.Writer.add_message`` builds a ``Message`` record object, writes it field by field
 through ``RecordBuilder`` (a ``struct.pack`` and a seek each) and keeps a message index per channel
 even when none is written: about 10 µs a message, most of the writer thread's time at the daemon's
-~900 messages a second (issue 15), all of it holding the interpreter lock against the control
+~900 messages a second, all of it holding the interpreter lock against the control
 loop. Without message indexes (the recorder's default) this subclass writes the same bytes — the
 record's header and fields in one pack, then the data — and keeps the same statistics and chunk
 bounds; with message indexes it is the library's own path. ``tests/test_mcapfast.py`` checks

@@ -1,6 +1,6 @@
 """The bus's dataclasses as protobuf: one compiled encoder per type, its schema, and the way back.
 
-The recorder's default message encoding (``[recorder] encoding = "protobuf"``; issue 15): a JSON
+The recorder's default message encoding (``[recorder] encoding = "protobuf"``): a JSON
 recording at full rates was 120 MB per field hour, mostly 17-digit text of noisy floats, base64
 of raw frames and the same key names in every message. Here each message is the protobuf
 encoding of its dataclass, written by one Python function per type (generated like

@@ -33,7 +33,7 @@ encoding. A message's MCAP log time is its own time when it reached the recorder
 (``LOG_TIME_SNAP_NS``), its sequence 0 (``SEQUENCE``). Every file carries the config, the mission and the
 software version as attachments and metadata.
 
-Size (issue 15; ``idrive bench``): at full rates on real drivers, JSON was 120-130 MB per field hour and
+Size (``idrive bench``): at full rates on real drivers, JSON was 120-130 MB per field hour and
 protobuf is about 93. What is left is noise: the VN-100's raw packets alone compress to about 20 MB/h at
 best (float32 noise does not compress; xz does no better), its decoded twin ``/imu/imu`` as much again.
 """

@@ -1,5 +1,5 @@
-"""A recorded message's payload back to a value, whatever its encoding: JSON (every recording before
-issue 15, and ``[recorder] encoding = "json"``) or protobuf (``idrive.recording.pbcodec``).
+"""A recorded message's payload back to a value, whatever its encoding: JSON (every recording made
+before the protobuf encoding, and ``[recorder] encoding = "json"``) or protobuf (``idrive.recording.pbcodec``).
 
 A protobuf payload is decoded by the schema the file carries (``pbwire``), not by today's classes,
 so an older recording reads by its own field numbers; a channel that names its Python type

@@ -6,7 +6,7 @@ import asyncio
 import contextlib
 import os
 import tty
-from collections.abc import AsyncIterator, Coroutine
+from collections.abc import AsyncIterator, Callable, Coroutine
 from typing import Any
 
 import pytest
@@ -91,17 +91,35 @@ def test_push_mode_hands_bytes_over_and_fails_with_the_port() -> None:
     run(main())
 
 
-def test_pushed_reads_of_one_period_fall_on_one_grid_and_readiness_hands_over() -> None:
+def test_pushed_reads_of_one_period_fall_on_one_grid_and_readiness_hands_over(
+        monkeypatch: pytest.MonkeyPatch) -> None:
     """Two ports pushed at 20 ms, started at odd moments (the IMU's and the Roboteq's): each reads at
     the whole multiples of 20 ms of the loop's time, so both share one wake-up per period. A port
-    read on readiness for its set-up switches to the period when pushing starts."""
+    read on readiness for its set-up switches to the period when pushing starts.
+
+    Which instants bring bytes is the kernel's to say (a pty hands bytes over when its worker runs,
+    later on a loaded machine), so the shared grid is asserted on the wake-ups themselves: every
+    look at a port (``read_now``, bytes or not) is recorded, and a read of one port at an instant the
+    other has no read for is only one where the other looked too and found nothing."""
+
+    def on_grid(ts: list[float]) -> list[int]:
+        """Each instant as its whole number of 20 ms periods; fails on an instant off the grid."""
+        ks = [round(t / 0.02) for t in ts]
+        assert all(abs(t / 0.02 - k) < 1e-6 for t, k in zip(ts, ks, strict=True)), ts
+        return ks
 
     async def main() -> None:
         loop = asyncio.get_running_loop()
         async with pty(read_period_s=0.02) as (m1, p1), pty() as (m2, p2):
             os.write(m2, b"setup-reply")
             assert await p2.read(0.5) == b"setup-reply"  # readiness: the loop watches its descriptor
-            times: dict[str, list[float]] = {"a": [], "b": []}
+            times: dict[str, list[float]] = {"a": [], "b": []}  # the instants bytes were handed over
+            looks: dict[str, list[float]] = {"a": [], "b": []}  # every wake-up's read, bytes or not
+            for name, port in (("a", p1), ("b", p2)):
+                def look(read_now: Callable[[], bytes] = port.read_now, seen: list[float] = looks[name]) -> bytes:
+                    seen.append(loop.time())
+                    return read_now()
+                monkeypatch.setattr(port, "read_now", look)
             await asyncio.sleep(0.0037)
             d1 = p1.start_reading(lambda _d: times["a"].append(loop.time()))
             await asyncio.sleep(0.0111)
@@ -111,10 +129,17 @@ def test_pushed_reads_of_one_period_fall_on_one_grid_and_readiness_hands_over() 
                 os.write(m2, b"b%d" % i)
                 await asyncio.sleep(0.007)
             await asyncio.sleep(0.03)
-            for name, ts in times.items():
-                assert 9 <= len(ts) <= 12, name
-                assert all(abs(t / 0.02 - round(t / 0.02)) < 1e-6 for t in ts), (name, ts)
-            assert set(times["b"]) <= set(times["a"])  # the same instants: one wake-up for both
+            wakes = {name: on_grid(ts) for name, ts in looks.items()}
+            for name, ks in wakes.items():  # one look a period, each period, from its start on
+                assert len(ks) >= 11 and ks == list(range(ks[0], ks[0] + len(ks))), (name, ks)
+            assert wakes["b"] == [k for k in wakes["a"] if k >= wakes["b"][0]]  # one wake-up for both
+            got = {name: on_grid(ts) for name, ts in times.items()}
+            for name, ks in got.items():
+                assert 9 <= len(ks) <= 12, (name, ks)  # a read a period, not one per arrival
+                assert set(ks) <= set(wakes[name]), (name, ks)
+            for name, other in (("a", "b"), ("b", "a")):
+                alone = set(got[name]) - set(got[other])
+                assert alone <= set(wakes[other]), (name, sorted(alone))  # the other looked then, and had nothing
             assert p2.read_period_s == 0.02 and not p2._reading
             for p, d in ((p1, d1), (p2, d2)):
                 p.stop_reading()
