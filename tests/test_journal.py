@@ -21,6 +21,7 @@ from mcap.reader import make_reader
 from idrive.daemon.ctl import Client
 from idrive.daemon.service import Daemon
 from idrive.logsetup import configure_logging
+from idrive.review.payload import Decoder
 from tests.daemon_helpers import run_in_process, sim_cfg
 
 STRAIGHT = {"name": "one", "steps": [{"maneuver": "straight", "cycles": 1}]}
@@ -71,9 +72,9 @@ def story(tmp_path: Path) -> dict[str, Any]:
     logs: list[dict[str, Any]] = []
     for path in sorted(log_dir.glob("*.mcap")):
         with path.open("rb") as f:
-            for schema, _ch, msg in make_reader(f).iter_messages(topics=["/log"]):
+            for schema, ch, msg in make_reader(f).iter_messages(topics=["/log"]):
                 assert schema is not None and schema.name == "foxglove.Log"
-                logs.append(json.loads(msg.data))
+                logs.append(Decoder().as_json(ch, msg.data, schema))  # protobuf or JSON, as recorded
     return {"out": out, "journal": journal, "log": logs}
 
 
@@ -178,6 +179,7 @@ def test_on_the_tablet_the_control_threads_events_reach_the_journal_and_log(tmp_
     logs = []
     for path in sorted(log_dir.glob("*.mcap")):
         with path.open("rb") as f:
-            logs += [json.loads(m.data)["message"] for _s, _c, m in make_reader(f).iter_messages(topics=["/log"])]
+            logs += [Decoder().as_json(c, m.data, s)["message"]
+                     for s, c, m in make_reader(f).iter_messages(topics=["/log"])]
     assert any(m.startswith("estop ") and 'reason="threaded stop"' in m for m in logs), logs
     assert any(m.startswith("mission_started ") for m in logs)

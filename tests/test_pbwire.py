@@ -12,8 +12,16 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hal.messages import ActuatorState, ImuSample, PrismFix, RawFrame, SlideTelemetry
-from idrive.control.records import EstimateRecord, PoseRecord, PowerRecord, StatusRecord
+from hal.messages import ActuatorState, DeviceFault, ImuSample, PrismFix, RawFrame, SlideTelemetry
+from idrive.control.records import (
+    EstimateRecord,
+    FaultRecord,
+    LogRecord,
+    PoseRecord,
+    PowerRecord,
+    RecorderState,
+    StatusRecord,
+)
 from idrive.recording import foxproto, pbcodec, pbwire
 from idrive.recording.codec import precision_for
 
@@ -32,7 +40,7 @@ def message_class(schema: bytes, name: str) -> Any:
 
 
 TYPES = [ImuSample, RawFrame, SlideTelemetry, ActuatorState, PrismFix, EstimateRecord, PowerRecord, StatusRecord,
-         PoseRecord]
+         PoseRecord, FaultRecord, DeviceFault, LogRecord, RecorderState]
 finite = st.floats(allow_nan=False, allow_infinity=False, width=64, min_value=-1e6, max_value=1e6)
 any_float = st.floats(width=64)
 text = st.text(max_size=20)
@@ -55,6 +63,9 @@ def _value(hint: Any, f32: bool) -> st.SearchStrategy[Any]:
     if getattr(hint, "__origin__", None) is tuple:
         (arg, _e) = hint.__args__
         return st.lists(text if arg is str else any_float, max_size=4).map(tuple)
+    if getattr(hint, "__origin__", None) is dict:
+        (_k, arg) = hint.__args__
+        return st.dictionaries(text, text if arg is str else any_float, max_size=4)
     raise AssertionError(hint)
 
 
@@ -71,6 +82,8 @@ def _same(a: Any, b: Any) -> bool:
         return (math.isnan(a) and math.isnan(b)) or a == b
     if isinstance(a, tuple) and isinstance(b, tuple):
         return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b, strict=True))
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
     return bool(a == b)
 
 
@@ -108,7 +121,8 @@ def test_round_trip_and_the_protobuf_package_reads_the_same(cls: type, data: st.
             assert not pm.HasField(name), name
             continue
         got = getattr(pm, name)
-        assert _same(tuple(got) if isinstance(v, tuple) else got, v), (name, got, v)
+        got = tuple(got) if isinstance(v, tuple) else dict(got) if isinstance(v, dict) else got
+        assert _same(got, v), (name, got, v)
 
 
 def test_the_quantization_keeps_the_json_precision() -> None:
@@ -130,14 +144,47 @@ def test_float32_fields_are_the_sensor_values() -> None:
     assert len(codec.dump(m)) == 9 + 5 + 9 * 5  # t, "imu", nine float32 with their tags
 
 
-def test_types_with_a_dict_stay_json() -> None:
-    from hal.messages import DeviceFault
-    from idrive.control.records import LogRecord
+def test_a_dict_of_floats_is_a_map_protobuf_reads_as_one() -> None:
+    """A fault's measured values: ``map<string, double>`` as protoc writes it (a ``ValuesEntry`` marked
+    map_entry), so protobuf (and Foxglove) read a map, values exact and in the dict's order."""
+    codec = pbcodec.proto_codec_for(FaultRecord)
+    assert codec is not None
+    m = FaultRecord(12.5, "imu", "imu: no data for 0.30 s", "RUNNING", {"age_s": 0.30000000000000004, "bound_s": 0.2},
+                    "stale_imu", "pause", 12.2, 0.25)  # 0.25: on the 1 µs grid, so it comes back equal
+    wire = codec.dump(m)
+    cls = message_class(codec.schema, codec.schema_name)
+    assert cls.DESCRIPTOR.fields_by_name["values"].message_type.GetOptions().map_entry
+    pm = cls.FromString(wire)
+    assert dict(pm.values) == {"age_s": 0.30000000000000004, "bound_s": 0.2} and pm.cause == "stale_imu"
+    ours = pbwire.decode(pbwire.parse_descriptor_set(codec.schema), codec.schema_name, wire)
+    assert list(ours["values"].items()) == [("age_s", 0.30000000000000004), ("bound_s", 0.2)]
+    assert pbcodec.to_dataclass(FaultRecord, ours) == m
+    empty = pbcodec.to_dataclass(FaultRecord, pbwire.decode(pbwire.parse_descriptor_set(codec.schema),
+                                                            codec.schema_name, codec.dump(FaultRecord(1.0, "a", "b",
+                                                                                                      "IDLE"))))
+    assert empty.values == {}
 
-    assert pbcodec.proto_codec_for(DeviceFault) is None and pbcodec.proto_codec_for(LogRecord) is None
+
+def test_a_map_entry_without_its_key_or_value_reads_as_their_defaults() -> None:
+    """Another writer may leave out a zero value (proto3 does): the entry reads as protobuf reads it."""
+    codec = pbcodec.proto_codec_for(FaultRecord)
+    assert codec is not None
+    entry = pbwire.length_delimited(1, b"k")  # key "k", value 0.0 left out
+    wire = codec.dump(FaultRecord(1.0, "a", "b", "IDLE")) + pbwire.length_delimited(5, entry)
+    assert dict(message_class(codec.schema, codec.schema_name).FromString(wire).values) == {"k": 0.0}
+    assert pbwire.decode(pbwire.parse_descriptor_set(codec.schema), codec.schema_name, wire)["values"] == {"k": 0.0}
 
 
-FOXGLOVE = ["PoseInFrame", "FrameTransform", "LocationFix"]
+def test_a_dict_of_another_kind_has_no_protobuf_form() -> None:
+    @dataclasses.dataclass(frozen=True)
+    class Odd:
+        t: float
+        counts: dict[str, int]
+
+    assert pbcodec.proto_codec_for(Odd) is None
+
+
+FOXGLOVE = ["PoseInFrame", "FrameTransform", "LocationFix", "Log", "GeoJSON"]
 
 
 @pytest.mark.parametrize("name", FOXGLOVE)
@@ -183,6 +230,23 @@ def test_pose_and_transform_read_by_protobuf(ns: int, v: tuple[float, ...]) -> N
         ours = pbwire.decode(pbwire.parse_descriptor_set(foxproto.schema_bytes(name)), name, wire)
         assert ours["timestamp"] == {"seconds": ns // 10**9, "nanos": ns % 10**9}
         assert d["timestamp"]  # protobuf's JSON view has it too
+
+
+def test_log_and_geojson_read_by_protobuf() -> None:
+    wire = foxproto.log(1_750_000_000_123_456_789, 3, 'operator_note note="soil wet"', "idrive.test", "", 0)
+    pm = message_class(foxproto.schema_bytes("foxglove.Log"), "foxglove.Log").FromString(wire)
+    assert (pm.timestamp.seconds, pm.timestamp.nanos) == (1_750_000_000, 123_456_789)
+    assert (pm.level, pm.message, pm.name, pm.file, pm.line) == (3, 'operator_note note="soil wet"', "idrive.test",
+                                                                 "", 0)
+    assert pm.DESCRIPTOR.fields_by_name["level"].enum_type.values_by_number[3].name == "WARNING"
+    ours = pbwire.decode(pbwire.parse_descriptor_set(foxproto.schema_bytes("foxglove.Log")), "foxglove.Log", wire)
+    assert set(ours) == {"timestamp", "level", "message", "name", "file", "line"}  # the empty ones too, as in JSON
+    line = message_class(foxproto.schema_bytes("foxglove.Log"), "foxglove.Log").FromString(
+        foxproto.log(0, 4, "x", "n", "/a/b.py", 2**32 - 1))
+    assert line.line == 2**32 - 1 and line.file == "/a/b.py"
+    doc = '{"type":"FeatureCollection","features":[]}'
+    g = message_class(foxproto.schema_bytes("foxglove.GeoJSON"), "foxglove.GeoJSON").FromString(foxproto.geojson(doc))
+    assert g.geojson == doc
 
 
 def test_location_fix_read_by_protobuf() -> None:

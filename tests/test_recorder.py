@@ -77,22 +77,22 @@ def test_schemas_named_for_foxglove_and_per_type(straight_log: tuple[Path, dict[
     assert names["/log"] == "foxglove.Log"
     assert names["/imu/imu"] == "idrive.ImuSample"
     assert names["/fsm/transition"] == "idrive.Transition"
-    # protobuf (the default encoding) where a type has a protobuf form; JSON for /log and the recorder's own topics
-    for topic in ("/pose", "/tf", "/imu/imu", "/slide/telemetry", "/fsm/transition", "/fsm/input", "/status"):
-        assert encodings[topic] == ("protobuf", "protobuf"), topic
-    for topic in ("/log", "/recorder/stats"):
-        assert encodings[topic] == ("jsonschema", "json"), topic
+    # protobuf (the default encoding), every topic: the journal and the recorder's own account too
+    assert set(encodings.values()) == {("protobuf", "protobuf")}, encodings
+    for topic in ("/pose", "/tf", "/imu/imu", "/slide/telemetry", "/fsm/transition", "/fsm/input", "/status",
+                  "/log", "/recorder/stats", "/recorder/state"):
+        assert topic in encodings, topic
     assert len(encodings) == len(summary.channels)  # one channel per topic: nothing fell back to JSON
     assert meta["idrive"]["version"].startswith("0.")
     assert b'"stroke_m"' in attachments["config.json"] and b"paper-straight" in attachments["mission.json"]
 
 
 def test_log_event_recorded_as_foxglove_log(straight_log: tuple[Path, dict[str, Any]]) -> None:
-    import json
+    from idrive.review.payload import Decoder
 
     path, _ = straight_log
     with open(path, "rb") as f:
-        logs = [json.loads(m.data) for _s, _c, m in make_reader(f).iter_messages(topics=["/log"])]
+        logs = [Decoder().as_json(c, m.data, s) for s, c, m in make_reader(f).iter_messages(topics=["/log"])]
     note = [entry for entry in logs if "operator_note" in entry["message"]]
     assert len(note) == 1
     assert note[0]["level"] == 3 and "soil wet" in note[0]["message"] and note[0]["name"]

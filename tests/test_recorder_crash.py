@@ -30,6 +30,7 @@ from idrive.control.supervisor import Supervisor
 from idrive.daemon.ctl import Client
 from idrive.recording.recorder import Recorder
 from idrive.review.logs import check, recover
+from idrive.review.payload import Decoder
 from idrive.vtime import run_virtual
 from tests.daemon_helpers import DaemonProcess, fast_config
 
@@ -64,7 +65,7 @@ def test_sigkill_mid_mission_loses_at_most_1_5_s(tmp_path: Path) -> None:
     assert res["messages"] > 1000 and res["lossy"]
     with open(fixed, "rb") as f:
         reader = make_reader(f)
-        stats = [json.loads(m.data) for _s, _c, m in reader.iter_messages(topics=["/recorder/stats"])]
+        stats = [Decoder().as_json(c, m.data, s) for s, c, m in reader.iter_messages(topics=["/recorder/stats"])]
         meta = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
         last_log_ns = max(m.log_time for _s, _c, m in reader.iter_messages())
     assert check(fixed)["ok"]

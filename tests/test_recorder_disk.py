@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import asyncio
 import errno
-import json
 import os
 import stat
 import threading
@@ -32,6 +31,7 @@ from idrive.recording.recorder import Recorder
 from idrive.recording.retention import Retention
 from idrive.recording.sink import Sink
 from idrive.review.logs import check
+from idrive.review.payload import Decoder
 from idrive.vtime import run_virtual
 
 MISSION = ROOT / "configs" / "missions" / "paper-straight.toml"
@@ -191,9 +191,10 @@ def test_disk_full_pauses_the_mission_and_recording_resumes_in_a_new_file(tmp_pa
     # the new file says what the disk did: /recorder/stats with the fault, and /recorder/state down then up
     with rec.files[1].open("rb") as f:
         reader = make_reader(f)
-        stats = [json.loads(m.data) for _s, _c, m in reader.iter_messages(topics=["/recorder/stats"])]
+        stats = [Decoder().as_json(c, m.data, s) for s, c, m in reader.iter_messages(topics=["/recorder/stats"])]
     with rec.files[1].open("rb") as f:
-        states = [json.loads(m.data) for _s, _c, m in make_reader(f).iter_messages(topics=["/recorder/state"])]
+        states = [Decoder().as_json(c, m.data, s)
+                  for s, c, m in make_reader(f).iter_messages(topics=["/recorder/state"])]
     assert stats and stats[0]["faults"] == 1 and "disk full" in stats[0]["last_fault"] and stats[0]["down_s"] > 0
     assert stats[0]["retries"] >= 3
     assert [s["state"] for s in states] == ["down", "recording"] and "resumed after" in states[1]["reason"]

@@ -137,14 +137,30 @@ def _kv(value: Any) -> str:
     return json.dumps(text, ensure_ascii=False)
 
 
-def log_message(rec: LogRecord, unix_ns: int, name: str = "idrive") -> Log:
-    """The event, then its fields as ``key=value`` (a value with spaces in double quotes, JSON-escaped)."""
+LINE_MAX = 2**32 - 1  # foxglove.Log's line is a uint32 (a fixed32 in protobuf)
+
+
+def _line(value: Any) -> int:
+    """A source line number, 0 when there is none that fits (a field called ``line`` that is not one)."""
+    try:
+        n = int(value or 0)
+    except (TypeError, ValueError):
+        return 0
+    return n if 0 <= n <= LINE_MAX else 0
+
+
+def log_fields(rec: LogRecord, name: str = "idrive") -> tuple[int, str, str, str, int]:
+    """(level, message, name, file, line) of the event as foxglove.Log has them, in either encoding: the
+    event, then its fields as ``key=value`` (a value with spaces in double quotes, JSON-escaped)."""
     extra = " ".join(f"{k}={_kv(v)}" for k, v in rec.fields.items() if k not in ("logger", "file", "line"))
-    return Log(
-        timestamp=Time.from_ns(unix_ns), level=LEVELS.get(rec.level.lower(), 0),
-        message=f"{rec.event} {extra}".strip(), name=rec.fields.get("logger", name),
-        file=rec.fields.get("file", ""), line=int(rec.fields.get("line", 0) or 0),
-    )
+    return (LEVELS.get(rec.level.lower(), 0), f"{rec.event} {extra}".strip(), str(rec.fields.get("logger", name)),
+            str(rec.fields.get("file", "")), _line(rec.fields.get("line", 0)))
+
+
+def log_message(rec: LogRecord, unix_ns: int, name: str = "idrive") -> Log:
+    """foxglove.Log of the event, for the JSON encoding and the live view (``log_fields``)."""
+    level, message, logger, file, line = log_fields(rec, name)
+    return Log(timestamp=Time.from_ns(unix_ns), level=level, message=message, name=logger, file=file, line=line)
 
 
 def _pose(p: PoseRecord) -> Pose:

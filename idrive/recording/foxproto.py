@@ -1,12 +1,14 @@
-"""Foxglove's own schemas in protobuf, and the pose and transform the recorder writes at the IMU's rate.
+"""Foxglove's own schemas in protobuf, and the Foxglove messages the recorder writes in that encoding.
 
 ``/pose`` (foxglove.PoseInFrame) and ``/tf`` (foxglove.FrameTransform) in the protobuf encoding
 (``[recorder] encoding = "protobuf"``): the same messages as ``idrive.recording.foxjson`` writes in
 JSON, with the same precision (position 0.01 mm, quaternion 1e-7, here on binary grids of 2^-17 m
-and 2^-24, finer than those), in one ``struct.pack`` each. The schemas are Foxglove's
-(``foxglove/PoseInFrame.proto`` ... as the ``foxglove-schemas-protobuf`` package has them;
-``tests/test_pbwire.py`` compares field by field) with ``google/protobuf/timestamp.proto``, each
-set self-contained. ``foxglove.LocationFix`` carries the fields this recorder fills (1-7).
+and 2^-24, finer than those), in one ``struct.pack`` each; ``/log`` (foxglove.Log, the journal) and
+``/field/rows`` (foxglove.GeoJSON, the rows on the map) with the same values as their JSON models in
+``idrive.recording.foxglove``. The schemas are Foxglove's (``foxglove/PoseInFrame.proto`` ... as the
+``foxglove-schemas-protobuf`` package has them; ``tests/test_pbwire.py`` compares field by field) with
+``google/protobuf/timestamp.proto``, each set self-contained. ``foxglove.LocationFix`` carries the fields
+this recorder fills (1-7).
 """
 
 from __future__ import annotations
@@ -48,8 +50,17 @@ LOCATION_FIX = pw.ProtoFile("foxglove/LocationFix.proto", "foxglove", (
            (pw.Enum("PositionCovarianceType", (("UNKNOWN", 0), ("APPROXIMATED", 1), ("DIAGONAL_KNOWN", 2),
                                                ("KNOWN", 3))),)),), (TIMESTAMP,))
 
+LOG = pw.ProtoFile("foxglove/Log.proto", "foxglove", (
+    pw.Msg("Log", (_F("timestamp", 1, pw.MESSAGE, ".google.protobuf.Timestamp"),
+                   _F("level", 2, pw.ENUM, ".foxglove.Log.Level"), _F("message", 3, pw.STRING),
+                   _F("name", 4, pw.STRING), _F("file", 5, pw.STRING), _F("line", 6, pw.FIXED32)),
+           (pw.Enum("Level", (("UNKNOWN", 0), ("DEBUG", 1), ("INFO", 2), ("WARNING", 3), ("ERROR", 4),
+                              ("FATAL", 5))),)),), (TIMESTAMP,))
+GEOJSON = pw.ProtoFile("foxglove/GeoJSON.proto", "foxglove", (pw.Msg("GeoJSON", (_F("geojson", 1, pw.STRING),)),))
+
 SCHEMAS: dict[str, pw.ProtoFile] = {"foxglove.PoseInFrame": POSE_IN_FRAME, "foxglove.FrameTransform": FRAME_TRANSFORM,
-                                    "foxglove.LocationFix": LOCATION_FIX}
+                                    "foxglove.LocationFix": LOCATION_FIX, "foxglove.Log": LOG,
+                                    "foxglove.GeoJSON": GEOJSON}
 _SETS: dict[str, bytes] = {}
 
 
@@ -127,6 +138,23 @@ def location_fix(ns: int, lat: float, lon: float, alt: float, var: float, frame_
             + b"\x28\x02" + b"\x32" + _time(ns)[1:] + pw.length_delimited(7, frame_id.encode()))
 
 
+_LINE = struct.Struct("<BI")
+
+
+def log(ns: int, level: int, message: str, name: str, file: str, line: int) -> bytes:
+    """foxglove.Log (``foxglove.log_fields``' values). Every field is written, the empty ones too, so that a
+    reader gets the same keys as from a JSON recording (proto3 would let it leave them out)."""
+    return (_time(ns) + b"\x10" + pw.varint(level) + pw.length_delimited(3, message.encode("utf-8", "replace"))
+            + pw.length_delimited(4, name.encode("utf-8", "replace"))
+            + pw.length_delimited(5, file.encode("utf-8", "replace"))
+            + _LINE.pack(0x35, line))
+
+
+def geojson(doc: str) -> bytes:
+    """foxglove.GeoJSON: the document as its one string."""
+    return pw.length_delimited(1, doc.encode("utf-8"))
+
+
 @dataclass(frozen=True)
 class FoxProto:
     """A Foxglove schema in protobuf, as the recorder's queue names it (the JSON ones are plain names)."""
@@ -137,3 +165,5 @@ class FoxProto:
 POSE_PB = FoxProto("foxglove.PoseInFrame")
 TF_PB = FoxProto("foxglove.FrameTransform")
 LOCATION_PB = FoxProto("foxglove.LocationFix")
+LOG_PB = FoxProto("foxglove.Log")
+GEOJSON_PB = FoxProto("foxglove.GeoJSON")

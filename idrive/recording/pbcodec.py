@@ -14,7 +14,9 @@ What each Python type becomes: ``float`` a ``double``, except where the source i
 VN-100 sends float32: ``ImuSample``'s angles, rates and accelerations are ``float``, exactly the
 values the sensor sent); ``int`` ``sint64``; ``bool``; ``str`` and str enums ``string``;
 ``bytes`` (raw frames: the bytes as read, untouched); ``X | None`` a proto3 ``optional`` (absent
-is None); tuples of str or float ``repeated``. NaN and infinities are doubles like any other.
+is None); tuples of str or float ``repeated``; ``dict[str, float]`` and ``dict[str, str]`` a
+``map<string, double>`` / ``map<string, string>`` (a fault's measured values, a log event's fields: the
+values exact, in the dict's order). NaN and infinities are doubles like any other.
 
 Doubles are kept at the precision the JSON encoding keeps (``codec.PRECISION``: 1 µs for times,
 0.1 mm for lengths...), on a binary grid no coarser than that decimal step (``(x + C) - C`` with
@@ -22,8 +24,8 @@ C = 1.5·2^k rounds to a multiple of 2^(k-52) in two float operations): the low 
 derived value are noise, and as zeros they compress. A float no rule names is written exactly,
 and so is every value too large for its grid. Never the raw bytes.
 
-A type with any other field (a dict, a nested model) has no protobuf codec here (None) and stays
-JSON; so do the pydantic models (RPC records).
+A type with any other field (a dict of anything else, a nested model) has no protobuf codec here
+(None) and stays JSON; so do the pydantic models (RPC records). The recorder writes none of those.
 """
 
 from __future__ import annotations
@@ -51,6 +53,7 @@ FLOAT32: frozenset[str] = frozenset({
     "EstimateRecord.gyro_bias_dps", "EstimateRecord.gyro_bias_sigma_dps",
 })
 PACKAGE = "idrive"
+MAP_VALUES = {float: pw.DOUBLE, str: pw.STRING}  # dict[str, X] -> map<string, ...>
 
 
 def grid(ndigits: int) -> tuple[float, float]:
@@ -146,6 +149,12 @@ def _plan(cls: type) -> list[tuple[str, Any, pw.Field, int | None]] | None:
             pf = pw.Field(f.name, number, pw.STRING, presence=presence)
         elif base is bytes:
             pf = pw.Field(f.name, number, pw.BYTES, presence=presence)
+        elif typing.get_origin(base) is dict and not presence:
+            args = typing.get_args(base)
+            if len(args) != 2 or args[0] is not str or args[1] not in MAP_VALUES:
+                return None
+            entry = pw.map_entry(f.name, pw.STRING, MAP_VALUES[args[1]])
+            pf = pw.Field(f.name, number, pw.MESSAGE, f".{PACKAGE}.{cls.__name__}.{entry.name}", repeated=True)
         elif typing.get_origin(base) is tuple and not presence:
             args = typing.get_args(base)
             if len(args) != 2 or args[1] is not Ellipsis or args[0] not in (str, float):
@@ -190,16 +199,43 @@ def _packed_doubles(number_tag: bytes, v: Any) -> bytes:
     return number_tag + pw.varint(8 * len(v)) + struct.pack(f"<{len(v)}d", *v) if v else b""
 
 
+_DOUBLE = struct.Struct("<Bd")
+
+
+def _map_double(number_tag: bytes, d: dict[str, float]) -> bytes:
+    """``map<string, double>``: one entry message (key 1, value 2) per item, in the dict's order."""
+    out = []
+    for k, v in d.items():
+        kb = k.encode("utf-8")
+        body = b"\x0a" + pw.varint(len(kb)) + kb + _DOUBLE.pack(0x11, v)
+        out.append(number_tag + pw.varint(len(body)) + body)
+    return b"".join(out)
+
+
+def _map_string(number_tag: bytes, d: dict[str, str]) -> bytes:
+    """``map<string, string>``, likewise."""
+    out = []
+    for k, v in d.items():
+        kb, vb = k.encode("utf-8"), v.encode("utf-8")
+        body = b"\x0a" + pw.varint(len(kb)) + kb + b"\x12" + pw.varint(len(vb)) + vb
+        out.append(number_tag + pw.varint(len(body)) + body)
+    return b"".join(out)
+
+
 def compile_dump(cls: type, plan: list[tuple[str, Any, pw.Field, int | None]]) -> Callable[[Any], bytes]:
     g = _Gen()
     reads = []
-    scope: dict[str, Any] = {"_S": _string, "_sint": _sint, "_bytes": _bytes, "_pd": _packed_doubles}
-    for i, (name, _hint, pf, nd) in enumerate(plan):
+    scope: dict[str, Any] = {"_S": _string, "_sint": _sint, "_bytes": _bytes, "_pd": _packed_doubles,
+                             "_md": _map_double, "_ms": _map_string}
+    for i, (name, hint, pf, nd) in enumerate(plan):
         var = f"a{i}"
         reads.append(f"    {var} = m.{name}")
         n = pf.number
         if pf.repeated:
-            if pf.type == pw.STRING:
+            if pf.type == pw.MESSAGE:  # a map: its values decide the entry's value type
+                helper = "_md" if typing.get_args(hint)[1] is float else "_ms"
+                g.var(f"{helper}({g.const(pw.tag(n, 2))}, {var})")
+            elif pf.type == pw.STRING:
                 g.var(f"b''.join([_S({n}, x, {{}}) for x in {var}])")
             else:
                 g.var(f"_pd({g.const(pw.tag(n, 2))}, {var})")
@@ -240,8 +276,10 @@ def compile_dump(cls: type, plan: list[tuple[str, Any, pw.Field, int | None]]) -
 
 
 def _message(cls: type, plan: list[tuple[str, Any, pw.Field, int | None]]) -> pw.Msg:
+    entries = tuple(pw.map_entry(name, pw.STRING, MAP_VALUES[typing.get_args(hint)[1]])
+                    for name, hint, pf, _d in plan if pf.type == pw.MESSAGE)
     return pw.Msg(cls.__name__, tuple(pf for _n, _h, pf, _d in plan),
-                  description=(cls.__doc__ or "").strip().split("\n\n")[0])
+                  description=(cls.__doc__ or "").strip().split("\n\n")[0], nested=entries)
 
 
 _CACHE: dict[type, ProtoCodec | None] = {}
@@ -276,6 +314,8 @@ def _zero(hint: Any) -> Any:
         return b""
     if typing.get_origin(hint) is tuple:
         return ()
+    if typing.get_origin(hint) is dict:
+        return {}
     return ""
 
 
@@ -294,6 +334,8 @@ def _builder(cls: type) -> list[tuple[str, Callable[[Any], Any] | None, bool, An
             conv: Callable[[Any], Any] | None = None
             if typing.get_origin(base) is tuple:
                 conv = tuple
+            elif typing.get_origin(base) is dict:
+                conv = dict
             elif isinstance(base, type) and issubclass(base, Enum):
                 conv = base
             has_default = f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING

@@ -10,7 +10,8 @@ older version decodes by its own field numbers and names. ``tests/test_pbwire.py
 against the ``protobuf`` package's own parser and these decoders against its messages.
 
 Only what the recorder writes is covered: proto2/proto3 scalars, strings, bytes, enums, nested
-messages, repeated (packed or not). Groups and maps (as such) are not; unknown fields are skipped.
+messages, repeated (packed or not), maps (a repeated ``XEntry`` message marked ``map_entry``, as protoc
+writes them; decoded to a dict). Groups are not; unknown fields are skipped.
 """
 
 from __future__ import annotations
@@ -143,12 +144,22 @@ class Enum:
 
 @dataclass(frozen=True)
 class Msg:
-    """One message type of a .proto file: its fields, and enums nested in it."""
+    """One message type of a .proto file: its fields, and the enums and messages nested in it (a map's
+    ``XEntry``, with ``map_entry``: what protoc writes for ``map<K, V> x``, and what protobuf's own
+    parser and Foxglove then read as a map)."""
 
     name: str
     fields: tuple[Field, ...]
     enums: tuple[Enum, ...] = ()
     description: str = ""
+    nested: tuple[Msg, ...] = ()
+    map_entry: bool = False
+
+
+def map_entry(field_name: str, key_type: int, value_type: int) -> Msg:
+    """The nested ``XEntry`` message of ``map<K, V> field_name`` (``values`` -> ``ValuesEntry``)."""
+    name = "".join(part[:1].upper() + part[1:] for part in field_name.split("_")) + "Entry"
+    return Msg(name, (Field("key", 1, key_type), Field("value", 2, value_type)), map_entry=True)
 
 
 @dataclass(frozen=True)
@@ -208,8 +219,12 @@ def _message_proto(m: Msg) -> bytes:
             idx = len(oneofs)
             oneofs.append(f"_{f.name}")  # the synthetic oneof protoc makes for a proto3 ``optional``
         out += length_delimited(2, _field_proto(f, idx))
+    for nm in m.nested:
+        out += length_delimited(3, _message_proto(nm))
     for e in m.enums:
         out += length_delimited(4, _enum_proto(e))
+    if m.map_entry:
+        out += length_delimited(7, tag(7, 0) + varint(1))  # MessageOptions.map_entry = true
     for name in oneofs:
         out += length_delimited(8, length_delimited(1, name.encode()))
     return out
@@ -236,6 +251,7 @@ class MsgSchema:
 
     full_name: str
     fields: dict[int, Field] = field(default_factory=dict)
+    map_entry: bool = False  # a map's key/value pair: decoded into a dict of the map field
     plan: dict[int, tuple[Field, int, Any]] | None = field(default=None, repr=False)  # decode's, built on first use
 
 
@@ -264,6 +280,7 @@ def parse_descriptor_set(data: bytes) -> dict[str, MsgSchema]:
 
 def _parse_message(data: bytes, scope: str, out: dict[str, MsgSchema]) -> None:
     name = ""
+    entry = False
     fields: list[bytes] = []
     nested: list[bytes] = []
     for n, _w, v in iter_fields(data):
@@ -273,8 +290,10 @@ def _parse_message(data: bytes, scope: str, out: dict[str, MsgSchema]) -> None:
             fields.append(v)
         elif n == 3:
             nested.append(v)
+        elif n == 7:  # MessageOptions
+            entry = any(k == 7 and val for k, _ww, val in iter_fields(v))
     full = f"{scope}.{name}" if scope else name
-    ms = out[full] = MsgSchema(full)
+    ms = out[full] = MsgSchema(full, map_entry=entry)
     for fp in fields:
         fname, number, label, ftype, tname, packed, opt = "", 0, OPTIONAL, 0, "", False, False
         for n, _w, v in iter_fields(fp):
@@ -339,8 +358,33 @@ _UNPACK = {DOUBLE: _F64.unpack_from, FLOAT: _F32.unpack_from, FIXED64: _U64.unpa
            SFIXED64: _I64.unpack_from, FIXED32: _U32.unpack_from, SFIXED32: _I32.unpack_from}
 
 
+def zero(f: Field) -> Any:
+    """The proto3 default of a scalar or message field (what an absent field means)."""
+    if f.type in (DOUBLE, FLOAT):
+        return 0.0
+    if f.type == STRING:
+        return ""
+    if f.type == BYTES:
+        return b""
+    if f.type == BOOL:
+        return False
+    if f.type == MESSAGE:
+        return {}
+    return 0
+
+
+def _map_zeros(schemas: dict[str, MsgSchema], type_name: str) -> tuple[Any, Any] | None:
+    """(key's default, value's default) if ``type_name`` is a map's entry, else None."""
+    entry = schemas.get(type_name.lstrip("."))
+    if entry is None or not entry.map_entry:
+        return None
+    k, v = entry.fields.get(1), entry.fields.get(2)
+    return (zero(k) if k is not None else "", zero(v) if v is not None else 0)
+
+
 def _plan(schemas: dict[str, MsgSchema], name: str) -> dict[int, tuple[Field, int, Any]]:
-    """key (number << 3 | wire type) -> (field, how: 0 varint 1 fixed 2 bytes/str 3 message 4 packed, unpacker)."""
+    """key (number << 3 | wire type) -> (field, how: 0 varint 1 fixed 2 bytes/str 3 message 4 packed 5 a map's
+    entry, unpacker (for 5: the key's and the value's defaults))."""
     ms = schemas.get(name)
     if ms is None:
         raise WireError(f"no message type {name!r} in the schema")
@@ -350,7 +394,8 @@ def _plan(schemas: dict[str, MsgSchema], name: str) -> dict[int, tuple[Field, in
         for f in ms.fields.values():
             wt = wire_type(f.type)
             if f.type == MESSAGE:
-                plan[(f.number << 3) | 2] = (f, 3, None)
+                zeros = _map_zeros(schemas, f.type_name) if f.repeated else None
+                plan[(f.number << 3) | 2] = (f, 3, None) if zeros is None else (f, 5, zeros)
             elif wt == 2:
                 plan[(f.number << 3) | 2] = (f, 2, None)
             else:
@@ -363,8 +408,8 @@ def _plan(schemas: dict[str, MsgSchema], name: str) -> dict[int, tuple[Field, in
 
 def decode(schemas: dict[str, MsgSchema], name: str, data: bytes) -> dict[str, Any]:
     """A message of type ``name`` (full name, no leading dot) as a dict of the fields present
-    (repeated fields as lists, nested messages as dicts, enums as numbers); unknown fields skipped;
-    ``WireError`` for bytes that are not such a message."""
+    (repeated fields as lists, maps as dicts, nested messages as dicts, enums as numbers); unknown fields
+    skipped; ``WireError`` for bytes that are not such a message."""
     plan = _plan(schemas, name)
     out: dict[str, Any] = {}
     buf = data
@@ -425,6 +470,10 @@ def decode(schemas: dict[str, MsgSchema], name: str, data: bytes) -> dict[str, A
                     value = decode(schemas, f.type_name.lstrip("."), chunk)
                 elif how == 4:
                     out.setdefault(f.name, []).extend(_packed(f.type, chunk))
+                    continue
+                elif how == 5:  # a map's entry: the last value of a key wins, as in protobuf
+                    e = decode(schemas, f.type_name.lstrip("."), chunk)
+                    out.setdefault(f.name, {})[e.get("key", unpack[0])] = e.get("value", unpack[1])
                     continue
                 elif f.type == STRING:
                     value = chunk.decode("utf-8")

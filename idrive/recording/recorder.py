@@ -23,15 +23,17 @@ Files are created 0640 (``Sink``); ``retention`` deletes the oldest closed recor
 
 Channels: one per topic, in the ``[recorder] encoding``: protobuf by default (``idrive.recording.pbcodec``:
 the message type ``idrive.<Type>`` of each dataclass, its schema a self-contained FileDescriptorSet that
-Foxglove and the mcap tools read; raw frames as their bytes; float32 where the sensor sends float32), or
-JSON (a JSON Schema per type, ``idrive.recording.codec``). Foxglove's well-known schemas where they fit
-(``/pose`` foxglove.PoseInFrame, ``/tf`` foxglove.FrameTransform, ``/log`` foxglove.Log; when
-``[field] geo_origin`` geo-references the local grid, ``/position/location`` foxglove.LocationFix at the
-prism's rate and ``/field/rows`` foxglove.GeoJSON, the mission's rows, latched). ``/log``, ``/field/rows``,
-the recorder's own ``/recorder/*`` and any type without a protobuf form (a dict field) are JSON in either
-encoding. A message's MCAP log time is its own time when it reached the recorder within a millisecond of it
-(``LOG_TIME_SNAP_NS``), its sequence 0 (``SEQUENCE``). Every file carries the config, the mission and the
-software version as attachments and metadata.
+Foxglove and the mcap tools read; raw frames as their bytes; float32 where the sensor sends float32; a
+fault's values a map), or JSON (a JSON Schema per type, ``idrive.recording.codec``). Foxglove's well-known
+schemas where they fit (``/pose`` foxglove.PoseInFrame, ``/tf`` foxglove.FrameTransform, ``/log``
+foxglove.Log; when ``[field] geo_origin`` geo-references the local grid, ``/position/location``
+foxglove.LocationFix at the prism's rate and ``/field/rows`` foxglove.GeoJSON, the mission's rows, latched),
+in the same encoding (``idrive.recording.foxproto``). Every topic, the recorder's own ``/recorder/state``
+and ``/recorder/stats`` too, is in the encoding asked for: a reader that knows only protobuf reads a whole
+protobuf recording. Only a message its protobuf encoder refuses (a value of the wrong type) goes out in JSON,
+on a second channel of its topic (``_json_of``). A message's MCAP log time is its own time when it reached
+the recorder within a millisecond of it (``LOG_TIME_SNAP_NS``), its sequence 0 (``SEQUENCE``). Every file
+carries the config, the mission and the software version as attachments and metadata.
 
 Size (``idrive bench``): at full rates on real drivers, JSON was 120-130 MB per field hour and
 protobuf is about 93. What is left is noise: the VN-100's raw packets alone compress to about 20 MB/h at
@@ -67,7 +69,7 @@ from idrive.control.records import (
     PoseRecord,
     RecorderState,
 )
-from idrive.recording import foxglove, geo
+from idrive.recording import geo
 from idrive.recording.codec import TypeCodec, codec_for
 from idrive.recording.config import recorder_config
 from idrive.recording.pbcodec import ProtoCodec, proto_codec_for
@@ -97,7 +99,6 @@ LOG_TIME_SNAP_NS = 1_000_000
 # field hour (it breaks the zstd match over each record's header) and no reader uses it; the file's order
 # is the bus's order, which is what replay relies on.
 SEQUENCE = 0
-JSON_TOPIC_PREFIXES = ("/recorder/",)  # JSON whatever the encoding: the recording's own account
 
 
 def software_version() -> str:
@@ -301,8 +302,7 @@ class Recorder(FoxgloveViews):
             self._pose(msg, now_ns, pub_ns, seq)
             return
         if topic == TOPIC_LOG and cls is LogRecord:
-            self._put(topic, "foxglove.Log", foxglove.log_message(msg, pub_ns).model_dump_json().encode(),
-                      now_ns, pub_ns, seq)
+            self._log(msg, now_ns, pub_ns, seq)
             return
         codec = self._codecs.get(cls)
         if codec is None:
@@ -319,9 +319,9 @@ class Recorder(FoxgloveViews):
             self._mission(msg, now_ns, pub_ns, seq)
 
     def _codec_for(self, cls: type, topic: str) -> TypeCodec | ProtoCodec:
-        """protobuf where the type has a protobuf form (``pbcodec``), unless JSON is asked for; the
-        recorder's own account (``/recorder/...``) stays JSON, readable by any tool."""
-        if self.binary and not topic.startswith(JSON_TOPIC_PREFIXES):
+        """protobuf where the type has a protobuf form (``pbcodec``: every type the daemon publishes has
+        one), unless JSON is asked for."""
+        if self.binary:
             pc = proto_codec_for(cls)
             if pc is not None:
                 return pc

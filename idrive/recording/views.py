@@ -3,7 +3,8 @@
 - ``/pose`` (foxglove.PoseInFrame) for every valid ``PoseRecord``, ``/tf`` (foxglove.FrameTransform)
   after it at ``tf_hz`` at most; an invalid pose goes to ``/pose/invalid`` as the record itself;
 - with ``[field] geo_origin``: ``/<device>/location`` (foxglove.LocationFix) for each valid prism fix,
-  and ``/field/rows`` (foxglove.GeoJSON), the mission's rows, latched (every later file opens with them).
+  and ``/field/rows`` (foxglove.GeoJSON), the mission's rows, latched (every later file opens with them);
+- ``/log`` (foxglove.Log) for each ``LogRecord``, the journal.
 
 In the recorder's encoding (``binary``: ``foxproto``; JSON: ``foxjson`` and the pydantic models of
 ``idrive.recording.foxglove``). A mixin of ``Recorder``: it runs on the control loop, in the listener.
@@ -16,7 +17,7 @@ from typing import Any
 
 from hal.messages import PrismFix
 from idrive.control.mission import Mission
-from idrive.control.records import TOPIC_POSE, MissionRecord, PoseRecord
+from idrive.control.records import TOPIC_LOG, TOPIC_POSE, LogRecord, MissionRecord, PoseRecord
 from idrive.recording import foxglove, foxjson, foxproto, geo
 from idrive.recording.codec import TypeCodec
 from idrive.recording.foxproto import FoxProto
@@ -70,9 +71,22 @@ class FoxgloveViews:
         except ValueError:
             return  # not a mission this version can read: the attachment still has it
         if rows is not None:
-            data = foxglove.GeoJSON(geojson=rows).model_dump_json().encode()
-            self._q.put((TOPIC_FIELD_ROWS, "foxglove.GeoJSON", data, now_ns, pub_ns, seq, "latched"))
+            schema: str | FoxProto
+            if self.binary:
+                schema, data = foxproto.GEOJSON_PB, foxproto.geojson(rows)
+            else:
+                schema, data = "foxglove.GeoJSON", foxglove.GeoJSON(geojson=rows).model_dump_json().encode()
+            self._q.put((TOPIC_FIELD_ROWS, schema, data, now_ns, pub_ns, seq, "latched"))
             self.enqueued += 1
+
+    def _log(self, rec: LogRecord, now_ns: int, pub_ns: int, seq: int) -> None:
+        """A journal event as foxglove.Log (Foxglove's Log panel), at the time it was logged."""
+        if self.binary:
+            self._put(TOPIC_LOG, foxproto.LOG_PB, foxproto.log(pub_ns, *foxglove.log_fields(rec)), now_ns, pub_ns,
+                      seq)
+            return
+        self._put(TOPIC_LOG, "foxglove.Log", foxglove.log_message(rec, pub_ns).model_dump_json().encode(), now_ns,
+                  pub_ns, seq)
 
     def _put(self, topic: str, schema: str | FoxProto, data: bytes, now_ns: int, pub_ns: int, seq: int) -> None:
         self._q.put((topic, schema, data, now_ns, pub_ns, seq))

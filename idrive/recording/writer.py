@@ -39,7 +39,7 @@ from idrive.recording import foxglove, foxproto
 from idrive.recording.codec import TypeCodec, codec_for
 from idrive.recording.foxproto import FoxProto
 from idrive.recording.mcapfast import FastWriter
-from idrive.recording.pbcodec import ProtoCodec
+from idrive.recording.pbcodec import ProtoCodec, proto_codec_for
 from idrive.recording.retention import Retention
 from idrive.recording.seal import SealError, SealHints, seal
 
@@ -57,6 +57,7 @@ class Owner(Protocol):
     """
 
     clock: Clock
+    binary: bool  # the protobuf encoding (else JSON): the stats' too
     config_json: str
     mission_json: str | None
     extra_metadata: dict[str, str]
@@ -351,7 +352,9 @@ class _FileWriter:
         stats = RecorderStats(self.last_ns / 1e9 - rec.clock.wall_epoch, time.time(), self.index, self.written,
                               rec.dropped, rec._q.qsize(), self.stream.tell(), self.faults, self.retries,
                               round(self.down_total_s, 6), self.last_fault, self.deleted)
-        codec = codec_for(RecorderStats)
+        codec: TypeCodec | ProtoCodec | None = proto_codec_for(RecorderStats) if rec.binary else None
+        if codec is None:
+            codec = codec_for(RecorderStats)
         cid = self.channel(TOPIC_STATS, codec)
         self.unconfirmed.append((None, cid, self.last_ns))
         self.writer.add_message(cid, self.last_ns, codec.dump(stats), self.last_ns, 0)
