@@ -4,6 +4,8 @@ missions, and the coordinator's sharing rules on a picture of the field it is ha
 
 from __future__ import annotations
 
+import asyncio
+import json
 import math
 from pathlib import Path
 from typing import Any
@@ -14,7 +16,9 @@ from hypothesis import strategies as st
 
 from idrive.config import validate_config
 from idrive.control.mission import parse_mission
+from idrive.daemon.fleetseat import DUPLICATE_RETRY_S, Seat
 from idrive.errors import InputError
+from idrive.fleet.broker import Broker
 from idrive.fleet.coordinator import TOL_M, Coordinator
 from idrive.fleet.plan import (
     CoordinatorSettings,
@@ -28,6 +32,8 @@ from idrive.fleet.plan import (
 )
 from idrive.wire.fleet import (
     FLEET_METHODS,
+    MAX_PACKET,
+    MAX_PAYLOAD,
     FleetMessageError,
     RobotState,
     Topics,
@@ -76,6 +82,8 @@ def test_fleet_section_is_optional_and_validated(tmp_path: Path) -> None:
     ({"role": "maintainer"}, "fleet.role"),
     ({"colour": "red"}, "fleet.colour: Extra inputs are not permitted"),
     ({"ca_file": "/etc/hostname"}, "need an mqtts:// broker"),
+    ({"broker": "mqtts://127.0.0.1:8883", "ca_file": "/etc/hostname"},
+     "fleet: ca_file /etc/hostname: no PEM CA certificate could be read from it"),
 ])
 def test_fleet_section_errors_name_the_field(tmp_path: Path, over: dict[str, Any], expect: str) -> None:
     assert expect in errors_of(fleet_cfg(tmp_path, **over))
@@ -180,10 +188,10 @@ def test_sharing_rules() -> None:
 
 
 def _state(rid: str, row: int, along: float, heading: float, state: str = "IDLE", t: float = 0.0,
-           assignment: str | None = None) -> RobotState:
+           assignment: str | None = None, instance: str | None = None, **kw: Any) -> RobotState:
     x, y = PLAN.point(row, along)
     return RobotState(robot=rid, online=True, state=state, x_m=x, y_m=y, heading_deg=heading, t=t,
-                      energy_wh=0.0, assignment=assignment)
+                      energy_wh=0.0, assignment=assignment, instance=instance, **kw)
 
 
 def test_coordinator_holds_a_turn_until_its_cells_are_free() -> None:
@@ -211,14 +219,44 @@ def test_coordinator_holds_a_turn_until_its_cells_are_free() -> None:
     assert jobs["r1"]["params"]["steps"][0]["maneuver"] == "field"  # r1 into row 1 while r2 turns
 
 
+class Clock:
+    """The coordinator's clock, advanced by hand."""
+
+    def __init__(self) -> None:
+        self.t = 1000.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+class Wire:
+    """The coordinator's MQTT client, as far as it publishes: every message kept."""
+
+    def __init__(self) -> None:
+        self.sent: list[tuple[str, bytes, bool]] = []
+
+    async def publish(self, topic: str, payload: bytes, qos: int = 0, retain: bool = False) -> None:
+        self.sent.append((topic, payload, retain))
+
+    def methods(self, topic: str) -> list[str]:
+        return [json.loads(p)["method"] for t, p, _ in self.sent if t == topic and p]
+
+
 def test_coordinator_hands_on_the_rows_of_a_robot_gone_offline() -> None:
-    c = Coordinator(PLAN, CoordinatorSettings(), expected=2)
+    clock = Clock()
+    c = Coordinator(PLAN, CoordinatorSettings(offline_grace_s=15.0), expected=2, clock=clock)
     c.on_state("r1", _state("r1", 0, -0.2, 90.0))
     c.on_state("r2", _state("r2", 4, -0.2, 90.0))
     c.plan_step()
     c.on_state("r2", _state("r2", 4, 1.0, 90.0, state="RUNNING", assignment=c.robots["r2"].job.id))  # type: ignore
     c.on_state("r2", decode_state(offline_state("r2")))
-    assert c.stats["offline"] == 1 and c.robots["r2"].out == "offline (last will)"
+    clock.t += 14.9  # within the grace: its job and rows wait for its fresh state
+    c.plan_step()
+    assert c.stats["offline"] == 1 and c.robots["r2"].out is None and c.robots["r2"].job is not None
+    assert c.stats["reassignments"] == 0 and c.rows[4].claimed == "r2"
+    clock.t += 0.1
+    c.plan_step()
+    assert c.robots["r2"].out == "offline (last will)" and c.robots["r2"].job is None
     book = c.rows[4]
     assert len(book.spans) == 1 and book.spans[0][:2] == ("r2", 0.0) and abs(book.spans[0][2] - 1.0) < 1e-6
     assert book.orphan and c.stats["reassignments"] == 5  # rows 4 (the rest of it) to 8
@@ -288,3 +326,138 @@ def test_coordinator_hands_on_the_rows_of_a_robot_that_faults() -> None:
     jobs = dict(c.plan_step())
     assert jobs["r1"]["params"]["steps"][0] == {"maneuver": "headland", "side": "left", "rows": 1}
     assert c.rows[4].claimed == "r1"
+
+
+# ---- flaps, restarts and a robot id used twice -------------------------------------------------------
+T = Topics("idrive/fleet")
+
+
+def _two_robots(clock: Clock, wire: Wire) -> tuple[Coordinator, str, RobotState]:
+    """r1 and r2 placed, each on its first row; r2 running its job, 0.6 m in. Returns (c, job id, r2's state)."""
+    c = Coordinator(PLAN, CoordinatorSettings(offline_grace_s=15.0), expected=2, clock=clock)
+    c.client = wire  # type: ignore[assignment]
+    c.on_state("r1", _state("r1", 0, -0.2, 90.0, instance="tab1:11:aa"))
+    c.on_state("r2", _state("r2", 4, -0.2, 90.0, instance="tab2:22:bb"))
+    c.plan_step()
+    job = c.robots["r2"].job
+    assert job is not None
+    running = _state("r2", 4, 0.6, 90.0, state="RUNNING", assignment=job.id, instance="tab2:22:bb")
+    c.on_state("r2", running)
+    return c, job.id, running
+
+
+async def _sent(c: Coordinator) -> None:
+    await asyncio.gather(*list(c._tasks))
+
+
+async def test_a_robot_that_flaps_keeps_its_job_and_is_not_aborted() -> None:
+    clock, wire = Clock(), Wire()
+    c, job_id, running = _two_robots(clock, wire)
+    for _ in range(3):  # cut off the broker three times in a few seconds: its will, then its fresh state
+        c.on_state("r2", decode_state(offline_state("r2", "tab2:22:bb")))
+        clock.t += 1.5
+        c.plan_step()
+        c.on_state("r2", running)
+    await _sent(c)
+    r2 = c.robots["r2"]
+    assert wire.methods(T.cmd("r2")) == []  # no abort, no second job
+    assert c.stats["offline"] == 3 and r2.out is None and r2.job is not None and r2.job.id == job_id
+    assert c.stats["reassignments"] == 0 and not any(b.orphan for b in c.rows.values())
+    backs = [e for e in c.log if e["what"] == "robot_back"]
+    assert [(e["resumed"], e["offline_s"]) for e in backs] == [(True, 1.5)] * 3
+    # the bookkeeping went on: the row ends and is booked once, whole
+    c.on_state("r2", _state("r2", 4, 2.5, 90.0, state="IDLE", t=50.0, instance="tab2:22:bb"))
+    x, y = PLAN.point(4, 2.5)
+    c.on_event("r2", {"kind": "mission_end", "assignment": job_id, "outcome": "done", "t": 50.0, "x_m": x, "y_m": y,
+                      "energy_wh": 1.0})
+    assert c.rows[4].spans == [("r2", 0.0, pytest.approx(2.5))] and r2.job is None
+
+
+async def test_a_robot_back_too_late_or_restarted_is_left_out() -> None:
+    clock, wire = Clock(), Wire()
+    c, _, running = _two_robots(clock, wire)
+    # r2 gone longer than the grace: its rows go on, and back still driving it is told to abort
+    c.on_state("r2", decode_state(offline_state("r2", "tab2:22:bb")))
+    clock.t += 15.0
+    c.plan_step()
+    assert c.robots["r2"].out == "offline (last will)" and c.rows[4].orphan
+    c.on_state("r2", running)
+    await _sent(c)
+    assert wire.methods(T.cmd("r2")) == ["mission.abort"]
+    # r1 restarted within the grace (another instance, idle): its job is gone, it is out, nothing aborted
+    c.on_state("r1", _state("r1", 0, 0.5, 90.0, state="RUNNING", assignment=c.robots["r1"].job.id,  # type: ignore
+                            instance="tab1:11:aa"))
+    c.on_state("r1", decode_state(offline_state("r1", "tab1:11:aa")))
+    clock.t += 3.0
+    c.on_state("r1", _state("r1", 0, 0.5, 90.0, instance="tab1:99:cc"))
+    await _sent(c)
+    assert c.robots["r1"].out is not None and c.robots["r1"].out.startswith("restarted while offline")
+    assert wire.methods(T.cmd("r1")) == [] and [i for i, b in c.rows.items() if b.orphan][:1] == [0]
+
+
+async def test_coordinator_names_a_robot_id_two_daemons_answer_to() -> None:
+    clock, wire = Clock(), Wire()
+    c, _, running = _two_robots(clock, wire)
+    other = running.model_copy(update={"instance": "spare:33:dd"})
+    for seen in (other, running, other):  # two daemons taking turns on r2's topic
+        c.on_state("r2", seen)
+    dup = [e for e in c.log if e["what"] == "robot_duplicate"]
+    assert len(dup) == 1 and dup[0]["robot"] == "r2"
+    assert "spare:33:dd" in dup[0]["detail"] and "tab2:22:bb" in dup[0]["detail"]
+    assert (c.robots["r2"].out or "").startswith("duplicate robot id") and c.robots["r2"].job is None
+    # the robot's own word is enough: r1 says its id is in use elsewhere
+    c.on_state("r1", _state("r1", 0, 0.2, 90.0, instance="tab1:11:aa", duplicate="spare:44:ee: publishes ..."))
+    assert c.robots["r1"].out == "duplicate robot id: spare:44:ee: publishes ..."
+    assert c.plan_step() == []
+
+
+def test_seat_finds_a_second_daemon_with_its_robot_id() -> None:
+    def state(inst: str, online: bool = True) -> RobotState:
+        return RobotState(robot="r1", online=online, instance=inst)
+
+    seat = Seat("r1", "tab:100:aa", clock=Clock())
+    seat.joined()
+    assert not seat.on_own_state(state("tab:99:zz"), retained=True)  # the previous run's last state
+    seat.sent_state()
+    assert not seat.on_own_state(state("tab:100:aa"), retained=False)  # its own, back from the broker
+    assert not seat.on_own_state(state("tab:99:zz", online=False), retained=False)  # the previous run's late will
+    seat.joined()  # the network lost: its own will is what it finds
+    assert not seat.on_own_state(state("tab:100:aa", online=False), retained=True)
+    assert seat.duplicate is None and seat.refuses("mission.start") is None and seat.retry_s(1.0) == 1.0
+    seat.joined()  # taken over: the other's will is there
+    assert seat.on_own_state(state("spare:7:bb", online=False), retained=True)
+    d = seat.duplicate
+    assert d is not None and d["other"] == "spare:7:bb" and "took this robot's broker session" in d["how"]
+    assert "spare:7:bb" in (seat.refuses("mission.start") or "") and seat.refuses("mission.resume")
+    assert seat.refuses("mission.pause") is None and seat.refuses("mission.abort") is None
+    assert seat.retry_s(1.0) == DUPLICATE_RETRY_S and "spare:7:bb" in (seat.state_note() or "")
+    live = Seat("r1", "a:1:aa")
+    live.joined()
+    live.sent_state()
+    assert live.on_own_state(state("b:2:bb"), retained=False) and live.duplicate is not None
+
+
+def test_broker_config_ties_sessions_to_logins_and_bounds_messages(tmp_path: Path) -> None:
+    lines = Broker(["r1"], workdir=tmp_path).config_lines(tmp_path / "passwd")
+    assert "use_username_as_clientid true" in lines and "persistence false" in lines
+    assert f"message_size_limit {MAX_PAYLOAD}" in lines and f"max_packet_size {MAX_PACKET}" in lines
+    assert "persistence true" in Broker(["r1"], workdir=tmp_path, persistence=True).config_lines(tmp_path / "p")
+    # the bound holds the longest messages of ours: a full state, an assignment
+    full = RobotState(robot="r" * 64, online=True, state="S" * 32, phase="p" * 32, mission="m" * 200,
+                      assignment="a" * 100, reasons=["x" * 200] * 20, policy="p" * 300, instance="i" * 120,
+                      duplicate="d" * 500)
+    assert len(dumps(full)) < MAX_PAYLOAD // 4
+    job = dumps({"jsonrpc": "2.0", "id": "r1-1", "method": "mission.start",
+                 "params": PLAN.row_mission("r1-1", 4, -1, 1.0, "raised")})
+    assert len(job) < MAX_PAYLOAD // 16
+    assert len(Topics("p" * 200).reply("r" * 64)) + 200 < MAX_PACKET - MAX_PAYLOAD
+
+
+
+def test_the_coordinators_retained_status_stays_within_the_brokers_limit() -> None:
+    small = Coordinator(PLAN, CoordinatorSettings())
+    assert json.loads(small.status_payload())["spans"] == {str(i): [] for i in range(9)}
+    big = Coordinator(FieldPlan("wide", (0.0, 0.0), 90.0, 0.75, 4000, 2.5), CoordinatorSettings())
+    assert len(dumps(big.status())) > MAX_PAYLOAD  # a wide field's ledger is over what the broker relays
+    out = big.status_payload()
+    assert len(out) <= MAX_PAYLOAD and "spans" not in json.loads(out) and json.loads(out)["rows"] == 4000

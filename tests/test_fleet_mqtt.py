@@ -8,21 +8,18 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
-import subprocess
-import sys
-import tomllib
 from pathlib import Path
 from typing import Any
 
 import aiomqtt
 import pytest
 
-from idrive.config import DEFAULT_CONFIG
 from idrive.daemon.mqtt import CONTRACTION, EXPANSION
-from idrive.fleet.broker import COORDINATOR_USER, VIEWER_USER, Broker, available
+from idrive.fleet.broker import COORDINATOR_USER, VIEWER_USER, available
 from idrive.fleet.plan import FieldPlan, swept
-from idrive.fleet.simulate import Fleet, robot_config, stop_processes
-from idrive.wire.fleet import NODELAY, Topics, dumps
+from idrive.fleet.simulate import Fleet
+from idrive.wire.fleet import dumps
+from tests.fleet_helpers import Robots, all_of
 
 pytestmark = [pytest.mark.skipif(available() is not None, reason=str(available())), pytest.mark.timeout(400)]
 ROW_M = 2.5
@@ -71,7 +68,7 @@ def test_three_robots_share_nine_rows(tmp_path: Path) -> None:
 
 def test_killed_robot_rows_go_on_from_its_prism_track(tmp_path: Path) -> None:
     plan = FieldPlan("four", (0.0, 0.0), 90.0, 0.75, 4, ROW_M)
-    fleet = Fleet(plan, 2, speed=100.0, workdir=tmp_path)
+    fleet = Fleet(plan, 2, speed=100.0, workdir=tmp_path, settings={"offline_grace_s": 3.0})  # a kill is no flap
     killed: dict[str, float] = {}
 
     async def scenario() -> dict[str, Any]:
@@ -132,65 +129,6 @@ def test_killed_robot_rows_go_on_from_its_prism_track(tmp_path: Path) -> None:
 
 
 # ---- broker loss and auth: robots driven by hand over MQTT ------------------------------------------
-class Robots:
-    """Broker and simulated daemons for one test; ``close`` ends every process."""
-
-    def __init__(self, tmp: Path, fleet: dict[str, dict[str, Any]], speed: float) -> None:
-        self.tmp = tmp
-        (tmp / "broker").mkdir()
-        self.broker = Broker([*fleet, "intruder"], workdir=tmp / "broker")
-        self.plan = FieldPlan("hand", (0.0, 0.0), 90.0, 0.75, len(fleet), 20.0)
-        self.fleet = fleet
-        self.speed = speed
-        self.procs: dict[str, subprocess.Popen[bytes]] = {}
-        self.topics = Topics(self.broker.prefix)
-
-    def start(self) -> Robots:
-        self.broker.start()
-        base = tomllib.loads(Path(DEFAULT_CONFIG).read_text())
-        for i, (rid, over) in enumerate(self.fleet.items()):
-            cfg = robot_config(base, self.plan, rid, i, self.broker, self.tmp, seed=i + 1, fleet=over)
-            with open(self.tmp / f"{rid}.log", "wb") as out:
-                self.procs[rid] = subprocess.Popen(
-                    [sys.executable, "-m", "idrive.fleet.simrobot", "--config", str(cfg), "--speed", str(self.speed)],
-                    stdout=out, stderr=subprocess.STDOUT)
-        return self
-
-    def close(self) -> None:
-        stop_processes(self.procs.values())
-        self.broker.close()
-
-    def client(self, user: str | None = COORDINATOR_USER, password: str | None = None) -> aiomqtt.Client:
-        pw = password if password is not None else self.broker.passwords.get(user or "", None)
-        return aiomqtt.Client("127.0.0.1", self.broker.port, username=user, password=pw, timeout=10,
-                              protocol=aiomqtt.ProtocolVersion.V5, socket_options=NODELAY)
-
-    async def rpc(self, rid: str, method: str = "status") -> Any:
-        r, w = await asyncio.open_unix_connection(str(self.tmp / f"{rid}.sock"))
-        try:
-            w.write(json.dumps({"jsonrpc": "2.0", "id": 1, "method": method}).encode() + b"\n")
-            await w.drain()
-            return json.loads(await asyncio.wait_for(r.readline(), 20))["result"]
-        finally:
-            w.close()
-
-    async def states(self, client: aiomqtt.Client, until: Any, timeout: float) -> dict[str, dict[str, Any]]:
-        """Robots' retained states as they come, until ``until(states)`` holds."""
-        seen: dict[str, dict[str, Any]] = {}
-        async with asyncio.timeout(timeout):
-            async for msg in client.messages:
-                who = self.topics.robot_of(msg.topic.value)
-                if who and who[1] == "state":
-                    seen[who[0]] = json.loads(msg.payload)  # type: ignore[arg-type]
-                    if until(seen):
-                        return seen
-        raise AssertionError("unreachable")
-
-
-def _all(seen: dict[str, dict[str, Any]], ids: list[str], pred: Any) -> bool:
-    return all(rid in seen and pred(seen[rid]) for rid in ids)
-
-
 def test_broker_loss_each_robot_applies_its_policy_and_rejoins(tmp_path: Path) -> None:
     fleet = {"r1": {"on_broker_loss": "finish_stroke", "lease_s": 60.0},
              "r2": {"on_broker_loss": "pause"},
@@ -201,13 +139,13 @@ def test_broker_loss_each_robot_applies_its_policy_and_rejoins(tmp_path: Path) -
     async def scenario() -> dict[str, Any]:
         async with robots.client() as c:
             await c.subscribe(robots.topics.all_robots("state"), qos=1)
-            await robots.states(c, lambda s: _all(s, ids, lambda x: x.get("online") and x["state"] == "IDLE"), 90)
+            await robots.states(c, lambda s: all_of(s, ids, lambda x: x.get("online") and x["state"] == "IDLE"), 90)
             for i, rid in enumerate(ids):
                 mission = robots.plan.row_mission(f"m{rid}", i, 1, 15.0)
                 await c.publish(robots.topics.cmd(rid), dumps({"jsonrpc": "2.0", "id": f"a{rid}",
                                                                "method": "mission.start", "params": mission}), qos=1)
             strokes = CONTRACTION | EXPANSION
-            await robots.states(c, lambda s: _all(s, ids, lambda x: x["state"] == "RUNNING"
+            await robots.states(c, lambda s: all_of(s, ids, lambda x: x["state"] == "RUNNING"
                                                   and x["phase"] in strokes), 120)
         robots.broker.kill()  # mid-stroke, every robot
         out: dict[str, Any] = {}
@@ -222,7 +160,7 @@ def test_broker_loss_each_robot_applies_its_policy_and_rejoins(tmp_path: Path) -
         robots.broker.start()  # the same port and credentials
         async with robots.client() as c:
             await c.subscribe(robots.topics.all_robots("state"), qos=1)
-            back = await robots.states(c, lambda s: _all(s, ids, lambda x: x.get("online")
+            back = await robots.states(c, lambda s: all_of(s, ids, lambda x: x.get("online")
                                                          and x.get("broker_lost") == 1), 90)
             # back in the fleet, still paused: nothing moves without a fresh command; then one resumes
             await c.publish(robots.topics.cmd("r1"), dumps({"jsonrpc": "2.0", "id": "go", "method": "mission.resume",
@@ -269,7 +207,7 @@ def test_only_the_fleet_credentials_may_assign_or_estop(tmp_path: Path) -> None:
         async with robots.client() as c:
             await c.subscribe(robots.topics.all_robots("state"), qos=1)
             await c.subscribe(robots.topics.all_robots("reply"), qos=1)
-            await robots.states(c, lambda s: _all(s, ["r1", "r2"], lambda x: x.get("online")
+            await robots.states(c, lambda s: all_of(s, ["r1", "r2"], lambda x: x.get("online")
                                                   and x["state"] == "IDLE"), 90)
             # the coordinator's own commands go through the robot's JSON-RPC validation and roles
             bad = robots.plan.row_mission("bad", 0, 1, 5.0)

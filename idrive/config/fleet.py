@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import re
+import ssl
 import stat
 from typing import Literal
 from urllib.parse import urlsplit
@@ -50,6 +51,24 @@ def _private_file(path: str, what: str) -> str:
         raise ValueError(f"{path}: readable by every user (mode 0o{st.st_mode & 0o777:03o}); the {what} must "
                          "be private: chmod 600 or 640")
     return path
+
+
+def _tls_files(ca_file: str | None, cert_file: str | None, key_file: str | None) -> None:
+    """Loaded once here, as the client will: a file that is not what its key says is found at start, not at
+    every reconnect in the field."""
+    ctx = ssl.SSLContext(ssl.PROTOCOL_TLS_CLIENT)
+    if ca_file is not None:
+        try:
+            ctx.load_verify_locations(cafile=ca_file)
+        except (ssl.SSLError, OSError, ValueError) as exc:
+            raise ValueError(f"ca_file {ca_file}: no PEM CA certificate could be read from it "
+                             f"({str(exc)[:120]})") from None
+    if cert_file is not None and key_file is not None:
+        try:
+            ctx.load_cert_chain(cert_file, key_file)
+        except (ssl.SSLError, OSError, ValueError) as exc:
+            raise ValueError(f"cert_file {cert_file} with key_file {key_file}: not a PEM certificate and its "
+                             f"private key ({str(exc)[:120]})") from None
 
 
 class FleetConfig(BaseModel):
@@ -125,6 +144,8 @@ class FleetConfig(BaseModel):
             raise ValueError("ca_file, cert_file and key_file need an mqtts:// broker")
         if (self.cert_file is None) != (self.key_file is None):
             raise ValueError("cert_file and key_file go together")
+        if tls:
+            _tls_files(self.ca_file, self.cert_file, self.key_file)
         if not tls and self.password_file is not None and parse_broker(self.broker)[0] not in (
                 "localhost", "127.0.0.1", "::1"):
             raise ValueError("a password over plain mqtt:// to another machine would cross the network in clear: "

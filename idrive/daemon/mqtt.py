@@ -8,9 +8,17 @@ the ``ControlPort`` as the server does: the control loop never waits on the netw
   the broker when the connection dies, is the same topic with ``online: false``;
 - runs the coordinator's commands (``P/robot/ID/cmd``) through the daemon's own JSON-RPC dispatcher,
   as a session with the role ``fleet.role``: the same validation, roles and lease as a local client
-  (a local operator holding the motion lease keeps it);
+  (a local operator holding the motion lease keeps it). A command published with the retain flag is
+  never run: the broker would hand it over again on every reconnect (and, with persistence, after
+  every broker restart), so a robot stopped since would start again with no fresh command;
 - obeys the fleet-wide e-stop (``P/estop``), whatever its payload, and acknowledges it with the
-  monotonic time at which the slide's stop command was given;
+  monotonic time at which the slide's stop command was given. A retained e-stop is obeyed too, on
+  every connect: stale, it stops a robot that need not stop, which is safe (it is a held button:
+  clear it on the broker), where ignoring a live one would not be;
+- refuses messages over the codec's bound before it reads them: it tells the broker its maximum
+  packet size (MQTT 5), so a bigger message is never sent to it;
+- stamps its state with its instance and reads its own state topic, to find a second daemon with
+  its ``robot_id`` (``idrive.daemon.fleetseat``): then it says so and takes no job;
 - when the broker is lost, applies ``on_broker_loss`` locally: by default it lets the stroke under
   way end, then pauses, and never lets the robot drive on for longer than ``lease_s`` after the
   broker last answered. It reconnects by itself and says so; nothing resumes without a command.
@@ -24,16 +32,18 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import os
-import ssl
 import time
 from collections import deque
 from typing import Any
 
 import aiomqtt
 import structlog
+from paho.mqtt.subscribeoptions import SubscribeOptions
 
 from idrive.config.fleet import FleetConfig, parse_broker
 from idrive.control._state import Event, State
+from idrive.daemon.fleetseat import Seat
+from idrive.daemon.mqttlink import PahoLog, connect_properties, explain, tls_context
 from idrive.daemon.surface import Session
 from idrive.wire.fleet import (
     NODELAY,
@@ -42,10 +52,12 @@ from idrive.wire.fleet import (
     Topics,
     decode_command,
     decode_estop,
+    decode_state,
     dumps,
     finite,
     offline_state,
 )
+from idrive.wire.jsonrpc import AppError
 
 log = structlog.get_logger("idrive.fleet")
 
@@ -100,15 +112,6 @@ def stroke_of(phase: str) -> str | None:
     return None
 
 
-def tls_context(cfg: FleetConfig) -> ssl.SSLContext | None:
-    if not parse_broker(cfg.broker)[2]:
-        return None
-    ctx = ssl.create_default_context(cafile=cfg.ca_file)
-    if cfg.cert_file is not None:
-        ctx.load_cert_chain(cfg.cert_file, cfg.key_file)
-    return ctx
-
-
 class FleetClient:
     def __init__(self, server: Any, cfg: FleetConfig) -> None:
         self.server = server
@@ -133,15 +136,21 @@ class FleetClient:
         self._last_step = -1
         self.events: deque[dict[str, Any]] = deque(maxlen=EVENTS_MAX)
         self.policy_paused = False  # paused by the broker-loss policy, and not resumed since
+        self.seat = Seat(cfg.robot_id, clock=self.sup.now)
+        self.paho = PahoLog(cfg.robot_id)  # what paho saw when a connection fails without saying why
+        self.last_error: str | None = None  # why the last connection failed or ended
         self._wake = asyncio.Event()
-        self.stats = {"commands": 0, "refused": 0, "bad_messages": 0, "estops": 0, "published": 0}
+        self.stats = {"commands": 0, "refused": 0, "bad_messages": 0, "estops": 0, "published": 0,
+                      "retained_ignored": 0}
 
     # ---- what the daemon shows ---------------------------------------------------------------
     def summary(self) -> dict[str, Any]:
         return {"robot_id": self.cfg.robot_id, "broker": self.cfg.broker, "connected": self.connected,
                 "last_contact": self.last_contact, "broker_lost": self.lost, "assignment": self.assignment,
                 "loss": self.loss or self.last_loss, "policy": self.cfg.on_broker_loss,
-                "lease_s": self.cfg.lease_s, **self.stats}
+                "lease_s": self.cfg.lease_s, "instance": self.seat.instance, "duplicate": self.seat.duplicate,
+                "takes_jobs": self.seat.duplicate is None and self.cfg.role == "operator",
+                "last_error": self.last_error, **self.stats}
 
     # ---- the tasks -----------------------------------------------------------------------------
     async def run(self) -> None:
@@ -159,30 +168,38 @@ class FleetClient:
 
     async def _connection(self) -> None:
         scale = self._scale()
-        will = aiomqtt.Will(self.topics.state(self.cfg.robot_id), offline_state(self.cfg.robot_id), qos=1,
-                            retain=True)
+        rid = self.cfg.robot_id
+        will = aiomqtt.Will(self.topics.state(rid), offline_state(rid, self.seat.instance), qos=1, retain=True)
+        # the login is the session on a broker that ties them (use_username_as_clientid): the same id here
+        identifier = self.cfg.username or f"idrive-{rid}"
         while True:
             try:
+                self.paho.last = None
                 async with aiomqtt.Client(
                         self.host, self.tcp_port, username=self.cfg.username, password=self.cfg.password(),
-                        identifier=f"idrive-{self.cfg.robot_id}", protocol=aiomqtt.ProtocolVersion.V5,
-                        socket_options=NODELAY, will=will,
+                        logger=self.paho.logger,
+                        identifier=identifier, protocol=aiomqtt.ProtocolVersion.V5,
+                        socket_options=NODELAY, will=will, properties=connect_properties(),
                         keepalive=self.cfg.keepalive_s, timeout=self.cfg.timeout_s * scale,
                         tls_context=tls_context(self.cfg), max_queued_incoming_messages=1000) as client:
-                    await client.subscribe(self.topics.cmd(self.cfg.robot_id), qos=1)
+                    # retain-as-published: a command sent retained keeps its flag, so it is known and not run
+                    await client.subscribe(self.topics.cmd(rid),
+                                           options=SubscribeOptions(qos=1, retainAsPublished=True))
                     await client.subscribe(self.topics.estop, qos=1)
+                    self.seat.joined()
+                    await client.subscribe(self.topics.state(rid), qos=1)
                     self._joined()
                     async with asyncio.TaskGroup() as tg:
                         tg.create_task(self._reader(client))
                         tg.create_task(self._writer(client))
             except* aiomqtt.MqttError as eg:
-                self._broker_lost(str(eg.exceptions[0])[:200])
+                self._broker_lost(explain(self.paho.why(str(eg.exceptions[0])), self.cfg))
             except* OSError as eg:
-                self._broker_lost(str(eg.exceptions[0])[:200])
+                self._broker_lost(explain(self.paho.why(str(eg.exceptions[0])), self.cfg))
             except* Exception as eg:  # a bug of ours must not take the daemon down: said, and tried again
                 log.error("fleet_client_failed", error=f"{type(eg.exceptions[0]).__name__}: {eg.exceptions[0]}"[:300])
                 self._broker_lost("client error")
-            await asyncio.sleep(self.cfg.reconnect_s * scale)
+            await asyncio.sleep(self.seat.retry_s(self.cfg.reconnect_s) * scale)
 
     def _joined(self) -> None:
         self._contact()
@@ -194,6 +211,9 @@ class FleetClient:
         log.info("fleet_joined", broker=self.cfg.broker, robot=self.cfg.robot_id)
 
     def _broker_lost(self, why: str) -> None:
+        if why != self.last_error and not self.connected:  # a broker that never answers: said once, not each try
+            log.warning("fleet_connect_failed", why=why, broker=self.cfg.broker)
+        self.last_error = why
         if self.connected:
             self.lost += 1
             self.loss = {"detected_t": self.sup.now(), "last_contact": self.last_contact, "why": why,
@@ -275,6 +295,7 @@ class FleetClient:
         return RobotState.model_validate(finite({
             "robot": self.cfg.robot_id, "online": True, "seq": self.seq, "assignment": self.assignment,
             "broker_lost": self.lost, "policy": "pause" if self.policy_paused else None,
+            "instance": self.seat.instance, "duplicate": self.seat.state_note(),
             **{k: s.get(k) for k in ("t", "state", "phase", "step", "cycle", "strokes", "mission", "x_m", "y_m",
                                      "heading_deg", "energy_wh")}, "reasons": s.get("reasons", [])}))
 
@@ -287,11 +308,12 @@ class FleetClient:
             s = self.snap
             if not s:
                 continue
-            key = (s["state"], s["step"], s["phase"], self.assignment)
+            key = (s["state"], s["step"], s["phase"], self.assignment, self.seat.duplicate is None)
             now = self.sup.now()
             if key != last_key or now - last_pub >= self.cfg.status_period_s:
                 await client.publish(self.topics.state(self.cfg.robot_id), dumps(_clean(self.state_msg())), qos=1,
                                      retain=True)
+                self.seat.sent_state()
                 self._contact()
                 self.stats["published"] += 1
                 last_key, last_pub = key, now
@@ -302,21 +324,48 @@ class FleetClient:
                 self._contact()
 
     async def _reader(self, client: aiomqtt.Client) -> None:
-        estop_topic, cmd_topic = self.topics.estop, self.topics.cmd(self.cfg.robot_id)
+        rid = self.cfg.robot_id
+        estop_topic, cmd_topic, state_topic = self.topics.estop, self.topics.cmd(rid), self.topics.state(rid)
         async for msg in client.messages:
             self._contact()
             payload = msg.payload if isinstance(msg.payload, bytes | bytearray) else str(msg.payload).encode()
             topic = msg.topic.value
             if topic == estop_topic:
                 reason, seq = decode_estop(payload)
+                if msg.retain:
+                    reason = f"{reason} (retained on the broker)"[:300]
                 mono = await self.port.call(estop_now, self.sup, reason)
                 self.stats["estops"] += 1
                 self.events.append({"kind": "estop_ack", "seq": seq, "mono": mono, "detail": reason})
                 self._wake.set()
             elif topic == cmd_topic:
+                if msg.retain:
+                    self._retained(payload)
+                    continue
                 reply = await self._command(payload)
                 if reply is not None:
-                    await client.publish(self.topics.reply(self.cfg.robot_id), dumps(reply), qos=1)
+                    await client.publish(self.topics.reply(rid), dumps(reply), qos=1)
+            elif topic == state_topic:
+                self._own_state(payload, bool(msg.retain))
+
+    def _retained(self, payload: bytes) -> None:
+        if not payload:
+            return  # the broker's retained command being cleared (an empty retained message)
+        self.stats["retained_ignored"] += 1
+        try:
+            method: Any = decode_command(payload)["method"]
+        except FleetMessageError:
+            method = None
+        log.warning("fleet_retained_command_ignored", method=method, bytes=len(payload),
+                    why="a retained command would run again on every reconnect: send commands without retain")
+
+    def _own_state(self, payload: bytes, retained: bool) -> None:
+        try:
+            st = decode_state(payload)
+        except FleetMessageError:
+            return  # not one of ours: the ACL lets only this robot (and the coordinator) write here
+        if self.seat.on_own_state(st, retained):
+            self._wake.set()  # the state says so at once: the coordinator leaves this robot out
 
     async def _command(self, payload: bytes) -> dict[str, Any] | None:
         self.stats["commands"] += 1
@@ -326,6 +375,10 @@ class FleetClient:
             self.stats["bad_messages"] += 1
             log.warning("fleet_bad_command", error=str(exc))
             return {"jsonrpc": "2.0", "id": None, "error": {"code": -32600, "message": f"Invalid Request: {exc}"}}
+        refused = self.seat.refuses(req["method"])
+        if refused is not None:
+            self.stats["refused"] += 1
+            return {"jsonrpc": "2.0", "id": req["id"], "error": {"code": int(AppError.REFUSED), "message": refused}}
         reply = await self.server.dispatcher.handle_obj(req, self.session)
         if reply is not None and "error" in reply:
             self.stats["refused"] += 1

@@ -10,7 +10,16 @@ charge, and a robot that loses the coordinator finishes the job it has and waits
   standing at that edge) and a row only when no other robot is on a row within ``min_distance_m``;
 - when a robot goes offline (its last will) or faults, hands its rows to the others: the row it was
   interrupted in goes on from where its last pose (the prism track) says it stopped, the part
-  already worked driven over with the tool raised;
+  already worked driven over with the tool raised. A last will alone is not enough to hand on a
+  robot's work: a connection that drops and comes back (a flaky link, a client that took the
+  robot's broker session) publishes one too. The robot keeps its job and rows for
+  ``offline_grace_s``; back within it, its fresh state says whether it is still on its job (then the
+  bookkeeping goes on) or was restarted (then it is out). Only a robot back after its rows were
+  handed on, still driving, is told to abort: its work is someone else's by then;
+- leaves out a robot whose id two daemons answer to (its state says so, or two instances alternate
+  on its topic), naming both;
+- clears any retained message on a robot's command topic (an empty retained publish): a robot never
+  runs one, and the broker would keep it for every reconnect;
 - keeps a ledger of what was worked (along-row spans from the robots' poses at each job's start and
   end), and shows it as JSON-RPC ``status`` on a unix socket and, retained, on MQTT.
 """
@@ -21,87 +30,49 @@ import asyncio
 import contextlib
 import itertools
 import time
-from dataclasses import dataclass, field
+from collections.abc import Callable
 from typing import Any
 
 import aiomqtt
 import structlog
+from paho.mqtt.packettypes import PacketTypes
+from paho.mqtt.properties import Properties
+from paho.mqtt.subscribeoptions import SubscribeOptions
 
 from idrive.config.fleet import parse_broker
+from idrive.fleet.ledger import TOL_M, Job, Robot, RowBook
 from idrive.fleet.plan import (
     FAR,
     NEAR,
     CoordinatorSettings,
     FieldPlan,
     cells_for,
-    covered,
     overlap,
     row_parts,
     split_rows,
     swept,
 )
-from idrive.wire.fleet import NODELAY, FleetMessageError, RobotState, Topics, decode_event, decode_state, dumps
+from idrive.fleet.presence import Presence
+from idrive.wire.fleet import (
+    MAX_PACKET,
+    MAX_PAYLOAD,
+    NODELAY,
+    FleetMessageError,
+    Topics,
+    decode_event,
+    decode_state,
+    dumps,
+)
 
 log = structlog.get_logger("idrive.fleet.coordinator")
-TOL_M = 0.05
 HEADING_TOL_DEG = 45.0
 
 
-@dataclass
-class Job:
-    id: str
-    robot: str
-    kind: str  # "row" | "headland"
-    row: int
-    travel: int
-    mission: dict[str, Any]
-    end: int  # the edge the job starts at (headland) or drives to (row)
-    cells: set[int] = field(default_factory=set)
-    to_along: float = 0.0
-    tool: str | None = None
-    started_pose: tuple[float, float] | None = None
-    energy0: float | None = None
-    issued: float = 0.0
-    sent: float = 0.0
-    rt_start: float | None = None  # the robot's clock at start (for its leg durations)
-
-
-@dataclass
-class Robot:
-    id: str
-    state: RobotState
-    online: bool = True
-    placed: bool = False  # its start seen and its block given
-    row: int = 0
-    end: int = NEAR
-    facing_in: bool = True
-    travel: int = 1  # the direction it faces along the rows
-    job: Job | None = None
-    queue: list[dict[str, Any]] = field(default_factory=list)  # jobs planned ahead (a rescue's two parts)
-    block: list[int] = field(default_factory=list)
-    out: str | None = None  # why it takes no more work
-    rows_done: int = 0
-    waiting: str | None = None
-    t_first: float | None = None
-    t_last: float | None = None
-    resumed: tuple[str, int] | None = None  # (job, loss count) a resume was sent for
-
-
-@dataclass
-class RowBook:
-    spans: list[tuple[str, float, float]] = field(default_factory=list)  # (robot, lo, hi), near-edge along
-    claimed: str | None = None
-    energy_wh: float = 0.0
-    orphan: bool = False
-
-    def done(self, length: float) -> bool:
-        return covered([(lo, hi) for _, lo, hi in self.spans if hi > lo], length, TOL_M)
-
-
-class Coordinator:
+class Coordinator(Presence):
     def __init__(self, plan: FieldPlan, settings: CoordinatorSettings, password: str | None = None,
-                 expected: int | None = None) -> None:
+                 expected: int | None = None, clock: Callable[[], float] = time.monotonic) -> None:
         self.plan = plan
+        self.clock = clock
         self.s = settings
         self.password = password
         self.expected = expected  # robots to wait for before the first split (None: robots_wait_s)
@@ -112,7 +83,7 @@ class Coordinator:
         self.ids = itertools.count(1)
         self.client: aiomqtt.Client | None = None
         self.connected = False
-        self.started = time.monotonic()
+        self.started = self.clock()
         self.first_seen: float | None = None
         self.split_done = False
         self.log: list[dict[str, Any]] = []  # what happened, for the summary and the tests
@@ -128,7 +99,7 @@ class Coordinator:
     def status(self) -> dict[str, Any]:
         length = self.plan.length_m
         done = [i for i, b in self.rows.items() if b.done(length)]
-        elapsed = (self.t_done or time.monotonic()) - self.started
+        elapsed = (self.t_done or self.clock()) - self.started
         field_s = self.field_time_s()
         worked = sum(hi - lo for b in self.rows.values() for _, lo, hi in b.spans)
         return {
@@ -139,7 +110,8 @@ class Coordinator:
             "energy_per_row_wh": {i: round(b.energy_wh, 3) for i, b in self.rows.items()},
             "robots": {r.id: {"online": r.online, "state": r.state.state, "row": r.row, "end": r.end,
                               "job": r.job.kind + f" {r.job.row}" if r.job else None, "block": r.block,
-                              "rows_done": r.rows_done, "waiting": r.waiting, "out": r.out}
+                              "rows_done": r.rows_done, "waiting": r.waiting, "out": r.out,
+                              "instance": r.state.instance, "offline_since": r.offline_since}
                        for r in self.robots.values()},
             "spans": {i: [[rid, round(lo, 3), round(hi, 3)] for rid, lo, hi in b.spans] for i, b in self.rows.items()},
             "overlap_m": {i: round(overlap([(lo, hi) for _, lo, hi in b.spans]), 3) for i, b in self.rows.items()},
@@ -152,7 +124,7 @@ class Coordinator:
         return round(max(spans), 2) if spans else None
 
     def note(self, what: str, **kw: Any) -> None:
-        entry = {"wall": round(time.monotonic() - self.started, 3), "what": what, **kw}
+        entry = {"wall": round(self.clock() - self.started, 3), "what": what, **kw}
         self.log.append(entry)
         log.info("fleet_" + what, **kw)
 
@@ -163,14 +135,20 @@ class Coordinator:
             tg.create_task(self._planner())
             while not self.finished.is_set():
                 try:
+                    props = Properties(PacketTypes.CONNECT)
+                    props.MaximumPacketSize = MAX_PACKET
                     async with aiomqtt.Client(host, port, username=self.s.username, password=self.password,
-                                              identifier="idrive-coordinator", socket_options=NODELAY,
-                                              protocol=aiomqtt.ProtocolVersion.V5,
-                                              keepalive=10, timeout=10) as client:
+                                              identifier=self.s.username or "idrive-coordinator",
+                                              socket_options=NODELAY, protocol=aiomqtt.ProtocolVersion.V5,
+                                              properties=props, keepalive=10, timeout=10) as client:
                         self.client = client
                         await client.subscribe(self.topics.all_robots("state"), qos=1)
                         await client.subscribe(self.topics.all_robots("event"), qos=1)
                         await client.subscribe(self.topics.all_robots("reply"), qos=1)
+                        # retained ones keep their flag; our own commands are not sent back to us
+                        flagged = SubscribeOptions(qos=1, noLocal=True, retainAsPublished=True)
+                        await client.subscribe(self.topics.all_robots("cmd"), options=flagged)
+                        await client.subscribe(self.topics.estop, options=flagged)
                         self.connected = True
                         self.note("connected")
                         self._dirty.set()
@@ -187,13 +165,21 @@ class Coordinator:
 
     async def _read(self, client: aiomqtt.Client) -> None:
         async for msg in client.messages:
+            payload = msg.payload if isinstance(msg.payload, bytes | bytearray) else str(msg.payload).encode()
+            if msg.topic.value == self.topics.estop:
+                if msg.retain and payload:  # left there on purpose or not: every robot obeys it on each connect
+                    self.note("retained_estop", bytes=len(payload), detail="every robot stops on each connect "
+                              "while it stays: clear it on the broker (an empty retained message)")
+                continue
             who = self.topics.robot_of(msg.topic.value)
             if who is None:
                 continue
             rid, kind = who
-            payload = msg.payload if isinstance(msg.payload, bytes | bytearray) else str(msg.payload).encode()
             try:
-                if kind == "state":
+                if kind == "cmd":
+                    if msg.retain and payload:
+                        self._spawn(self._clear_retained(msg.topic.value, rid[:64], len(payload)))
+                elif kind == "state":
                     self.on_state(rid, decode_state(payload))
                 elif kind == "event":
                     self.on_event(rid, decode_event(payload).model_dump())
@@ -204,8 +190,22 @@ class Coordinator:
             self._dirty.set()
             if self.finished.is_set():
                 with contextlib.suppress(aiomqtt.MqttError):
-                    await client.publish(self.topics.coordinator, dumps(self.status()), qos=1, retain=True)
+                    await client.publish(self.topics.coordinator, self.status_payload(), qos=1, retain=True)
                 return
+
+    async def _clear_retained(self, topic: str, rid: str, size: int) -> None:
+        with contextlib.suppress(aiomqtt.MqttError):
+            if self.client is not None:
+                await self.client.publish(topic, b"", qos=1, retain=True)
+                self.note("retained_cleared", robot=rid, bytes=size)
+
+    def status_payload(self) -> bytes:
+        """The status, within the broker's message size limit (a big field's spans left out, said so)."""
+        out = dumps(self.status())
+        if len(out) <= MAX_PAYLOAD:
+            return out
+        st = {k: v for k, v in self.status().items() if k not in ("spans", "overlap_m", "energy_per_row_wh")}
+        return dumps({**st, "trimmed": "spans, overlap_m and energy_per_row_wh: see the status socket"})
 
     async def send(self, rid: str, req: dict[str, Any]) -> None:
         if self.client is None:
@@ -213,41 +213,6 @@ class Coordinator:
         await self.client.publish(self.topics.cmd(rid), dumps(req), qos=1)
 
     # ---- what the robots say -------------------------------------------------------------------
-    def on_state(self, rid: str, st: RobotState) -> None:
-        if st.robot != rid:
-            raise FleetMessageError(f"state.robot: {st.robot!r} on the topic of {rid!r}")
-        r = self.robots.get(rid)
-        if r is None:
-            if not st.online:
-                return  # a retained will of a robot we never saw
-            r = self.robots[rid] = Robot(rid, st)
-            self.first_seen = self.first_seen or time.monotonic()
-            self.note("robot_seen", robot=rid, state=st.state)
-        prev_online = r.online
-        if st.online and st.x_m is None and r.state.x_m is not None:
-            st = st.model_copy(update={"x_m": r.state.x_m, "y_m": r.state.y_m})
-        if st.online:
-            r.state = st
-        r.online = st.online
-        if prev_online and not st.online:
-            self.stats["offline"] += 1
-            self.note("robot_offline", robot=rid, row=r.row, job=r.job.kind if r.job else None)
-            self._lose(r, "offline (last will)")
-        elif st.online and not prev_online:
-            self.note("robot_back", robot=rid, state=st.state)
-            if r.out is None and r.placed:
-                r.out = "came back after its rows were handed on: needs an operator"
-            if st.state in ("RUNNING", "PAUSED") and self.client is not None:
-                self._spawn(self._quiet_send(rid, "mission.abort"))
-        elif st.online and st.state in ("FAULT", "ESTOP") and r.out is None and r.placed:
-            self.note("robot_stopped", robot=rid, state=st.state, reasons=st.reasons[:3])
-            self._lose(r, st.state)
-        elif st.online and st.state == "PAUSED" and r.job is not None and st.assignment == r.job.id \
-                and st.policy == "pause" and self.client is not None and r.resumed != (r.job.id, st.broker_lost):
-            # it paused on its own when the broker went away (its local policy): the broker is back
-            r.resumed = (r.job.id, st.broker_lost)
-            self._spawn(self._quiet_send(rid, "mission.resume"))
-
     def _spawn(self, coro: Any) -> None:
         task = asyncio.get_running_loop().create_task(coro)
         self._tasks.add(task)
@@ -369,12 +334,12 @@ class Coordinator:
                     except aiomqtt.MqttError:
                         break
             if all(b.done(self.plan.length_m) for b in self.rows.values()) and not self.finished.is_set():
-                self.t_done = time.monotonic()
+                self.t_done = self.clock()
                 self.note("field_done", **{k: self.stats[k] for k in ("conflicts_avoided", "reassignments")})
                 self.finished.set()
                 if self.client is not None:
                     with contextlib.suppress(aiomqtt.MqttError):
-                        await self.client.publish(self.topics.coordinator, dumps(self.status()), qos=1, retain=True)
+                        await self.client.publish(self.topics.coordinator, self.status_payload(), qos=1, retain=True)
                 return
 
     def _ready_to_split(self) -> bool:
@@ -382,7 +347,7 @@ class Coordinator:
         if self.expected is not None:
             return len(online) >= self.expected
         return bool(online) and self.first_seen is not None and \
-            time.monotonic() - self.first_seen >= self.s.robots_wait_s
+            self.clock() - self.first_seen >= self.s.robots_wait_s
 
     def _place(self, r: Robot) -> None:
         st = r.state
@@ -396,7 +361,8 @@ class Coordinator:
         r.placed = True
 
     def plan_step(self) -> list[tuple[str, dict[str, Any]]]:
-        """The jobs to send now (pure on the coordinator's picture; called whenever it changes)."""
+        """The jobs to send now (pure on the coordinator's picture and its clock; called whenever it changes)."""
+        self._expire()
         if not self.split_done:
             if not self._ready_to_split():
                 return []
@@ -434,11 +400,11 @@ class Coordinator:
 
     def _standing(self, edge: int, exclude: str) -> set[int]:
         return {o.row for o in self.robots.values() if o.id != exclude and o.placed and o.job is None
-                and o.end == edge and o.online}
+                and o.end == edge and (o.online or o.offline_since is not None)}
 
     def _too_close(self, r: Robot, row: int) -> str | None:
-        for o in self.robots.values():
-            if o.id == r.id or not o.online or not o.placed:
+        for o in self.robots.values():  # one offline within its grace still holds its row
+            if o.id == r.id or not o.placed or not (o.online or o.offline_since is not None):
                 continue
             if o.job is not None and o.job.kind == "row" and \
                     abs(o.job.row - row) * self.plan.spacing_m < self.s.min_distance_m - 1e-9:
@@ -504,7 +470,7 @@ class Coordinator:
     def _issue(self, r: Robot, job: Job) -> None:
         r.job = job
         r.waiting = None
-        job.issued = time.monotonic()
+        job.issued = self.clock()
         st = r.state
         job.started_pose = (st.x_m, st.y_m) if st.x_m is not None and st.y_m is not None else None
         job.energy0 = st.energy_wh

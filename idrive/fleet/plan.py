@@ -46,6 +46,9 @@ class CoordinatorSettings(BaseModel):
     robots_wait_s: float = Field(2.0, ge=0, le=600, description="real seconds to wait for robots before the "
                                  "first split")
     socket: str | None = Field(None, description="JSON-RPC status socket (default: none)")
+    offline_grace_s: float = Field(15.0, ge=0, le=600, description="real seconds a robot gone offline (its last "
+                                   "will) keeps its job and rows: back within them, still on its job, it goes on; "
+                                   "after them its rows are handed on")
 
 
 @dataclass(frozen=True)

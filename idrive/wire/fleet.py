@@ -10,11 +10,14 @@ Topics, under ``prefix`` (``[fleet] topic_prefix``):
 | topic | who publishes | retained | payload |
 | --- | --- | --- | --- |
 | ``P/robot/ID/state`` | the robot (last will: ``online: false``) | yes | ``RobotState`` |
-| ``P/robot/ID/cmd`` | the coordinator | no | a JSON-RPC request (mission.start, ...) |
+| ``P/robot/ID/cmd`` | the coordinator | never (a robot runs no retained command) | a JSON-RPC request |
 | ``P/robot/ID/reply`` | the robot | no | its JSON-RPC reply |
 | ``P/robot/ID/event`` | the robot | no | ``RobotEvent``: mission ends, e-stop acks, broker-loss actions |
-| ``P/estop`` | anyone with the fleet's credentials | no | ``{"reason": ..., "seq": ...}`` |
+| ``P/estop`` | anyone with the fleet's credentials | no (a retained one holds every robot) | ``{"reason": ...}`` |
 | ``P/coordinator/state`` | the coordinator | yes | its progress (``idrive fleet run``'s status) |
+
+``MAX_PAYLOAD`` bounds every message of ours, and the broker and the robot's client are sized from it
+(``MAX_PACKET``): a bigger message is dropped by the broker and never reaches a robot's memory.
 """
 
 from __future__ import annotations
@@ -32,6 +35,9 @@ from idrive.errors import format_validation_error
 # every client sends at once: an e-stop waits for no ACK of an earlier packet (Nagle)
 NODELAY = ((socket.IPPROTO_TCP, socket.TCP_NODELAY, 1),)
 MAX_PAYLOAD = 64 * 1024  # the longest message of ours; an assignment is ~1 KB
+# the longest MQTT packet that carries one: the payload, its topic (a prefix of at most 200 characters and
+# a robot id of 64), MQTT 5 properties and the fixed header, with room to spare
+MAX_PACKET = MAX_PAYLOAD + 4096
 # the JSON-RPC methods a fleet command may call: motion under the robot's roles, never config or logs
 FLEET_METHODS = ("mission.start", "mission.pause", "mission.resume", "mission.abort", "estop.reset", "status")
 ESTOP_DEFAULT = "fleet e-stop"
@@ -105,6 +111,10 @@ class RobotState(BaseModel):
     reasons: list[str] = Field(default_factory=list, max_length=20)
     broker_lost: int = Field(0, ge=0, description="times the broker was lost since start")
     policy: str | None = Field(None, max_length=300, description="'pause' while paused by the broker-loss policy")
+    instance: str | None = Field(None, max_length=120, description="this daemon's run (host:pid:tag): another "
+                                 "instance on this robot's topic is a second daemon with the same robot_id")
+    duplicate: str | None = Field(None, max_length=500, description="set when the robot found its id in use "
+                                  "by another daemon: who, and how it was seen; it then takes no job")
 
 
 class RobotEvent(BaseModel):
@@ -203,6 +213,8 @@ def decode_estop(payload: bytes | bytearray | str) -> tuple[str, int | None]:
     return reason[:ESTOP_REASON_MAX], seq
 
 
-def offline_state(robot: str) -> bytes:
-    """The last will: the broker publishes it, retained, when the robot's connection dies."""
-    return dumps({"robot": robot, "online": False, "state": "offline"})
+def offline_state(robot: str, instance: str | None = None) -> bytes:
+    """The last will: the broker publishes it, retained, when the robot's connection dies (with the
+    instance, so that a will can be told from a second daemon's under the same robot id)."""
+    return dumps({"robot": robot, "online": False, "state": "offline",
+                  **({"instance": instance} if instance is not None else {})})
