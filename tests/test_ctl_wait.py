@@ -1,5 +1,5 @@
 """``idrive ctl`` returns once the call is accepted; ``--wait`` holds the lease until the motion is over;
-options anywhere on the line (issue 16). In-process: the daemon and ctl's own coroutine on one virtual-time loop."""
+options anywhere on the line. In-process: the daemon and ctl's own coroutine on one virtual-time loop."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The Foxglove live view (issue 16): ``[live]`` serves foxglove.websocket.v1 from the daemon's front.
+"""The Foxglove live view: ``[live]`` serves foxglove.websocket.v1 from the daemon's front.
 
 In-process on virtual time: a plain ``websockets`` client on the test's loop, as Foxglove Studio
 would connect, checks the handshake, the channels, the binary frames and every payload against the
@@ -207,7 +207,8 @@ def test_a_host_off_loopback_is_refused_unless_allowed(host: str) -> None:
     with pytest.raises(InputError) as err:
         sim_cfg(**{"live.host": host})
     assert any(e.startswith("live.host: ") and "loopback" in e and "allow_remote" in e for e in err.value.errors)
-    assert sim_cfg(**{"live.host": host, "live.allow_remote": True}).live.host == host
+    lan = {"live.host": host, "live.allow_remote": True, "live.server_names": ["robot.farm"]}
+    assert sim_cfg(**lan).live.host == host
 
 
 @pytest.mark.parametrize("host", ["127.0.0.1", "127.0.0.2", "::1", "localhost"])

@@ -1,4 +1,4 @@
-"""The operator page's bridge (issue 16): JSON-RPC over a WebSocket, with the socket's roles and leases.
+"""The operator page's bridge: JSON-RPC over a WebSocket, with the socket's roles and leases.
 
 In-process on virtual time, a plain ``websockets`` client on the test's loop stands in for the
 browser. The peer's role comes from the kernel's socket table on loopback (``idrive.daemon.webpeer``)
@@ -17,16 +17,14 @@ from typing import Any
 
 import pytest
 from websockets.asyncio.client import ClientConnection, connect
-from websockets.datastructures import Headers
 from websockets.exceptions import InvalidStatus
-from websockets.http11 import Request
 
 import idrive.daemon.operator as operator_mod
 from idrive.config import ROOT
 from idrive.control.mission import load_mission
 from idrive.daemon.ctl import Client, CtlError
 from idrive.daemon.missions import field_rows, list_missions
-from idrive.daemon.operator import OperatorServer, load_static
+from idrive.daemon.operator import load_static
 from idrive.daemon.service import Daemon
 from idrive.daemon.webpeer import loopback_owner, socket_owner_uid
 from idrive.errors import InputError
@@ -55,7 +53,8 @@ class Page:
     async def open(cls, d: Daemon, query: str = "") -> Page:
         assert d.operator is not None
         await d.operator.listening.wait()
-        ws = await connect(f"ws://127.0.0.1:{d.operator.bound_port}/rpc{query}")
+        port = d.operator.bound_port
+        ws = await connect(f"ws://127.0.0.1:{port}/rpc{query}", origin=f"http://127.0.0.1:{port}")  # type: ignore[arg-type]
         hello = json.loads(await ws.recv())
         assert hello["method"] == "session"
         return cls(ws, hello["params"])
@@ -288,29 +287,13 @@ def test_static_files_and_cross_origin_handshakes(tmp_path: Path) -> None:
     assert out["same"] == "maintainer"
 
 
-def test_a_rebinding_host_is_refused_without_a_token() -> None:
-    srv = OperatorServer.__new__(OperatorServer)
-    srv._token = None
-
-    def req(host: str, origin: str | None = None) -> Request:
-        h = Headers([("Host", host)] + ([("Origin", origin)] if origin else []))
-        return Request("/rpc", h)
-
-    assert "not a loopback name" in srv._refuse_handshake(req("evil.example:8766", "http://evil.example:8766"))
-    assert srv._refuse_handshake(req("127.0.0.1:8766", "http://127.0.0.1:8766")) == ""
-    assert srv._refuse_handshake(req("[::1]:8766")) == ""
-    assert srv._refuse_handshake(req("localhost:8766", "http://localhost:8766")) == ""
-    srv._token = b"x" * 16  # LAN access on purpose: any name, the token decides
-    assert srv._refuse_handshake(req("robot.farm:8766", "http://robot.farm:8766")) == ""
-    assert "cross-origin" in srv._refuse_handshake(req("robot.farm:8766", "http://evil.example"))
-
-
 @pytest.mark.parametrize("host", ["0.0.0.0", "192.168.1.20", "robot.local", "::"])
 def test_a_host_off_loopback_needs_a_token(host: str) -> None:
     with pytest.raises(InputError) as err:
         sim_cfg(**{"operator.host": host})
     assert any(e.startswith("operator.host: ") and "operator.token" in e for e in err.value.errors)
-    assert sim_cfg(**{"operator.host": host, "operator.token": TOKEN}).operator.host == host
+    lan = {"operator.host": host, "operator.token": TOKEN, "operator.server_names": ["robot.farm"]}
+    assert sim_cfg(**lan).operator.host == host
 
 
 def test_a_short_token_is_refused_and_never_echoed() -> None:

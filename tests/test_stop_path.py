@@ -1,4 +1,4 @@
-"""The stop path nothing can starve (issue 12): e-stops that always land and answer, budgets, leases.
+"""The stop path nothing can starve: e-stops that always land and answer, budgets, leases.
 
 In-process on virtual time (front and control share one loop there), except the last tests, which
 run the daemon as on the tablet: the control loop on its own thread, on real time.

@@ -13,8 +13,9 @@ second, e-stops on a fresh connection as ``idrive ctl estop`` does. Per attack i
 - faults raised while it ran (``/fault``), and the state after it: it must be IDLE with no reason;
 - the daemon's RSS before and after, and whether it is still alive.
 
-Goals (issue 12): e-stop p99 ≤ 20 ms and tick lateness ≤ 20 ms under every attack, no fault, RSS
-growth ≤ 10 MB.
+Goals: e-stop p99 ≤ 20 ms and tick lateness ≤ 20 ms under every attack, no fault, RSS growth ≤ 10 MB —
+a stuck operator page or a script gone wrong on the tablet must never delay a stop or the control tick,
+nor grow the daemon until the kernel kills it mid-mission.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from idrive.bench.abuse_doors import DOOR_ATTACKS, NOBODY, VIEWER_UID
 from idrive.bench.serve import ALL_DEVICES, device_sections
 from idrive.config import ROOT
 
@@ -43,12 +45,12 @@ ATTACKS: dict[str, str] = {
     "connect_flood": "connects and disconnects as fast as 4 processes can (~45k in 15 s before)",
     "estop_flood": "e-stops with 500-character reasons, as fast as one client can",
     "deep_and_odd": "3,000-deep nesting, NaN / 1e999 / lone-surrogate ids, over and over",
+    **DOOR_ATTACKS,
 }
 GOAL_MS = 20.0
 GOAL_RSS_MB = 10.0
 # the state the robot must be in after the attack: unchanged, except where the attack is e-stops
-EXPECTED_STATE = {"estop_flood": "ESTOP"}
-NOBODY = 65534
+EXPECTED_STATE: dict[str, tuple[str, ...]] = {"estop_flood": ("ESTOP",), "escaped_estop": ("ESTOP", "IDLE")}
 
 
 # ---- the attackers (each in its own process) -----------------------------------------------------
@@ -87,6 +89,10 @@ def _send_loop(path: str, seconds: float, line: bytes) -> int:
 
 
 def attack(name: str, path: str, seconds: float) -> dict[str, Any]:
+    if name in DOOR_ATTACKS:
+        from idrive.bench.abuse_doors import attack as door_attack
+
+        return door_attack(name, path, seconds)
     if name == "batch_discover":
         line = json.dumps([{"jsonrpc": "2.0", "method": "rpc.discover"}] * 1500).encode() + b"\n"
         return {"lines": _send_loop(path, seconds, line)}
@@ -132,7 +138,35 @@ def _rss_mb(pid: int) -> float:
     return float("nan")
 
 
-async def _probe(path: Path, seconds: float) -> dict[str, Any]:
+async def _web_lockout(doors: dict[str, Any]) -> list[str]:
+    """Root's own page and live view on fresh connections: each must get its role and its data."""
+    from websockets.asyncio.client import connect
+
+    out: list[str] = []
+    if not doors:
+        return out
+    page = f"ws://127.0.0.1:{doors['operator_port']}/rpc"
+    try:
+        async with connect(page, origin=f"http://127.0.0.1:{doors['operator_port']}", proxy=None,  # type: ignore[arg-type]
+                           open_timeout=5.0) as ws:
+            hello = json.loads(await asyncio.wait_for(ws.recv(), 5.0))
+            role = (hello.get("params") or {}).get("role")
+            if role in (None, "none"):
+                out.append(f"page: role {role} ({(hello.get('params') or {}).get('why')})")
+    except Exception as exc:
+        out.append(f"page: {type(exc).__name__}: {exc}"[:200])
+    try:
+        async with connect(f"ws://127.0.0.1:{doors['live_port']}/", subprotocols=["foxglove.websocket.v1"],  # type: ignore[list-item]
+                           proxy=None, open_timeout=5.0) as ws:
+            first = json.loads(await asyncio.wait_for(ws.recv(), 5.0))
+            if first.get("op") != "serverInfo":
+                out.append(f"live view: {str(first)[:120]}")
+    except Exception as exc:
+        out.append(f"live view: {type(exc).__name__}: {exc}"[:200])
+    return out
+
+
+async def _probe(path: Path, seconds: float, doors: dict[str, Any] | None = None) -> dict[str, Any]:
     """E-stop + reset at 20 Hz on one connection; an e-stop on a fresh connection each second."""
     from idrive.daemon.ctl import Client, CtlError
 
@@ -140,6 +174,7 @@ async def _probe(path: Path, seconds: float) -> dict[str, Any]:
     lat: list[float] = []
     failed = 0
     fresh_ok, fresh_failed, fresh_lat = 0, 0, []
+    calls_ok, lockouts = 0, 0  # root's own calls on a fresh connection: never "too many clients"
     fresh_errors: list[str] = []
     faults: list[str] = []
     watcher = await Client.connect(path)
@@ -170,6 +205,19 @@ async def _probe(path: Path, seconds: float) -> dict[str, Any]:
             except CtlError as exc:
                 fresh_failed += 1
                 fresh_errors.append(str(exc)[:200])
+            try:
+                c = await Client.connect(path)
+                try:
+                    await c.call("status", timeout=5.0)
+                    calls_ok += 1
+                finally:
+                    await c.close()
+            except CtlError as exc:
+                lockouts += 1
+                fresh_errors.append(f"status: {str(exc)[:200]}")
+            web = await _web_lockout(doors or {})
+            lockouts += len(web)
+            fresh_errors.extend(web)
         await asyncio.sleep(0.05)
     timing = await client.call("control.timing")
     while not watcher.notifications.empty():
@@ -185,6 +233,7 @@ async def _probe(path: Path, seconds: float) -> dict[str, Any]:
         "estop_p50_ms": round(_pct(ms, 0.5), 2), "estop_p99_ms": round(_pct(ms, 0.99), 2),
         "estop_max_ms": round(max(ms), 2) if ms else None, "estops": len(ms), "estop_failures": failed,
         "fresh_estops": fresh_ok, "fresh_estop_failures": fresh_failed, "fresh_errors": fresh_errors[:3],
+        "fresh_calls": calls_ok, "lockouts": lockouts,
         "fresh_estop_p50_ms": round(1e3 * statistics.median(fresh_lat), 2) if fresh_lat else None,
         "tick_late_max_ms": round(max(late), 2) if late else None,
         "faults": faults, "state_after": st["state"], "reasons_after": st["reasons"],
@@ -192,8 +241,21 @@ async def _probe(path: Path, seconds: float) -> dict[str, Any]:
     }
 
 
-def _write_config(tmp: Path, endpoints: dict[str, Any]) -> Path:
-    lines = ["[rpc]", "default_role = \"none\"", "", "[sim]", "seed = 1", "", *device_sections(endpoints)]
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port: int = s.getsockname()[1]
+        return port
+
+
+def _write_config(tmp: Path, endpoints: dict[str, Any], doors: dict[str, Any]) -> Path:
+    """The LAN set-up the README gives: the page with a token, the live view, a viewer user beside root."""
+    lines = ["[daemon]", "log_dir = \"\"", "",  # no recording: the attacks measure the front, not the disk
+             "[rpc]", "default_role = \"none\"", f"uid_roles = {{ {VIEWER_UID} = \"viewer\" }}", "",
+             "[operator]", "enabled = true", f"port = {doors['operator_port']}", f"token = \"{doors['token']}\"", "",
+             "[live]", "enabled = true", f"port = {doors['live_port']}", "",
+             *doors.get("fleet_lines", []),
+             "[sim]", "seed = 1", "", *device_sections(endpoints)]
     p = tmp / "abuse.toml"
     p.write_text("\n".join(lines), encoding="utf-8")
     return p
@@ -246,16 +308,25 @@ def run_abuse(seconds: float = 10.0, attacks: list[str] | None = None,
                                  stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env, cwd=ROOT,
                                  preexec_fn=_niced(nice))
         daemon: subprocess.Popen[bytes] | None = None
+        broker: Any = None
         try:
             assert serve.stdout is not None
             endpoints = json.loads(serve.stdout.readline())
-            cfg = _write_config(tmp, endpoints)
+            doors: dict[str, Any] = {"operator_port": _free_port(), "live_port": _free_port(),
+                                     "token": os.urandom(12).hex()}
+            broker = _start_broker(tmp, doors) if any(n.startswith("mqtt_") for n in names) else None
+            env["IDRIVE_ABUSE_TARGETS"] = json.dumps(doors)
+            cfg = _write_config(tmp, endpoints, doors)
             sock = tmp / "idrive.sock"
             log = open(tmp / "daemon.log", "wb")  # noqa: SIM115 — closed below
             daemon = subprocess.Popen([sys.executable, "-m", "idrive.cli", "run", "--config", str(cfg),
                                        "--socket", str(sock)], stdout=log, stderr=subprocess.STDOUT, env=env,
                                       cwd=ROOT, preexec_fn=_niced(nice))
-            asyncio.run(_wait_ready(sock, daemon))
+            try:
+                asyncio.run(_wait_ready(sock, daemon))
+            except RuntimeError as exc:  # say why: the daemon's own last words
+                tail = (tmp / "daemon.log").read_text(errors="replace").strip().splitlines()[-5:]
+                raise RuntimeError(f"{exc}; its log ends: " + " | ".join(tail)) from None
             results["daemon_nice"] = _nice_of(daemon.pid)
             results["unit_nice"] = nice
             # the second client (this process) at the daemon's priority too, as an operator panel or an
@@ -277,19 +348,23 @@ def run_abuse(seconds: float = 10.0, attacks: list[str] | None = None,
                                             env=env, cwd=ROOT, preexec_fn=_niced(own_nice))
                            for _ in range(3 if name == "connect_flood" else 0)]
                 time.sleep(0.3)
-                probe = asyncio.run(_probe(sock, max(1.0, seconds - 0.6)))
+                probe = asyncio.run(_probe(sock, max(1.0, seconds - 0.6), doors))
                 a_out, a_err = attacker.communicate(timeout=seconds + 30)
                 for h in helpers:
                     h.wait(timeout=seconds + 30)
                 alive = daemon.poll() is None
-                r = {"attack": ATTACKS[name], **probe, "attacker": _last_json(a_out) or a_err.decode()[-300:],
+                got = _last_json(a_out)
+                r = {"attack": ATTACKS[name], **probe, "attacker": got or a_err.decode()[-300:],
+                     "accepted": got.get("accepted", 0) if isinstance(got, dict) else None,
+                     "load_1min": round(os.getloadavg()[0], 2),
                      "rss_before_mb": round(rss0, 1), "rss_after_mb": round(_rss_mb(daemon.pid), 1) if alive else None,
                      "daemon_alive": alive}
                 r["rss_growth_mb"] = round(r["rss_after_mb"] - rss0, 1) if alive else None
                 late = probe["tick_late_max_ms"] or 0.0
                 r["ok"] = bool(alive and probe["estop_p99_ms"] <= GOAL_MS and late <= GOAL_MS
-                               and not probe["faults"] and probe["state_after"] == EXPECTED_STATE.get(name, "IDLE")
-                               and not probe["fresh_estop_failures"] and r["rss_growth_mb"] <= GOAL_RSS_MB)
+                               and not probe["faults"] and probe["state_after"] in EXPECTED_STATE.get(name, ("IDLE",))
+                               and not probe["fresh_estop_failures"] and not probe["lockouts"]
+                               and r["accepted"] == 0 and r["rss_growth_mb"] <= GOAL_RSS_MB)
                 results[name] = r
                 say(_line(name, r))
                 for f in probe["faults"][:3]:
@@ -298,6 +373,8 @@ def run_abuse(seconds: float = 10.0, attacks: list[str] | None = None,
                     break
         finally:
             _niced(own_nice)()  # lowering it again is allowed only to root: a no-op otherwise
+            if broker is not None:
+                broker.stop()
             for p in (daemon, serve):
                 if p is not None and p.poll() is None:
                     p.terminate()
@@ -335,9 +412,17 @@ async def _wait_ready(sock: Path, daemon: subprocess.Popen[bytes], timeout: floa
     raise RuntimeError("idrive run did not become ready")
 
 
+def _start_broker(tmp: Path, doors: dict[str, Any]) -> Any:
+    from idrive.bench.abuse_mqtt import start_broker
+
+    return start_broker(tmp, doors)
+
+
 def _line(name: str, r: dict[str, Any]) -> str:
-    return (f"{name:<22} estop p50 {r['estop_p50_ms']:6.2f} ms p99 {r['estop_p99_ms']:6.2f} ms "
-            f"(fresh: {r['fresh_estops']} ok, {r['fresh_estop_failures']} failed)  tick late max "
+    return (f"{name:<22} load {r['load_1min']:5.2f}  accepted {r['accepted']}  "
+            f"estop p50 {r['estop_p50_ms']:6.2f} ms p99 {r['estop_p99_ms']:6.2f} ms "
+            f"(fresh: {r['fresh_estops']} ok, {r['fresh_estop_failures']} failed; lock-outs {r['lockouts']})  "
+            f"tick late max "
             f"{r['tick_late_max_ms']} ms  faults {len(r['faults'])}  after {r['state_after']}  "
             f"RSS {r['rss_before_mb']} -> {r['rss_after_mb']} MB  alive {r['daemon_alive']}  "
             f"{'ok' if r['ok'] else 'MISSED'}")

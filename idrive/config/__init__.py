@@ -29,6 +29,7 @@ from hal.errors import BackendNotFound
 from hal.interfaces import Device
 from hal.registry import backend_class, simulator_class
 from idrive.config.fleet import FleetConfig
+from idrive.config.web import WILDCARD_HOSTS, HostName, WebOrigin
 from idrive.errors import InputError, format_validation_error, read_toml
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -154,7 +155,7 @@ def _directory_or_creatable(path: str) -> str:
     Not a permission check: that needs the daemon's user (``config check --strict`` and ``idrive run``
     try it)."""
     if not path.strip() or "\0" in path:
-        raise ValueError("give a directory path, or leave the key out")
+        raise ValueError("give a directory path, leave the key out for the default, or \"\" for none")
     p = Path(path)
     if os.path.lexists(p) and not os.path.isdir(p):
         raise ValueError(f"{path} exists and is not a directory")
@@ -182,7 +183,8 @@ class EstimatorConfig(_Strict):
     lateral_m_per_rtm: float = Field(0.001, ge=0, le=0.1, description="sideways slip per sqrt(m) of slide travel")
     pivot_m_per_rtrad: float = Field(0.01, ge=0, le=1, description="doubt of the turning spike's place per sqrt(rad)")
     still_m_per_rts: float = Field(5e-5, ge=0, le=0.01, description="a standing frame settles this much per sqrt(s) "
-                                   "(more doubt here makes the estimate under-confident: issue 14's NEES)")
+                                   "(more doubt here makes the estimate under-confident: the NEES mean falls "
+                                   "under its χ²(3) value of 3)")
     max_position_sigma_m: float = Field(0.15, gt=0, le=5, description="dead reckoning beyond this: pause")
     resume_position_sigma_m: float = Field(0.03, gt=0, le=5, description="... and resume once back under this")
     publish_hz: float = Field(50.0, ge=1, le=1000, description=(
@@ -210,7 +212,9 @@ class DaemonConfig(_Strict):
                            description="supervisor tick: timeouts and the failsafe table are evaluated on it")
     socket: str | None = Field(None, description="JSON-RPC unix socket path (default: $RUNTIME_DIRECTORY/idrive.sock)")
     log_dir: str | None = Field(None, description="record every bus message to MCAP files here (a directory, "
-                                "created if missing); unset: no recording")
+                                "created if missing); unset: $STATE_DIRECTORY/recordings under systemd, else "
+                                "$XDG_STATE_HOME/idrive/recordings (~/.local/state/idrive/recordings); \"\": "
+                                "no recording")
 
     @field_validator("socket")
     @classmethod
@@ -228,7 +232,7 @@ class DaemonConfig(_Strict):
     @field_validator("log_dir")
     @classmethod
     def _log_dir(cls, v: str | None) -> str | None:
-        return v if v is None else _directory_or_creatable(v)
+        return v if v is None or v == "" else _directory_or_creatable(v)  # "": recording off, on purpose
 
 
 Role = Literal["viewer", "operator", "maintainer"]
@@ -263,7 +267,13 @@ class RpcConfig(_Strict):
     accept_rate_hz: float = Field(20.0, gt=0, le=100_000, description="new connections per second from one "
                                                                     "peer process")
     accept_burst: float = Field(20.0, ge=1, le=100_000, description="new connections at once from one process")
-    max_clients_per_uid: int = Field(8, ge=1, le=1024, description="connections one peer uid may hold")
+    max_clients_per_uid: int = Field(8, ge=1, le=1024, description="connections one peer uid may hold over the "
+                                                                   "socket, the operator page and the live view "
+                                                                   "together (an e-stop is served beyond it)")
+    reserved_slots: int = Field(1, ge=0, le=64, description=(
+        "slots of each surface (the socket's rpc.max_clients, operator.max_clients and the page's e-stop-only "
+        "slots, live.max_clients) kept for peers whose role is operator or maintainer; at most all but one; "
+        "a peer without such a role also holds at most half of the rest"))
     uid_roles: dict[Id, UidRole] = Field(
         default_factory=dict, description="peer uid -> role (wins over gid_roles); \"none\": e-stop only",
         json_schema_extra=_NUMERIC_KEYS)
@@ -314,6 +324,16 @@ class LiveConfig(_Strict):
     enabled: bool = Field(False, description="serve the live view (ws://host:port, subprotocol foxglove.websocket.v1)")
     allow_remote: bool = Field(False, description="allow a host other than loopback (anyone on that network "
                                                   "can watch the robot)")
+    server_names: list[HostName] = Field(
+        [], max_length=32,
+        description="host names and addresses (no port, no scheme) viewers on the network connect by, e.g. "
+                    "robot.farm or 192.168.1.20; localhost, 127.0.0.1, [::1] and a specific listen host are "
+                    "always served; any other Host is refused (DNS rebinding)")
+    allowed_origins: list[WebOrigin] = Field(
+        [], max_length=32,
+        description="web pages (scheme://host[:port]) allowed to watch besides this server's own, e.g. "
+                    "https://app.foxglove.dev; clients that send no Origin and desktop viewers (file://) "
+                    "are always admitted, any other browser page is refused")
     host: str = Field("127.0.0.1", min_length=1, max_length=253,
                       description="address to listen on; loopback (127.0.0.1, ::1, localhost) unless allow_remote")
     port: int = Field(8765, ge=1, le=65535, description="TCP port (Foxglove's default is 8765)")
@@ -331,6 +351,10 @@ class LiveConfig(_Strict):
         if not is_loopback(v) and not info.data.get("allow_remote", False):
             raise ValueError(f"{v!r} is not a loopback address: the live view would be open to the network; "
                              "use 127.0.0.1, or set live.allow_remote = true on purpose")
+        if v in WILDCARD_HOSTS and info.data.get("server_names") == []:
+            raise ValueError(f"{v!r} listens on every interface, but live.server_names is empty: a viewer "
+                             "on the network would be refused (its Host is not a name this server serves); "
+                             "list the names and addresses it connects by")
         return v
 
 
@@ -370,6 +394,11 @@ class OperatorConfig(_Strict):
     token: SecretStr | None = Field(None, description="a shared secret (≥ 16 characters) that lets a browser "
                                                       "from the network in; required for a non-loopback host")
     token_role: Role = Field("operator", description="role of a browser that presents the token")
+    server_names: list[HostName] = Field(
+        [], max_length=32,
+        description="host names and addresses (no port, no scheme) browsers on the network open the page by, "
+                    "e.g. robot.farm or 192.168.1.20; localhost, 127.0.0.1, [::1] and a specific listen host are "
+                    "always served; any other Host is refused, token or not (DNS rebinding)")
     host: str = Field("127.0.0.1", min_length=1, max_length=253,
                       description="address to listen on; loopback (127.0.0.1, ::1, localhost) unless a token is set")
     port: int = Field(8766, ge=1, le=65535, description="TCP port of the page and its WebSocket (/rpc)")
@@ -390,6 +419,10 @@ class OperatorConfig(_Strict):
         if not is_loopback(v) and info.data.get("token") is None:
             raise ValueError(f"{v!r} is not a loopback address: the operator page would be open to the network; "
                              "use 127.0.0.1, or set operator.token (≥ 16 characters) for LAN access")
+        if v in WILDCARD_HOSTS and info.data.get("server_names") == []:
+            raise ValueError(f"{v!r} listens on every interface, but operator.server_names is empty: a browser "
+                             "on the network would be refused (its Host is not a name this page serves); "
+                             "list the names and addresses it opens the page by")
         return v
 
 
@@ -422,8 +455,8 @@ class RecorderConfig(BaseModel):
     encoding: Literal["protobuf", "json"] = Field("protobuf", description=(
         "message encoding of the recording: protobuf (binary, about 80 % of JSON's size at full rates, most "
         "of either being sensor noise; Foxglove and the mcap tools read it through the schemas in the file) "
-        "or json (text, for jq); idrive log reads both. /log and the recorder's own /recorder/* topics are "
-        "JSON either way"))
+        "or json (text, for jq); idrive log reads both. Every topic is in the encoding chosen, /log, /fault, "
+        "/field/rows and the recorder's own /recorder/* included"))
     chunk_s: float = Field(1.0, ge=0.1, le=60.0, description=(
         "close (compress, write, and with fsync sync) a chunk this often (s): what a power cut can lose at "
         "most; longer chunks compress better"))

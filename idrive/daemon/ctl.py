@@ -13,7 +13,17 @@ ctl stays connected, sends ``heartbeat`` and prints the status at each state cha
 motion is over (IDLE, PAUSED, FAULT, ESTOP); Ctrl-C then pauses the mission (the lease runs out).
 Options may come anywhere on the line (``idrive ctl mission.start steps=... --wait``).
 
+``idrive ctl mission.start file=configs/missions/row.toml``: a mission file, read and validated
+here, its steps sent (``mission_file``).
+
 ``idrive ctl watch``: a live status line from ``/status`` telemetry.
+
+``idrive ctl estop`` does not give up on a busy daemon: a refused connection (no listener yet, a
+full accept queue), a connection closed without an answer, a ``TOO_MANY_CLIENTS`` refusal (from a
+daemon that refuses before reading) are retried, with a short back-off, on a fresh connection until
+an answer comes or ``--timeout`` runs out. It exits 0 whenever the daemon reports ESTOP: an e-stop
+whose reply is an error all the same (its data says the e-stop ran, or ``status`` says ESTOP) is a
+stopped robot, said on stderr, not a failure.
 """
 
 from __future__ import annotations
@@ -44,11 +54,16 @@ MOTION = {"mission.start", "mission.resume", "maneuver.straight", "maneuver.turn
 
 
 class CtlError(Exception):
-    def __init__(self, code: int, message: str, exit_code: int = EXIT_RPC_ERROR) -> None:
+    def __init__(self, code: int, message: str, exit_code: int = EXIT_RPC_ERROR, retry: bool = False) -> None:
         super().__init__(message)
         self.code = code
         self.message = message
         self.exit_code = exit_code
+        self.retry = retry  # the daemon may answer on another try (refused, no answer): an e-stop tries again
+
+
+TOO_MANY_CLIENTS = -32004  # idrive.wire.jsonrpc.AppError.TOO_MANY_CLIENTS (ctl imports nothing of the daemon's)
+ESTOP_BACKOFF_S = (0.02, 0.05, 0.1, 0.2, 0.3)  # then 0.3 s between tries, until --timeout
 
 
 def client_socket_path(override: str | None = None) -> Path:
@@ -77,6 +92,33 @@ def parse_params(items: list[str]) -> dict[str, Any]:
         except ValueError:
             params[key] = raw
     return params
+
+
+def mission_file(method: str, params: dict[str, Any]) -> dict[str, Any]:
+    """``mission.start file=PATH``: the mission file read and checked here, and its own steps (and
+    field) sent, as the operator page sends a listed file's. The daemon never reads a path a client
+    names; a bad file is a usage error (exit 2) naming the file and the field, before any connection.
+    The steps' strokes are checked against the robot's by the daemon, which knows it."""
+    if "file" not in params:
+        return params
+    if method != "mission.start":
+        raise CtlError(0, f"file= (a mission file) is for mission.start, not {method}", EXIT_USAGE)
+    rest = dict(params)
+    path = Path(str(rest.pop("file")))
+    if "steps" in rest or "field" in rest:
+        raise CtlError(0, "give file= or steps= (and field=), not both", EXIT_USAGE)
+    from idrive.control.mission import parse_mission
+    from idrive.errors import InputError, read_toml
+
+    try:
+        data = read_toml(path)
+        parse_mission(data, math.inf, str(path))
+    except InputError as exc:
+        raise CtlError(0, exc.report(), EXIT_USAGE) from None
+    out: dict[str, Any] = {"name": rest.pop("name", data.get("name", path.stem)), "steps": data["steps"]}
+    if data.get("field") is not None:
+        out["field"] = data["field"]
+    return {**out, **rest}
 
 
 SERVICE_USER = "idrive"  # systemd/idrive.service's User=
@@ -161,15 +203,18 @@ class Client:
                 sock.close()
                 raise
             reader, writer = await asyncio.open_unix_connection(sock=sock, limit=limit)
-        except (FileNotFoundError, ConnectionRefusedError) as exc:
+        except FileNotFoundError as exc:
             raise CtlError(0, f"cannot connect to {path}: {exc.strerror} (is `idrive run` running?)",
                            EXIT_UNREACHABLE) from None
+        except ConnectionRefusedError as exc:  # a socket file with nobody listening: a daemon (re)starting
+            raise CtlError(0, f"cannot connect to {path}: {exc.strerror} (is `idrive run` running?)",
+                           EXIT_UNREACHABLE, retry=True) from None
         except PermissionError:
             raise CtlError(0, f"cannot connect to {path}: permission denied (are you in the daemon's group?)",
                            EXIT_UNREACHABLE) from None
         except (BlockingIOError, TimeoutError):
             raise CtlError(0, f"cannot connect to {path}: the daemon's accept queue stayed full for "
-                              f"{patience_s:g} s", EXIT_UNREACHABLE) from None
+                              f"{patience_s:g} s", EXIT_UNREACHABLE, retry=True) from None
         uid = server_uid(writer)
         trusted = trusted_server_uids(trust_uids)
         if uid is not None and uid not in trusted:
@@ -197,27 +242,35 @@ class Client:
         finally:
             for fut in self._pending.values():
                 if not fut.done():
-                    fut.set_exception(CtlError(0, "the daemon closed the connection", EXIT_UNREACHABLE))
+                    fut.set_exception(CtlError(0, "the daemon closed the connection", EXIT_UNREACHABLE, retry=True))
             self._pending.clear()
 
     async def call(self, method: str, params: dict[str, Any] | None = None, timeout: float = 10.0) -> Any:
+        reply = await self.request(method, params, timeout)
+        if "error" in reply:
+            err = reply["error"]
+            raise CtlError(err.get("code", 0), err.get("message", ""))
+        return reply.get("result")
+
+    async def request(self, method: str, params: dict[str, Any] | None = None, timeout: float = 10.0) -> dict[str, Any]:
+        """The reply object as it came, error or result."""
         id_ = next(self._ids)
         fut: asyncio.Future[dict[str, Any]] = asyncio.get_running_loop().create_future()
         self._pending[id_] = fut
         req: dict[str, Any] = {"jsonrpc": "2.0", "method": method, "id": id_}
         if params:
             req["params"] = params
-        self.writer.write(json.dumps(req, separators=(",", ":")).encode() + b"\n")
-        await self.writer.drain()
         try:
+            self.writer.write(json.dumps(req, separators=(",", ":")).encode() + b"\n")
+            await self.writer.drain()
             async with asyncio.timeout(timeout):
-                reply = await fut
+                return await fut
         except TimeoutError:
-            raise CtlError(0, f"no reply to {method} in {timeout} s", EXIT_UNREACHABLE) from None
-        if "error" in reply:
-            err = reply["error"]
-            raise CtlError(err.get("code", 0), err.get("message", ""))
-        return reply.get("result")
+            raise CtlError(0, f"no reply to {method} in {timeout:g} s", EXIT_UNREACHABLE, retry=True) from None
+        except ConnectionError:
+            raise CtlError(0, "the daemon closed the connection", EXIT_UNREACHABLE, retry=True) from None
+        finally:
+            self._pending.pop(id_, None)
 
     async def close(self) -> None:
         self._task.cancel()
@@ -239,7 +292,8 @@ def status_line(st: dict[str, Any]) -> str:
             + (f"  [{'; '.join(reasons)}]" if reasons else ""))
 
 
-async def watch(client: Client, out: Any = sys.stdout, once: bool = False) -> int:
+async def watch(client: Client, out: Any = None, once: bool = False) -> int:
+    out = out if out is not None else sys.stdout  # the one in force now, not at import (a redirect, a test)
     tty = out.isatty()
     await client.call("subscribe", {"topics": ["/status"], "max_rate_hz": 10})
     st = await client.call("status")
@@ -269,15 +323,84 @@ async def hold(client: Client, lease_s: float, out: Any = None) -> int:
         await asyncio.sleep(lease_s / 4)
 
 
+async def estop(path: str | Path, params: dict[str, Any] | None, timeout: float, trust_uids: Iterable[int] = (),
+                err: Any = None) -> dict[str, Any]:
+    """``idrive ctl estop``: e-stop, trying again on a fresh connection until the daemon answers or
+    ``timeout`` runs out; the robot's e-stop as the daemon reports it (CtlError when it does not)."""
+    err = err if err is not None else sys.stderr
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + timeout
+    last = "no answer"
+    for attempt in itertools.count():
+        if attempt:
+            await asyncio.sleep(min(ESTOP_BACKOFF_S[min(attempt - 1, len(ESTOP_BACKOFF_S) - 1)],
+                                    max(0.0, deadline - loop.time())))
+        left = deadline - loop.time()
+        if left <= 0:
+            break
+        try:
+            client = await Client.connect(path, trust_uids=trust_uids, patience_s=min(2.0, left))
+        except CtlError as exc:
+            if not exc.retry:
+                raise
+            last = exc.message
+            continue
+        try:
+            try:
+                reply = await client.request("estop", params, timeout=max(0.05, deadline - loop.time()))
+            except CtlError as exc:  # closed without a word, or silent: try again
+                last = exc.message
+                continue
+            if "result" in reply:
+                return dict(reply["result"])
+            error = reply.get("error") or {}
+            if error.get("code") == TOO_MANY_CLIENTS:  # refused before it was read: not an answer to it
+                last = f"error {error.get('code')}: {error.get('message', '')}"
+                continue
+            ran = (error.get("data") or {}).get("estop") if isinstance(error.get("data"), dict) else None
+            state = ran.get("state") if isinstance(ran, dict) else await _state_of(client, path, trust_uids)
+            if state == "ESTOP":
+                err.write(f"the daemon reports ESTOP; its reply to the estop was error {error.get('code')}: "
+                          f"{error.get('message', '')}\n")
+                return dict(ran) if isinstance(ran, dict) else {"state": "ESTOP"}
+            raise CtlError(error.get("code", 0), error.get("message", ""))
+        finally:
+            await client.close()
+    raise CtlError(0, f"no answer to estop from {path} in {timeout:g} s (last: {last})", EXIT_UNREACHABLE)
+
+
+async def _state_of(client: Client, path: str | Path, trust_uids: Iterable[int]) -> str | None:
+    """The robot's state now: on this connection, else on a fresh one (the first may be closed); None if
+    neither answers."""
+    try:
+        return str((await client.call("status", timeout=2.0))["state"])
+    except (CtlError, KeyError, TypeError):
+        pass
+    try:
+        other = await Client.connect(path, trust_uids=trust_uids, patience_s=1.0)
+    except CtlError:
+        return None
+    try:
+        return str((await other.call("status", timeout=2.0))["state"])
+    except (CtlError, KeyError, TypeError):
+        return None
+    finally:
+        await other.close()
+
+
 async def run_ctl(args: argparse.Namespace) -> int:
     if getattr(args, "wait", False) and getattr(args, "no_hold", False):
         raise CtlError(0, "--wait and --no-hold contradict each other: give one", EXIT_USAGE)
     path = client_socket_path(args.socket)
+    if args.method == "estop":
+        result = await estop(path, parse_params(args.params), args.timeout, args.trust_uid or ())
+        print(json.dumps(result, indent=None if args.compact else 2, sort_keys=True))
+        return 0
+    params = mission_file(args.method, parse_params(args.params)) if args.method != "watch" else {}
     client = await Client.connect(path, trust_uids=args.trust_uid or ())
     try:
         if args.method == "watch":
             return await watch(client)
-        params = parse_params(args.params)
         result = await client.call(args.method, params, timeout=args.timeout)
         print(json.dumps(result, indent=None if args.compact else 2, sort_keys=True))
         if args.method in MOTION:

@@ -21,36 +21,32 @@ Why it is built this way:
   binary frame gets ``{"op": "status", "level": 2, ...}`` as the spec says; the daemon goes on and
   logs no traceback.
 - Read-only: no ``clientPublish``, no services, no parameters. Nothing a viewer sends moves the robot.
+- **Only viewers, not any page the tablet's browser opens**: read-only is not harmless (the pose says
+  where the robot is, and a page holding the client slots keeps the field engineer's viewer out), so
+  every handshake passes the operator page's rule (``idrive.daemon.admission``) before a slot is
+  taken: the ``Host`` must be a served name (loopback names, a specific listen host,
+  ``live.server_names``, with the server's port), and the ``Origin``, when there is one, must be one
+  of these:
 
-Why not foxglove-sdk (issue 16 asked for it unless measurement shows it does not fit; measured by
-``python -m idrive.bench.livesdk``, three runs on the 2-CPU development VM at load 1.6-3.0, the SDK
-0.30.3 wired as we would: one bus subscription, each message converted once, ``Channel.log``):
+  - none at all: a client that is no browser page (a script on the ``websockets`` library, a bridge);
+    a browser always sends one, and a program could send any header it liked, so asking proves nothing;
+  - ``file://``: what Chromium sends for an Electron app's pages, and Foxglove's and Lichtblick's
+    desktop apps load their pages from ``file://`` URLs; no web site can send it;
+  - this server's own origins (``http://NAME:PORT`` for the served names);
+  - an origin listed in ``live.allowed_origins``, off by default: the web app
+    (``https://app.foxglove.dev``) runs any page of Foxglove's site and its extensions in that one
+    origin, so it is let in on purpose, not by default.
 
-- **No CPU to gain at the rates a viewer gets.** With the daemon's 20 Hz cap, the process's CPU
-  above a control-tick-only baseline, per message the control loop publishes (``/pose`` 200 Hz,
-  ``/status`` 10 Hz; ``/tf`` from the pose): ours 177-231 µs with 1 viewer, 280-310 µs with 4;
-  the SDK 203-242 and 185-280 µs (about 4-6 % of a core for both). Uncapped, 4 viewers: 597-754
-  against 531-725 µs. The SDK moves the per-client sends off the Python thread (front thread 2.7-3.5 %
-  against our 5.1-5.3 % with 4 viewers at 20 Hz) onto two tokio threads that do not take the GIL to
-  send; but the control tick's p99 lateness was within noise of its baseline for both (ours
-  1.20-1.52 ms, the SDK 1.25-2.28 ms, baseline 1.21-1.27 ms): neither delays the control loop.
-- **It turns viewers away.** The SDK's server accepts only the subprotocol ``foxglove.sdk.v1`` and
-  answers HTTP 400 to a viewer offering ``foxglove.websocket.v1`` alone (Lichtblick, Foxglove Studio
-  1.x, any plain client written to the published spec); ours serves ``foxglove.websocket.v1``, which
-  the current Foxglove app still offers.
-- **It cannot do what this server promises.** No per-client rate limit (a cap is ours to apply before
-  ``log``, the same for everyone), no limit on clients (``live.max_clients``), no per-client send (so
-  no latched ``/field/rows`` for a late subscriber without re-sending it to all), and a slow client's
-  losses are not told: with one viewer stalled for 60 s, 2.8 MB piled up in the kernel for it under
-  both, then ours dropped and counted 5308-5507 messages (``status``: ``live.queue_dropped``) while
-  the SDK dropped from its 1024-message backlog with no count and no log line at INFO; the other viewers
-  kept 400-410 frames/s under both.
-- **Size**: 55.7 MB installed (one native library that also carries a WebRTC remote-access
-  gateway), against websockets' 1.7 MB, which the operator page needs anyway.
+  Refused on purpose: ``null`` (any site can send it from a sandboxed frame) and any other web page.
+  A refusal is HTTP 403 with the reason and a journal line (``live_refused``) naming the Host and
+  Origin. An SSH tunnel keeps the port (``-L 8765:127.0.0.1:8765``): the Host then names it.
 
-What both do alike: the recording's schemas (name, JSON schema and encoding the same, every message
-valid, the layout in ``configs/foxglove/`` finds its topics), and a listener on 127.0.0.1 only (the
-loopback rule is ``LiveConfig``'s either way).
+Why not foxglove-sdk (measured on the same messages; the figures are in ``docs/decisions.md``,
+``tools/livesdk-bench`` re-runs it): no CPU to gain at a viewer's rates and neither delays the control
+tick, but its server accepts only ``foxglove.sdk.v1`` (HTTP 400 to a viewer offering
+``foxglove.websocket.v1`` alone, such as Lichtblick), has no per-client rate limit, client limit or
+per-client send (no latched ``/field/rows``), drops a slow client's messages without a count, and
+installs 56 MB against websockets' 1.7 MB, which the operator page needs anyway.
 """
 
 from __future__ import annotations
@@ -68,6 +64,7 @@ from typing import Any, TypeGuard
 import structlog
 from websockets.asyncio.server import ServerConnection, serve
 from websockets.exceptions import ConnectionClosed
+from websockets.http11 import Request, Response
 
 from hal.clock import Clock
 from hal.messages import TOPIC_SUFFIX, PrismFix
@@ -90,6 +87,7 @@ from idrive.control.records import (
     StatusRecord,
 )
 from idrive.control.sequence import Transition
+from idrive.daemon.admission import DESKTOP_ORIGINS, RefusalLog, Served, forbidden
 from idrive.daemon.port import ControlPort
 from idrive.recording import foxglove, geo
 from idrive.recording.codec import codec_for
@@ -215,20 +213,26 @@ class LiveServer:
         self.clients: set[_Client] = set()
         self.bound_port: int | None = None
         self.listening = asyncio.Event()
-        self.stats = {"connections": 0, "refused_clients": 0, "sent": 0, "throttled": 0, "dropped_slow": 0,
-                      "bad_input": 0, "unconvertible": 0}
+        self.stats = {"connections": 0, "refused_clients": 0, "refused_http": 0, "sent": 0, "throttled": 0,
+                      "dropped_slow": 0, "bad_input": 0, "unconvertible": 0}
+        self.served = self._served(cfg.port)
+        self._refused = RefusalLog(log, "live_refused")
         self._cache: dict[tuple[int, int], tuple[Any, bytes | None]] = {}
         self._min_interval = 1.0 / cfg.max_rate_hz
+        # the daemon's seats by uid (idrive.daemon.seats.Seats.web_admit): (why not, release) for a client's socket
+        self.admit: Callable[[Any], tuple[str, Callable[[], None]]] | None = None
 
     async def run(self) -> None:
         cfg = self.cfg
         try:
             server = await serve(self._handle, cfg.host, cfg.port, subprotocols=[SUBPROTOCOL],  # type: ignore[list-item]
-                                 max_size=MAX_FRAME_BYTES, compression=None, close_timeout=1.0, logger=WS_LOGGER)
+                                 max_size=MAX_FRAME_BYTES, compression=None, close_timeout=1.0, logger=WS_LOGGER,
+                                 process_request=self._http)
         except OSError as exc:  # the robot drives without its display: said once, plainly
             log.error("live_unavailable", host=cfg.host, port=cfg.port, error=exc.strerror or str(exc))
             return
         self.bound_port = server.sockets[0].getsockname()[1] if server.sockets else cfg.port
+        self.served = self._served(self.bound_port)
         latch = asyncio.get_running_loop().create_task(self._keep_latched(), name="live-latched")
         self.listening.set()
         log.info("live_listening", url=f"ws://{cfg.host}:{self.bound_port}", channels=len(self.channels))
@@ -260,6 +264,19 @@ class LiveServer:
             with contextlib.suppress(RuntimeError):
                 self.port.post(sub.close)
 
+    def _served(self, port: int) -> Served:
+        return Served("live", port, server_names=self.cfg.server_names, listen_host=self.cfg.host,
+                      allowed_origins=(*DESKTOP_ORIGINS, *self.cfg.allowed_origins))
+
+    def _http(self, connection: ServerConnection, request: Request) -> Response | None:
+        """Host and Origin first: a page that may not watch never takes a client slot."""
+        verdict = self.served.check(request.headers)
+        if verdict.ok:
+            return None
+        self.stats["refused_http"] += 1
+        self._refused(str(connection.remote_address), verdict, request.path)
+        return forbidden(verdict.reason)
+
     def summary(self) -> dict[str, Any]:
         dropped = sum(c.sub.dropped for c in self.clients if c.sub is not None)
         return {"clients": len(self.clients), "port": self.bound_port, "queue_dropped": dropped, **self.stats}
@@ -267,10 +284,15 @@ class LiveServer:
     # ---- one client ---------------------------------------------------------------------------------
     async def _handle(self, ws: ServerConnection) -> None:
         self.stats["connections"] += 1
+        why, release = "", None
         if len(self.clients) >= self.cfg.max_clients:
+            why = f"too many clients (live.max_clients = {self.cfg.max_clients})"
+        elif self.admit is not None:  # one user may not hold every seat
+            why, release = self.admit(ws.transport.get_extra_info("socket"))
+        if why:
             self.stats["refused_clients"] += 1
             with contextlib.suppress(Exception):
-                await ws.send(status(f"too many clients (live.max_clients = {self.cfg.max_clients})"))
+                await ws.send(status(why))
                 await ws.close(1013, "too many clients")
             return
         client = _Client(ws)
@@ -300,6 +322,8 @@ class LiveServer:
             log.warning("live_client_failed", error=f"{type(exc).__name__}: {exc}")
         finally:
             self.clients.discard(client)
+            if release is not None:
+                release()
             if pump is not None:
                 pump.cancel()
             if client.sub is not None:

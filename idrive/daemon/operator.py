@@ -10,20 +10,26 @@ closed tab lets the lease run out and the mission pause.
 
 **Roles.** A browser has no ``SO_PEERCRED``; its role is decided once, at the handshake:
 
-- on loopback, the role of the user behind the connection, found in the kernel's socket table
-  (``idrive.daemon.webpeer``) and mapped by ``rpc.uid_roles`` / ``gid_roles`` exactly as on the
-  socket: the tablet's kiosk user gets what it would get from ``idrive ctl``, not more;
+- on loopback, opened by a loopback name (``127.0.0.1``, ``localhost``, ``[::1]``), the role of the
+  user behind the connection, found in the kernel's socket table (``idrive.daemon.webpeer``) and
+  mapped by ``rpc.uid_roles`` / ``gid_roles`` exactly as on the socket: the tablet's kiosk user gets
+  what it would get from ``idrive ctl``, not more;
 - with the configured ``operator.token`` (``?token=`` on ``/rpc``; the page takes it from its URL's
   ``#token=`` once and keeps it), at least ``operator.token_role`` — the only way in from the LAN;
 - otherwise (a LAN browser without the token or with a wrong one, a loopback peer whose uid cannot
-  be found, a browser over ``max_clients``): role ``none``, which is e-stop only. E-stop is the one
-  request every client may send (DESIGN.md §9): the page's red button must stop the robot even on a
-  tablet whose token was lost; stopping is always safe, and nothing else is served to such a peer.
+  be found or that used a LAN name, a browser whose user holds its share of ``max_clients``): role
+  ``none``, which is e-stop only. Seats are the RPC server's (``idrive.daemon.seats``), counted by uid
+  with the socket's and the live view's: a user without the operator role holds at most half of the
+  pages and never the last ``rpc.reserved_slots``; one over its share of the e-stop-only pages too is
+  closed (1013) with the reason. E-stop is the one request every client may send (DESIGN.md §9):
+  the page's red button must stop the robot even on a tablet whose token was lost; stopping is
+  always safe, and nothing else is served to such a peer.
 
-Cross-site WebSocket hijacking: a browser lets any web page open a WebSocket to 127.0.0.1, with
-the tablet user's rights under the loopback rule. So ``/rpc`` refuses a handshake whose ``Origin``
-is not this server, and, without a token (loopback-only), one whose ``Host`` is not a loopback name
-(DNS rebinding).
+Cross-site WebSocket hijacking and DNS rebinding: a browser lets any web page open a WebSocket to
+127.0.0.1, with the tablet user's rights under the loopback rule, and a rebinding page reads what it
+fetches. So every request, the page's files and ``/rpc`` alike, token or not, must name a served
+``Host``, and ``/rpc`` must come with a served ``Origin`` (``idrive.daemon.admission``: the rule is
+the live view's too); the uid table counts only for a loopback peer that used a loopback name.
 
 **Why the ``websockets`` package** (already the live view's dependency) rather than aiohttp or
 starlette with uvicorn: the page needs three static files and one WebSocket endpoint, which
@@ -54,7 +60,8 @@ from websockets.datastructures import Headers
 from websockets.exceptions import ConnectionClosed
 from websockets.http11 import Request, Response
 
-from idrive.config import ROLE_RANK, OperatorConfig, RpcConfig, is_loopback
+from idrive.config import ROLE_RANK, OperatorConfig, RpcConfig
+from idrive.daemon.admission import RefusalLog, Served, Verdict, shown
 from idrive.daemon.listener import Peer
 from idrive.daemon.webpeer import is_loopback_peer, loopback_owner
 from idrive.wire.jsonrpc import notification
@@ -87,14 +94,6 @@ def _response(status: int, reason: str, body: bytes, ctype: str = "text/plain; c
                        ("X-Content-Type-Options", "nosniff"), ("Referrer-Policy", "no-referrer"),
                        ("Content-Security-Policy", CSP), ("Connection", "close")])
     return Response(status, reason, headers, body)
-
-
-def _host_only(host_header: str) -> str:
-    """``[::1]:8766`` → ``::1``; ``localhost:8766`` → ``localhost``."""
-    h = host_header.strip()
-    if h.startswith("["):
-        return h[1:h.find("]")] if "]" in h else h
-    return h.rsplit(":", 1)[0] if h.count(":") == 1 else h
 
 
 class WsWriter:
@@ -173,6 +172,12 @@ class OperatorServer:
         self.listening = asyncio.Event()
         self.stats = {"connections": 0, "pages": 0, "refused_http": 0, "estop_only": 0, "bad_token": 0}
         self._token = cfg.token.get_secret_value().encode() if cfg.token is not None else None
+        self.served = self._served(cfg.port)
+        self._refused = RefusalLog(log, "operator_refused")
+
+    def _served(self, port: int) -> Served:
+        return Served("operator", port, server_names=self.cfg.server_names, listen_host=self.cfg.host,
+                      origin_required=True)
 
     def summary(self) -> dict[str, Any]:
         return {"clients": len(self.sessions), "port": self.bound_port, **self.stats}
@@ -188,6 +193,7 @@ class OperatorServer:
             log.error("operator_unavailable", host=cfg.host, port=cfg.port, error=exc.strerror or str(exc))
             return
         self.bound_port = server.sockets[0].getsockname()[1] if server.sockets else cfg.port
+        self.served = self._served(self.bound_port)
         self.listening.set()
         host = f"[{cfg.host}]" if ":" in cfg.host else cfg.host
         log.info("operator_listening", url=f"http://{host}:{self.bound_port}/", token=self._token is not None)
@@ -202,38 +208,34 @@ class OperatorServer:
     # ---- HTTP: the static files, and the checks before a WebSocket handshake -----------------------
     def _http(self, connection: ServerConnection, request: Request) -> Response | None:
         path = urlsplit(request.path).path
+        # the page's own files: no Origin on a navigation or a plain <script>; a foreign Host, refused all the same
+        verdict = self.served.check(request.headers, origin_required=path == RPC_PATH)
+        if not verdict.ok:
+            self.stats["refused_http"] += 1
+            self._refused(str(connection.remote_address), verdict, path)
+            return _response(403, "Forbidden", verdict.reason.encode("utf-8", "backslashreplace") + b"\n")
         if path != RPC_PATH:
             hit = self.static.get(path)
             if hit is None:
                 return _response(404, "Not Found", b"not found\n")
             self.stats["pages"] += 1
             return _response(200, "OK", *hit)
-        why = self._refuse_handshake(request)
-        if why:
-            self.stats["refused_http"] += 1
-            log.warning("operator_refused", remote=str(connection.remote_address), reason=why)
-            return _response(403, "Forbidden", why.encode() + b"\n")
         if len(self.sessions) >= self.cfg.max_clients + ESTOP_SLOTS:
             self.stats["refused_http"] += 1
             return _response(503, "Service Unavailable", b"too many operator pages\n")
         return None
 
-    def _refuse_handshake(self, request: Request) -> str:
-        host = request.headers.get("Host", "")
-        if self._token is None and not is_loopback(_host_only(host)):
-            return (f"Host {host[:80]!r} is not a loopback name: this page is served on loopback only "
-                    "(a DNS-rebinding page is refused)")
-        origin = request.headers.get("Origin")
-        if origin is not None and urlsplit(origin).netloc.lower() != host.lower():
-            return f"cross-origin WebSocket from {origin[:80]!r} refused: open the page from this server"
-        return ""
-
-    def admission(self, remote: tuple[Any, ...] | None, sock: Any, query: str) -> Admission:
-        """The role of a browser at the handshake (see the module's docstring)."""
+    def admission(self, remote: tuple[Any, ...] | None, sock: Any, query: str,
+                  verdict: Verdict | None = None) -> Admission:
+        """The role of a browser at the handshake (see the module's docstring); ``verdict`` is its
+        admission by Host and Origin, whose ``loopback_host`` the uid table needs."""
         ip = str(remote[0]) if remote else ""
         role, uid, why, by_token = "none", -1, "", False
         groups: tuple[int, ...] = ()
-        if is_loopback_peer(ip):
+        if is_loopback_peer(ip) and (verdict is None or not verdict.loopback_host):
+            name = shown(verdict.host if verdict else None)
+            why = f"loopback, but by the name {name}: your user's role needs http://127.0.0.1 (or the token)"
+        elif is_loopback_peer(ip):
             owner = loopback_owner(sock)
             if owner is None:
                 why = "the user behind this loopback connection could not be found"
@@ -254,22 +256,30 @@ class OperatorServer:
                 log.warning("operator_bad_token", remote=ip)
                 if role == "none":
                     why = f"from {ip}: wrong token"
-        if len(self.sessions) >= self.cfg.max_clients and role != "none":
-            role, why = "none", f"too many operator pages (operator.max_clients = {self.cfg.max_clients})"
         return Admission(role, uid, groups, why, by_token)
 
     # ---- one browser ---------------------------------------------------------------------------------
     async def _handle(self, ws: ServerConnection) -> None:
         self.stats["connections"] += 1
+        request = ws.request
+        verdict = self.served.check(request.headers, origin_required=True) if request is not None else None
         adm = self.admission(ws.remote_address, ws.transport.get_extra_info("socket"),
-                             urlsplit(ws.request.path).query if ws.request is not None else "")
+                             urlsplit(request.path).query if request is not None else "", verdict)
+        role, why, pool = self.rpc.seats.page(adm.uid, adm.role, self.cfg.max_clients, ESTOP_SLOTS)
+        if not pool:  # its user holds its share of the pages, the e-stop-only ones too
+            log.warning("operator_refused", remote=str(ws.remote_address), reason=why)
+            with contextlib.suppress(Exception):
+                await ws.close(1013, why[:120])
+            return
+        if role != adm.role:
+            adm = Admission(role, adm.uid, adm.groups, why, adm.by_token)
         if adm.role == "none":
             self.stats["estop_only"] += 1
         writer = WsWriter(ws)
         remote = ws.remote_address
         where = f"{remote[0]}:{remote[1]}" if remote else "?"
         session = self.rpc.open_session(Peer(-1, adm.uid, -1, adm.groups), adm.role, writer,
-                                        f"operator page from {where} ({adm.why})")
+                                        f"operator page from {where} ({adm.why})", pool=pool)
         if adm.role == "none":
             session.why_none = f"this page has no role ({adm.why})"
         self.sessions[session.id] = session

@@ -5,13 +5,26 @@
   and the connection is closed (a stream cannot be re-synchronised safely inside a huge line).
 - **Peers**: ``SO_PEERCRED`` (uid, gid, pid) and ``SO_PEERGROUPS`` at connect give the role
   (``RpcConfig.role_for``). Roles are checked before a method runs.
-- **E-stop first**: ``estop`` needs no role and is served even to a client over ``max_clients``;
-  it runs even when its params or envelope are wrong, and a batch's e-stops run before the rest.
-- **Budgets** (``idrive.daemon.budget``): a peer with role "none" is answered without parsing
-  unless its line holds an ``estop``; every connection is held to ``rpc.rate_hz`` requests per
-  second (a batch costs its length, at most ``rpc.max_batch``), slept off before its next line is
-  read; the server yields after every line and every batch item; new connections are gated by
-  ``rpc.accept_rate_hz`` and ``rpc.max_clients_per_uid``.
+- **E-stop first**: ``estop`` needs no role and is executed before anything can refuse it: from a
+  peer of any role, over every cap, from a full waiting room (``idrive.daemon.listener``). A refused
+  connection's first request is read within a small budget and parsed as JSON, so an escaped
+  ``"\\u0065stop"`` and an e-stop inside a batch count; that e-stop runs and is answered, every other
+  request of the line gets ``TOO_MANY_CLIENTS`` with its id, and the connection closes. An e-stop runs
+  even when its params or envelope are wrong, and a batch's e-stops run before the rest.
+- **Canned refusals carry the request's id** when it can be read (one request, within the bytes
+  that refusal may read): a client matches them to its calls.
+- **Budgets** (``idrive.daemon.budget``): a peer with role "none" is answered from a canned reply
+  unless its line holds an ``estop``; the line is parsed only when a byte pre-check says it may
+  hold one or an id (``idrive.wire.jsonrpc.first_look``); every connection is held to
+  ``rpc.rate_hz`` requests per second (a batch costs its length, at most ``rpc.max_batch``), slept
+  off before its next line is read; the server yields after every line and every batch item; new
+  connections are gated by ``rpc.accept_rate_hz`` per process.
+- **Fair shares** (``idrive.daemon.seats``, one count for every surface): the socket, the operator
+  page (``Seats.page``, then ``open_session``) and the live view (``Seats.web_admit``) take their
+  slots from one table by peer uid. ``rpc.max_clients_per_uid`` bounds a uid over all of them
+  together; an unprivileged uid (a viewer, a peer with no role) holds at most half of a surface's
+  slots and never the last ``rpc.reserved_slots``, which are kept for operators and maintainers: one
+  user cannot take every seat, and the people who drive the robot always find one.
 - **The control loop is not here**: everything that touches the supervisor or the bus goes
   through the ``ControlPort`` (``idrive.daemon.port``), so on the tablet, where the control loop
   has its own thread, no client can delay a tick.
@@ -36,7 +49,6 @@ import contextlib
 import itertools
 import os
 import socket
-import stat
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -49,8 +61,9 @@ from idrive.bus import Bus
 from idrive.config import ROLE_RANK, RpcConfig
 from idrive.control._state import Event, State
 from idrive.daemon.budget import AcceptGate, TokenBucket
-from idrive.daemon.listener import Listener, Peer
+from idrive.daemon.listener import FIRST_REQUEST_MAX, Listener, Peer, check_socket_path
 from idrive.daemon.port import ControlPort
+from idrive.daemon.seats import SOCKET, Seats
 from idrive.daemon.surface import Session, TelemetrySub
 from idrive.wire.jsonrpc import (
     TOPIC_RPC_CLIENT,
@@ -61,6 +74,7 @@ from idrive.wire.jsonrpc import (
     RpcError,
     dumps,
     error_obj,
+    first_look,
     jsonable,
     notification,
 )
@@ -92,7 +106,8 @@ class RpcServer:
         self.dispatcher.after = self._after
         self.dispatcher.charge = self._charge
         self.dispatcher.max_batch = self.cfg.max_batch
-        self.gate = AcceptGate(self.cfg.accept_rate_hz, self.cfg.accept_burst, self.cfg.max_clients_per_uid)
+        self.gate = AcceptGate(self.cfg.accept_rate_hz, self.cfg.accept_burst)
+        self.seats = Seats(self.cfg, os.getuid())  # every surface's slots, by peer uid
         self.sessions: dict[int, Session] = {}
         self.motion_owner: int | None = None
         self.stats: dict[str, int] = {"connections": 0, "refused_clients": 0, "oversize": 0,
@@ -111,59 +126,16 @@ class RpcServer:
     # ---- life cycle -----------------------------------------------------------------------------
     async def start(self) -> None:
         self.check_path()
+        # a gid may make a peer an operator: then its groups are read before the gate decides
         self._listener = Listener(self.path, self._admit, self._serve_socket, self._serve_refused,
-                                  self._refusal)
+                                  self._refusal, groups_at_accept=bool(self.cfg.gid_roles))
         self._listener.start(self.cfg.socket_mode)
         self.listening.set()
         log.info("rpc_listening", socket=str(self.path), mode=oct(self.cfg.socket_mode))
 
     def check_path(self) -> None:
-        """The socket's place is ours: refuse before anything starts, rather than serve a squatter's path.
-
-        - its directory is created 0700 if missing; an existing one must not be writable by others
-          unless it is sticky and owned by root or us (``/tmp``), and must be owned by root or us;
-        - a socket already there that another user made is refused (someone may be posing as the
-          daemon), a live one of ours means another daemon; a dead one of ours is removed.
-        """
-        d = self.path.parent
-        if not d.exists():
-            d.mkdir(mode=0o700, parents=True)
-        st = d.stat()
-        me = os.getuid()
-        if st.st_uid not in (0, me):
-            raise OSError(f"directory {d} belongs to uid {st.st_uid}, not to root or this user (uid {me}): "
-                          "another user could replace the socket")
-        if st.st_mode & stat.S_IWOTH and not (st.st_mode & stat.S_ISVTX):
-            raise OSError(f"directory {d} is world-writable without the sticky bit: anyone could replace "
-                          "the socket; use a private directory (e.g. $XDG_RUNTIME_DIR/idrive)")
-        try:
-            lst = self.path.lstat()
-        except FileNotFoundError:
-            return
-        if not stat.S_ISSOCK(lst.st_mode):
-            raise OSError(f"{self.path} exists and is not a socket: not removing it")
-        if lst.st_uid != me:
-            raise OSError(f"{self.path} is a socket made by uid {lst.st_uid}, not by this daemon's user "
-                          f"(uid {me}): refusing to serve where someone else may be posing as the daemon")
-        self._remove_stale()
-
-    def _remove_stale(self) -> None:
-        """A socket file left by a dead daemon is removed; a live one (or a non-socket) is an error."""
-        try:
-            st = self.path.lstat()
-        except FileNotFoundError:
-            return
-        if not stat.S_ISSOCK(st.st_mode):
-            raise OSError(f"{self.path} exists and is not a socket: not removing it")
-        probe = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-        try:
-            probe.connect(str(self.path))
-        except OSError:
-            self.path.unlink(missing_ok=True)
-            return
-        finally:
-            probe.close()
-        raise OSError(f"{self.path}: another daemon is listening on this socket")
+        """The socket's place is ours (``idrive.daemon.listener.check_socket_path``), before anything starts."""
+        check_socket_path(self.path)
 
     async def run(self) -> None:
         """Serve until cancelled, with the lease watch; the socket file is removed on the way out."""
@@ -191,16 +163,19 @@ class RpcServer:
     def _admit(self, peer: Peer) -> str:
         """The listener asks, for each new connection, before it costs anything: '' or why not."""
         self.stats["connections"] += 1
-        if len(self.sessions) >= self.cfg.max_clients:
-            why = f"too many clients (rpc.max_clients = {self.cfg.max_clients})"
-        else:
-            why = self.gate.admit(time.monotonic(), peer.uid, peer.pid)
+        why = self.gate.admit(time.monotonic(), peer.pid)
+        if not why:
+            why = self.seats.socket(peer.uid, peer.groups)
         if why:  # not a client: no record per connection (a connect flood must cost almost nothing)
             self.stats["refused_clients"] += 1
         return why
 
-    def _refusal(self, why: str) -> bytes:
-        return dumps(error_obj(AppError.TOO_MANY_CLIENTS, f"{why}: only estop is served"))
+    def _refusal(self, why: str, id_: Any = None, too_large: bool = False) -> bytes:
+        if too_large:
+            return dumps(error_obj(AppError.REQUEST_TOO_LARGE, f"{why}: only estop is served, and this "
+                                   f"connection's first request is over {FIRST_REQUEST_MAX} bytes (send the "
+                                   "estop on its own)", id_))
+        return dumps(error_obj(AppError.TOO_MANY_CLIENTS, f"{why}: only estop is served", id_))
 
     def _serve_socket(self, conn: socket.socket, peer: Peer) -> None:
         task = asyncio.get_running_loop().create_task(self._serve_stream(conn, peer))
@@ -211,7 +186,7 @@ class RpcServer:
         try:
             reader, writer = await asyncio.open_unix_connection(sock=conn, limit=self.cfg.max_request_bytes)
         except OSError:
-            self.gate.closed(peer.uid)
+            self.seats.release(SOCKET, peer.uid)
             conn.close()
             return
         await self._serve(reader, writer, peer)
@@ -221,15 +196,16 @@ class RpcServer:
         self._tasks.add(task)
         task.add_done_callback(self._tasks.discard)
 
-    def open_session(self, peer: Peer, role: str, writer: Any, detail: str = "") -> Session:
+    def open_session(self, peer: Peer, role: str, writer: Any, detail: str = "", pool: str = "") -> Session:
         """A client of this server from now on: its lease, budget and record are the socket's.
 
         The operator page's WebSocket bridge (``idrive.daemon.operator``) opens its sessions here too,
         with a ``writer`` that frames lines as WebSocket messages, so that a browser and ``idrive ctl``
-        share one lease table, one budget rule and one record."""
+        share one lease table, one budget rule and one record. ``pool``: the ``UidShares`` pool whose
+        slot the caller took for it (``Seats.page``), given back when the session closes."""
         sid = next(self._ids)
         now = self.sup.now()
-        session = Session(sid, peer.pid, peer.uid, peer.gid, peer.groups, role, writer, now, server=self)
+        session = Session(sid, peer.pid, peer.uid, peer.gid, peer.groups, role, writer, now, server=self, pool=pool)
         self.port.publish(TOPIC_RPC_CLIENT, RpcClientRecord(now, sid, "connected", peer.uid, peer.gid, peer.pid,
                                                             role, detail))
         self.sessions[sid] = session
@@ -242,13 +218,16 @@ class RpcServer:
         return session
 
     async def answer(self, session: Session, line: bytes) -> bytes | None:
-        """One request line from ``session``: the role check before any parsing, then the dispatcher."""
-        if session.role == "none" and b'"estop"' not in line:
-            # the role check before any costly work: no parsing, no record, a canned answer
-            self.stats["forbidden_unparsed"] += 1
-            assert session.bucket is not None
-            session.bucket.charge(time.monotonic())
-            return self._none_reply(session)
+        """One request line from ``session``: the role check before any costly work, then the dispatcher."""
+        if session.role == "none":
+            # e-stop only: the line is parsed (within max_request_bytes, at none_rate_hz) only when it may
+            # hold an e-stop or an id; anything but an e-stop gets a canned answer and no record
+            look = first_look(line, self.cfg.max_request_bytes)
+            if not look.estop:
+                self.stats["forbidden_unparsed"] += 1
+                assert session.bucket is not None
+                session.bucket.charge(time.monotonic())
+                return self._none_reply(session, look.id)
         return await self.dispatcher.handle_line(line, session)
 
     def close_session(self, session: Session) -> None:
@@ -256,8 +235,9 @@ class RpcServer:
         log.info("rpc_client_disconnected", client=session.id)
 
     async def _serve(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter, peer: Peer) -> None:
-        session = self.open_session(peer, self.cfg.role_for(peer.uid, peer.groups, self.own_uid), writer)
-        sid, uid = session.id, peer.uid
+        session = self.open_session(peer, self.cfg.role_for(peer.uid, peer.groups, self.own_uid), writer,
+                                    pool=SOCKET)  # its slot was taken at the gate (_admit)
+        sid = session.id
         assert session.bucket is not None
         try:
             while True:
@@ -298,15 +278,14 @@ class RpcServer:
         except (ConnectionError, OSError):
             pass  # the client vanished mid-request: nothing to answer
         finally:
-            self.gate.closed(uid)
             self.close_session(session)
             with contextlib.suppress(Exception):
                 writer.close()
                 await writer.wait_closed()
 
-    def _none_reply(self, s: Session) -> bytes:
+    def _none_reply(self, s: Session, id_: Any = None) -> bytes:
         who = s.why_none or f"this client (uid {s.uid}) has no role"
-        return dumps(error_obj(AppError.FORBIDDEN, f"{who}: only estop is served"))
+        return dumps(error_obj(AppError.FORBIDDEN, f"{who}: only estop is served", id_))
 
     def _charge(self, session: Any, n: int) -> None:
         bucket = getattr(session, "bucket", None)
@@ -314,7 +293,8 @@ class RpcServer:
             bucket.charge(time.monotonic(), n)
 
     async def _serve_over_cap(self, conn: socket.socket, peer: Peer, line: bytes, why: str) -> None:
-        """A refused connection whose first line holds an ``estop``: that e-stop is served, then it closes."""
+        """A refused connection whose first request holds an ``estop``: the e-stop runs and is answered (any
+        other request of a batch gets TOO_MANY_CLIENTS with its id), then the connection closes."""
         sid = next(self._ids)
         role = self.cfg.role_for(peer.uid, peer.groups, self.own_uid)
         try:
@@ -322,12 +302,14 @@ class RpcServer:
         except OSError:
             conn.close()
             return
-        session = Session(sid, peer.pid, peer.uid, peer.gid, peer.groups, role, writer, self.sup.now(), server=self)
+        session = Session(sid, peer.pid, peer.uid, peer.gid, peer.groups, role, writer, self.sup.now(), server=self,
+                          only_estop=(AppError.TOO_MANY_CLIENTS, f"{why}: only estop is served"))
         try:
             reply = await self.dispatcher.handle_line(line, session)
             self.port.publish(TOPIC_RPC_CLIENT, RpcClientRecord(self.sup.now(), sid, "refused", peer.uid, peer.gid,
                                                                 peer.pid, role, f"{why}; served its estop"))
-            session.write(reply or self._refusal(why))
+            if reply is not None:  # an e-stop sent as a notification ran, and is not answered
+                session.write(reply)
             async with asyncio.timeout(1.0):
                 await writer.drain()
         except (TimeoutError, ConnectionError, OSError):
@@ -343,6 +325,8 @@ class RpcServer:
         for ts in list(s.subs.values()):
             self.unsubscribe(s, ts.id)
         self.sessions.pop(s.id, None)
+        if s.pool:
+            self.seats.release(s.pool, s.uid)
         if s.id == self.motion_owner:
             self._gone_last_seen = {s.id: s.last_seen}
         self.port.publish(TOPIC_RPC_CLIENT, RpcClientRecord(self.sup.now(), s.id, "disconnected", s.uid, s.gid,
@@ -356,6 +340,8 @@ class RpcServer:
         if s is None:
             return
         s.last_seen = self.sup.now()
+        if s.only_estop is not None and not call.spec.always:
+            raise RpcError(*s.only_estop)
         need = call.spec.role
         if ROLE_RANK.get(s.role, 0) < ROLE_RANK[need]:
             raise RpcError(AppError.FORBIDDEN, f"{call.spec.name} needs the {need} role; this client "
@@ -440,13 +426,13 @@ class RpcServer:
             log.info("lease_ended", client=owner, reason=why, state=state.value)
         self.port.publish(TOPIC_RPC_CLIENT, RpcClientRecord(self.sup.now(), owner, event,
                                                             detail=f"{why}, in {state}"))
-        self.port.post(self._stop_leased_motion, owner, "lease expired" if event == "lease_expired" else why)
+        self.port.post(self._stop_leased_motion, owner, "lease expired" if event == "lease_expired" else why, event)
 
-    def _stop_leased_motion(self, owner: int, reason: str) -> None:
-        """On the control loop: pause a running mission, stop a manual move."""
+    def _stop_leased_motion(self, owner: int, reason: str, cause: str = "") -> None:
+        """On the control loop: pause a running mission (``cause`` for status: lease_expired...), stop a manual move."""
         state = self.sup.state
         if state is State.RUNNING:
-            self.sup.dispatch(Event.PAUSE, source=f"rpc:{owner}", reason=reason)
+            self.sup.dispatch(Event.PAUSE, source=f"rpc:{owner}", reason=reason, cause=cause)
         elif state is State.IDLE:
             self.sup.safe_stop(reason)  # a manual move: slide stopped, actuators held
 
@@ -527,4 +513,7 @@ class RpcServer:
             "telemetry_sent": sum(ts.sent for ts in subs),
             "queue_dropped": sum(ts.sub.dropped for ts in subs),
             **self.stats,
+            # refused connections whose first request was an e-stop (served), and waiters pushed out of the room
+            "estops_over_cap": self._listener.estops_served if self._listener is not None else 0,
+            "room_evicted": self._listener.evicted if self._listener is not None else 0,
         }

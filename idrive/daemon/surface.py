@@ -49,6 +49,9 @@ class Session:
     bucket: TokenBucket | None = None  # its request budget (idrive.daemon.budget)
     lease_lost_to: int | None = None  # the client that took this one's lease, until it starts motion again
     why_none: str = ""  # why a client holds role "none" when its uid is not the reason (a browser without token)
+    pool: str = ""  # the UidShares pool whose slot it holds (released when it closes); "" for none
+    # (code, message) for every request but the e-stop: a connection served over a cap for its e-stop alone
+    only_estop: tuple[int, str] | None = None
 
     def write(self, data: bytes) -> None:
         if not self.closed and not self.writer.is_closing():

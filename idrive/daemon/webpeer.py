@@ -6,9 +6,10 @@ with its owner's uid, and the browser's end of a loopback connection is the entr
 address is our peer's and whose remote address is ours. So a browser on the tablet gets the role its
 user would get on the socket (``RpcConfig.role_for``), and another local user gets no more than that.
 
-Only for loopback peers: a remote peer's socket is not in our table. When the entry cannot be
-found (not Linux, the table unreadable, the client gone), the answer is ``None`` and the caller
-gives no role beyond the e-stop.
+Only for loopback peers that used a loopback name (``idrive.daemon.admission``'s ``loopback_host``:
+a LAN name is the LAN's way in, and that is the token): a remote peer's socket is not in our table.
+When the entry cannot be found (not Linux, the table unreadable, the client gone), the answer is
+``None`` and the caller gives no role beyond the e-stop.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """JSON-RPC 2.0, hand-written: the dispatcher, the error codes, the config section and the bus records.
 
-Why by hand (libraries.md §7): the libraries tried either answer ``[1,2]`` with one error instead of
+Why by hand (``docs/decisions.md``): the libraries tried either answer ``[1,2]`` with one error instead of
 two, or ``[]`` with ``[]``, or coerce ``"3"`` into ``3``. This module follows the spec to the letter:
 
 - a line that is not JSON → -32700 with ``id: null``; not a request object → -32600;
@@ -160,6 +160,42 @@ def notification(method: str, params: Any) -> bytes:
 # ---- the dispatcher ---------------------------------------------------------------------------
 def _is_estop(m: Any) -> bool:
     return isinstance(m, dict) and m.get("method") == "estop"
+
+
+@dataclass(frozen=True, slots=True)
+class FirstLook:
+    """What a request line is, as far as a refusal needs to know: does it hold an e-stop, and its id."""
+
+    estop: bool = False
+    id: Any = None  # the request's id when the line is one request whose id JSON-RPC allows; else None
+    parsed: bool = False
+
+
+def first_look(line: bytes, max_bytes: int) -> FirstLook:
+    """Read ``line`` as JSON, at a bounded cost, for a peer that is about to be refused.
+
+    Bytes are not enough: ``"\\u0065stop"`` is ``"estop"`` to any JSON parser, and a batch may hold
+    the e-stop anywhere. So the line is parsed, but only when it is at most ``max_bytes`` long and a
+    pre-check says parsing can change the answer: a line naming the method ``estop`` holds the bytes
+    ``estop`` or a ``\\u`` escape (no other JSON escape yields a letter), and one with an id holds
+    ``"id"`` or a ``\\u`` escape. A flood of ``{}`` or of ``[[[[`` is therefore not parsed at all,
+    and a deep one that is costs one ``RecursionError`` (the C parser's depth limit).
+    """
+    if len(line) > max_bytes:
+        return FirstLook()
+    escaped = b"\\u" in line
+    if not (escaped or b"estop" in line or b'"id"' in line):
+        return FirstLook()
+    try:
+        msg = json.loads(line)
+    except (ValueError, UnicodeDecodeError, RecursionError):
+        return FirstLook()
+    if isinstance(msg, list):
+        return FirstLook(any(_is_estop(m) for m in msg), None, True)
+    if not isinstance(msg, dict):
+        return FirstLook(parsed=True)
+    id_ = msg.get("id")
+    return FirstLook(_is_estop(msg), None if id_problem(id_) else id_, True)
 
 
 Handler = Callable[[Any, Any], Awaitable[Any]]  # (call context, params model) -> result
