@@ -17,7 +17,7 @@ from typing import Any, ClassVar, TextIO, cast
 
 from hal.errors import HalError
 from idrive.config import DEVICES, ROOT, load_config
-from idrive.console.args import number, seed, with_exit_table, writable_file
+from idrive.console.args import Parser, number, seed, with_exit_table, writable_file
 from idrive.control.mission import load_mission
 from idrive.errors import Exit, InputError
 
@@ -102,7 +102,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             faults = load_faults(args.faults)
         except FaultScheduleError as exc:
             raise InputError(exc.source, exc.errors) from None
-    result = simulate(cfg, mission, speed=args.speed, log_path=args.log, faults=faults)
+    # the truth on the bus (it changes nothing in the run): its figures beside the estimate's
+    result = simulate(cfg, mission, speed=args.speed, log_path=args.log, faults=faults, truth=True)
     if args.log:
         result = _as_recorded(result, args.log)
     if args.json:
@@ -166,7 +167,7 @@ def _version() -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="idrive", description="Interlock-drive robot daemon and tools")
+    p = Parser(prog="idrive", description="Interlock-drive robot daemon and tools")
     p.add_argument("--version", action="version", version=f"idrive {_version()}",
                    help="print the installed version and exit")
     sub = p.add_subparsers(dest="command", required=True)

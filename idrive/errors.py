@@ -104,7 +104,7 @@ class Exit(IntEnum):
     FAILED = 1  # a device or the daemon reported an error (an RPC error reply, a device that would not open)
     USAGE = 2  # bad input or usage: an argument, a config, a mission or a file that is not what it should be
     MISSION = 3  # the mission ended in FAULT or ESTOP
-    CHECK = 4  # a check found a problem (log check, replay differences, config check --strict)
+    CHECK = 4  # a check found a problem (log check, replay differences, config check --strict, nothing decoded)
     UNREACHABLE = 5  # the daemon cannot be reached (no socket, refused, no reply)
     PARTIAL = 6  # the input was read only in part (a damaged recording): the result covers what was readable
     INTERNAL = 70  # a bug: an unexpected exception (EX_SOFTWARE)
@@ -116,7 +116,8 @@ EXIT_MEANINGS: dict[Exit, str] = {
     Exit.FAILED: "failed: a device or the daemon reported an error (an RPC error reply, a port that would not open)",
     Exit.USAGE: "bad input or usage: an argument out of range, a config, mission or file that is not what it should be",
     Exit.MISSION: "the mission ended in FAULT or ESTOP",
-    Exit.CHECK: "a check found a problem (config check --strict, log check, log replay differences, soak)",
+    Exit.CHECK: "a check found a problem (config check --strict, log check, log replay differences, soak, "
+                "decode: nothing decoded)",
     Exit.UNREACHABLE: "the daemon cannot be reached (no socket, refused, no reply)",
     Exit.PARTIAL: "the input was read only in part (a damaged recording): the result covers what was readable",
     Exit.INTERNAL: "internal error, a bug (IDRIVE_DEBUG=1 shows the traceback)",

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -18,6 +19,17 @@ MISSIONS = ROOT / "configs" / "missions"
 # machine's load. Speed belongs in the benchmarks; the properties are about what the code does.
 settings.register_profile("idrive", deadline=None)
 settings.load_profile("idrive")
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _state_home(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
+    """The daemon records by default under $XDG_STATE_HOME (else ~/.local/state): every daemon a test
+    starts, in this process or a child, records into a temporary directory, never into the real home."""
+    state = tmp_path_factory.mktemp("xdg-state")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("XDG_STATE_HOME", str(state))
+        mp.delenv("STATE_DIRECTORY", raising=False)
+        yield state
 
 
 @pytest.fixture

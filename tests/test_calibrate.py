@@ -2,15 +2,19 @@
 
 Recordings are simulated with the castor effect and the sensor noise on (the defaults), with
 parameters moved by ±30 % from the config the fit starts from; the fit must bring each back within
-5 %, or name the maneuver that would make it identifiable.
+5 % with an interval that holds it, or leave it out and name the maneuver that would make it
+identifiable. The coverage over many planted sets is tools/calibration-coverage's (docs/model.md §9):
+too many fits for the suite.
 """
 
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -20,7 +24,18 @@ from idrive.bench.simulate import simulate
 from idrive.cli import main
 from idrive.config import DEFAULT_CONFIG, load_config, validate_config
 from idrive.control.mission import Mission, StraightStep, TurnStep
-from idrive.review.calibrate import OTHER_SIDE, PARAMS, Calibration, StrokeData, calibrate_runs, fit, predicted, read
+from idrive.review import fitting
+from idrive.review.calibrate import (
+    OTHER_SIDE,
+    PARAMS,
+    Calibration,
+    StrokeData,
+    calibrate_runs,
+    fit,
+    held_differences,
+    predicted,
+    read,
+)
 from idrive.review.calibrate_straight import TOOL_RAISED
 from sim_backends.soil import PRESETS
 
@@ -70,10 +85,19 @@ def logs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     return {Path(p).stem: Path(p) for p in paths}
 
 
+Read = tuple[RobotGeometry, dict[str, Any], list[Any]]
+
+
 @pytest.fixture(scope="module")
-def runs(logs: dict[str, Path]) -> dict[str, list[tuple[str, float, object]]]:
-    """Each recording read once (decoding MCAP is the slow part); the fits below run on these."""
-    return {name: read([str(p)])[2][0] for name, p in logs.items()}
+def reads(logs: dict[str, Path]) -> dict[str, Read]:
+    """Each recording read once (decoding MCAP is the slow part): what ``read`` gives for it."""
+    return {name: read([str(p)]) for name, p in logs.items()}
+
+
+@pytest.fixture(scope="module")
+def runs(reads: dict[str, Read]) -> dict[str, list[tuple[str, float, object]]]:
+    """Each recording's messages; the fits below run on these."""
+    return {name: r[2][0] for name, r in reads.items()}
 
 
 def calibrate(runs: dict[str, list[tuple[str, float, object]]], *names: str) -> Calibration:
@@ -89,37 +113,51 @@ def test_turns_to_both_sides_give_all_four_shifts_back_within_5_percent(runs: di
     for k, v in TRUE.items():
         e = f.estimates[k]
         assert e.fitted and e.within(v, 0.05), (k, e, v)
-        assert e.high - e.low < 0.1 * v  # an interval that says so
+        assert e.low <= v <= e.high, (k, e, v)  # the interval holds what was planted
+        assert e.high - e.low < 0.15 * v  # and is narrow enough to say something
     assert f.gain == pytest.approx(1.0, abs=0.01) and f.rms_deg < 0.06  # the IMU's 0.05° noise
+    assert f.checked  # the strokes' own spread is in the intervals, not the noise alone
+    # the simulator's slide samples (20 Hz on a 50 Hz tick) run 0..10 ms behind their stamps: 5 ms on average
+    assert -0.010 < f.sync_s < 0.0
     snippet = tomllib.loads(f.toml())["robot"]
     assert set(snippet) == set(PARAMS)
     assert snippet["z2_m"] == pytest.approx(TRUE["z2_m"], rel=0.05)
 
 
-def test_turns_to_one_side_say_so_and_hold_the_lateral_shifts(runs: dict[str, list]) -> None:
+ONE_SIDE = ("not identifiable from turns to one side only (scaling A's distance from the spike leaves every "
+            f"heading curve the same): {OTHER_SIDE}")
+
+
+def test_turns_to_one_side_print_no_shifts(runs: dict[str, list]) -> None:
+    """Every shift has a share in what one side cannot see: none is printed, not even y1 and y2 "given"
+    z held at the config (they would carry the config's error: +32 % on y1 from a 30 % wrong z)."""
     f = calibrate(runs, "turn-left").turn
     assert f is not None
-    assert len(f.warnings) == 2 and f.warnings[0].endswith(f"not identifiable from turns to one side only "
-                                                           f"(scaling A's distance from the spike leaves every "
-                                                           f"heading curve the same): {OTHER_SIDE}")
-    assert f.warnings[1] == ("y1_m, y2_m: fitted with the others held at their configured values; their "
-                             "intervals assume those")
-    assert not f.estimates["z1_m"].fitted and not f.estimates["z2_m"].fitted
-    assert f.estimates["z1_m"].value == NOMINAL.z1_m  # held, not a number the data never saw
-    snippet = tomllib.loads(f.toml())["robot"]
-    assert set(snippet) == {"y1_m", "y2_m"}  # the held ones are comments, with why
-    assert "record a turn to the other side" in f.toml()
+    assert f.warnings == [f"y1_m, y2_m, z1_m, z2_m: {ONE_SIDE}"]
+    assert f.fitted == () and f.params == {}
+    for k in PARAMS:
+        e = f.estimates[k]
+        assert not e.fitted and math.isnan(e.value) and e.note == ONE_SIDE
+    assert tomllib.loads(f.toml())["robot"] == {}  # nothing to paste
+    assert f.toml().splitlines()[1] == f"# y1_m, y2_m, z1_m, z2_m: {ONE_SIDE}"
+    # holding z (--fit y1,y2) hides the unseen direction without showing it: still no y
+    held = calibrate_runs(NOMINAL, [runs["turn-left"]], ("y1_m", "y2_m")).turn
+    assert held is not None and held.fitted == () and tomllib.loads(held.toml())["robot"] == {}
+    assert held.estimates["y1_m"].note.startswith(ONE_SIDE + " (holding the others with --fit does not help")
 
 
 def _synthetic(geo: RobotGeometry, p: dict[str, float], sides: tuple[int, ...], noise: float = 0.0,
-               seed: int = 1) -> list[StrokeData]:
+               seed: int = 1, sync: float = 0.0) -> list[StrokeData]:
     rng = np.random.default_rng(seed)
     out = []
     for side in sides:
         for kind in ("contraction", "expansion", "contraction", "expansion"):
             u = list(np.linspace(1.1, 0.01, 400) if kind == "contraction" else np.linspace(0.01, 1.1, 400))
             s = StrokeData(kind, side if kind == "expansion" else -side, u, [0.0] * 400, turned_before_deg=90.0)
-            clean = predicted(geo, p, s, 1.0)
+            if sync:
+                s.v = [0.0415 if kind == "expansion" else -0.0415] * 400
+            for _ in range(3):  # the castors' share follows the turn measured: settle it on the curve itself
+                s.dtheta = list(clean := predicted(geo, p, s, 1.0, sync=sync))
             s.dtheta = list(clean + rng.normal(0.0, noise, len(u)))
             out.append(s)
     return out
@@ -130,7 +168,7 @@ def test_the_blind_direction_is_found_from_the_jacobian() -> None:
     both = fit(NOMINAL, _synthetic(NOMINAL, truth, (1, -1)))
     assert both.warnings == [] and all(abs(both.params[k] - v) < 1e-4 for k, v in truth.items())
     one = fit(NOMINAL, _synthetic(NOMINAL, truth, (1,)))
-    assert OTHER_SIDE in one.warnings[0] and one.fitted == ("y1_m", "y2_m")
+    assert OTHER_SIDE in one.warnings[0] and one.fitted == ()
     # what one side cannot see: another set of shifts with the same heading curves, far apart
     s, x2, L = NOMINAL.spike_lateral_m, NOMINAL.x2_m - NOMINAL.spike_trail_m, NOMINAL.stroke_m
     k = 1.08
@@ -150,9 +188,80 @@ def test_shifts_are_bounded_physically() -> None:
     bad = {"y1_m": -0.06, "y2_m": -0.08, "z1_m": 0.0, "z2_m": 0.0}
     geo = NOMINAL.model_copy(update={"y1_m": 0.0, "y2_m": 0.0, "z1_m": 0.0, "z2_m": 0.0})
     f = fit(NOMINAL, _synthetic(geo, bad, (1, -1), noise=0.02))
-    assert f.params["y1_m"] >= 0.0 and f.params["y2_m"] >= 0.0
+    assert all(e.value >= 0.0 for k, e in f.estimates.items() if k.startswith("y"))
     assert any(w.startswith("y2_m refused: it ended on its physical bound") for w in f.warnings)
     assert not f.estimates["y2_m"].fitted and "y2_m" not in tomllib.loads(f.toml())["robot"]
+
+
+def test_a_slide_running_behind_the_imu_is_fitted_not_read_as_a_shift() -> None:
+    """5 ms between the slide's stamps and the IMU's is 0.2 mm of slide travel: unmodelled, the
+    expansions read it as a shift (y1 +0.5 %, y2 +0.3 % in the simulator, four times y2's interval then).
+    The contractions, which have no shift, tell the offset apart."""
+    truth = {"y1_m": 0.2, "y2_m": 0.1, "z1_m": 0.03, "z2_m": 0.01}
+    f = fit(NOMINAL, _synthetic(NOMINAL, truth, (1, -1), sync=-0.005))
+    assert f.sync_s == pytest.approx(-0.005, abs=5e-4)
+    # unmodelled, y1 and y2 would each be 0.2 mm (0.0415 m/s x 5 ms) off
+    assert all(abs(f.params[k] - v) < 2e-5 for k, v in truth.items()), f.params
+    assert f.nuisance["sync_s"].fitted and f.warnings == []
+
+
+def test_intervals_hold_when_the_strokes_differ_not_only_the_samples() -> None:
+    """Each series (a stroke) gets its own error besides the samples' white noise, as where a spike's
+    tip sits in the soil differs from grip to grip. The white-noise interval (even inflated for the
+    samples' autocorrelation) counts 200 samples per series as 200 draws and covers two thirds of the
+    time; the cluster-robust one covers as it claims."""
+    x = np.linspace(0.0, 1.0, 200)
+    covered = white = 0
+    trials = 150
+    for seed in range(trials):
+        rng = np.random.default_rng(seed)
+        ys = [(1.0 + rng.normal(0.0, 0.05)) * x + 0.5 * x**2 + rng.normal(0.0, 0.05, len(x)) for _ in range(8)]
+
+        def residuals(p: np.ndarray, ys: list[np.ndarray] = ys) -> np.ndarray:
+            return np.concatenate([p[0] * x + p[1] * x**2 - y for y in ys])
+
+        r = fitting.fit(residuals, ["a", "b"], [0.8, 0.3], [-10, -10], [10, 10], [0.01, 0.01], blocks=[len(x)] * 8)
+        lo, hi = r.intervals()["a"]
+        covered += lo <= 1.0 <= hi
+        white += abs(r.x[0] - 1.0) <= 1.96 * math.sqrt(r.covariance()[0, 0])
+    assert covered / trials >= 0.9 and white / trials <= 0.75, (covered, white)
+
+
+def test_t_quantiles() -> None:
+    for dof, t in ((1, 12.706), (2, 4.303), (3, 3.182), (5, 2.571), (10, 2.228), (30, 2.042), (1e6, 1.960)):
+        assert fitting.t_quantile(dof) == pytest.approx(t, rel=2e-3)
+
+
+def test_the_fit_starts_from_the_shipped_config_never_the_recordings(reads: dict[str, Read]) -> None:
+    """A simulated recording's attached config holds the planted values: a fit that started there, or
+    held anything at them, would report the answer it was handed."""
+    geo, attached, _runs = reads["turn-left"]
+    assert attached["robot"]["y1_m"] == pytest.approx(TRUE["y1_m"])
+    assert geo == load_config(None).robot and geo.y1_m == NOMINAL.y1_m != TRUE["y1_m"]
+
+
+def test_a_recording_of_another_robot_is_named() -> None:
+    """What the fit holds (the frame's geometry, the castors) comes from the start config; where the
+    recording's robot had other values, the user is told which and how to start from theirs."""
+    other = NOMINAL.model_dump()
+    other["spike_trail_m"] = 0.08
+    other["castors"]["crosswise_gain"] = 0.6
+    assert held_differences(NOMINAL, {"robot": other}, "run.mcap") == [
+        "run.mcap: its robot had spike_trail_m = 0.08, castors.crosswise_gain = 0.6, unlike the config the fit "
+        "starts from, which it holds: pass --config with this robot's config if the recording's is right"]
+    shifted = {**NOMINAL.model_dump(), "y1_m": 0.2}  # the shifts are what the fit is for: not a difference
+    assert held_differences(NOMINAL, {"robot": shifted}, "run.mcap") == []
+
+
+def test_cli_from_one_side_prints_no_shift(logs: dict[str, Path], tmp_path: Path,
+                                           capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "robot.toml"
+    assert main(["calibrate", str(logs["turn-left"]), "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert re.search(r"[yz][12]_m\s*=", text) is None, text  # no shift with a number, printed or commented
+    assert f"  y1_m: {ONE_SIDE}" in text and f"# y1_m, y2_m, z1_m, z2_m: {ONE_SIDE}" in text
+    assert "note: the fit starts from the shipped default config's [robot] (sim.toml)" in text
+    assert tomllib.loads(out.read_text()) == {"robot": {}}
 
 
 def test_cli_prints_values_intervals_and_snippets(logs: dict[str, Path], tmp_path: Path,

@@ -109,7 +109,9 @@ def test_mission_estop_mid_stroke_refuse_reset_new_mission(tmp_path: Path) -> No
     assert not sock.exists()
     logs = d.log_lines()
     events = [x["event"] for x in logs]
-    assert events[0] == "starting" and "ready" in events and events[-1] == "stopped"
+    # the recording (on by default) begins just before "starting", so that it holds the start too
+    assert events[:2] == ["recording", "starting"], events[:3]
+    assert "ready" in events and events[-1] == "stopped"
     assert logs[-1]["code"] == 0
     assert all(line.startswith("{") for line in d.output().splitlines() if line.strip())  # JSON lines only
 

@@ -123,7 +123,8 @@ def test_a_corrupt_middle_chunk_costs_that_chunk_only(run_log: Path, tmp_path: P
     assert res["lost_messages"] == lost_in_chunk and res["lossy"] and len(res["skipped"]) == 1
     assert res["messages"] == _copy_ids(run_log).total() - lost_in_chunk
     fixed = check(out)
-    assert fixed["complete"] and fixed["indexed"] and fixed["partial"]  # a sound file that knows its hole
+    assert fixed["ok"] and not fixed["partial"]  # a whole file, which says what its source lost
+    assert fixed["recovered_from"]["lost_messages"] == lost_in_chunk
     if how != "content":
         return
     # replay: the prefix up to the hole, and the count of what was not replayed, on the file and on the copy

@@ -84,8 +84,9 @@ def test_check_and_recover_a_truncated_copy(demo_log: tuple[Path, dict[str, Any]
     res = recover(cut, tmp_path / "ok.mcap")
     assert res["lossy"] and 0 < res["messages"] < info(path)["messages"]
     fixed = check(tmp_path / "ok.mcap")
-    assert fixed["complete"] and fixed["indexed"] and fixed["partial"]  # sound, and it knows what it lacks
-    assert fixed["recovered_from"]["source"] == str(cut)
+    assert fixed["ok"] and not fixed["partial"]  # whole: its recovery is shown, not counted as damage
+    assert fixed["recovered_from"]["source"] == str(cut) and fixed["recovered_from"]["damaged_spans"] == 1
+    assert main(["log", "check", str(tmp_path / "ok.mcap")]) == Exit.OK
 
 
 def test_export_csv(demo_log: tuple[Path, dict[str, Any]], tmp_path: Path) -> None:
@@ -97,7 +98,7 @@ def test_export_csv(demo_log: tuple[Path, dict[str, Any]], tmp_path: Path) -> No
     out = tmp_path / "p.csv"
     assert main(["log", "export", str(demo_log[0]), "--topic", "/power", "--csv", "--out", str(out)]) == 0
     assert out.read_text().splitlines()[0].startswith("log_time_s,t,volts")
-    assert main(["log", "export", str(demo_log[0]), "--topic", "/nope", "--csv"]) == 2
+    assert main(["log", "export", str(demo_log[0]), "--topic", "/nope", "--csv"]) == 0  # no messages: a note
 
 
 def test_export_json_lines_are_the_csv_rows_unflattened(demo_log: tuple[Path, dict[str, Any]], tmp_path: Path,
@@ -127,8 +128,9 @@ def test_export_json_lines_are_the_csv_rows_unflattened(demo_log: tuple[Path, di
     assert f"{n} messages (JSON lines) to {out}" in capsys.readouterr().err
     assert main(["log", "export", str(demo_log[0]), "--topic", "/power", "--json"]) == 0
     assert capsys.readouterr().out == buf.getvalue()
-    assert main(["log", "export", str(demo_log[0]), "--topic", "/nope", "--json"]) == 2
-    assert "/nope" in capsys.readouterr().err
+    assert main(["log", "export", str(demo_log[0]), "--topic", "/nope", "--json"]) == 0
+    printed = capsys.readouterr()
+    assert printed.out == "" and "note: no messages on /nope" in printed.err
     # one format or the other: a usage error naming both
     assert main(["log", "export", str(demo_log[0]), "--topic", "/power", "--csv", "--json"]) == 2
     assert "--json: not allowed with argument --csv" in capsys.readouterr().err

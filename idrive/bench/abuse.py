@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import io
 import json
 import os
 import socket
@@ -169,6 +170,7 @@ async def _web_lockout(doors: dict[str, Any]) -> list[str]:
 async def _probe(path: Path, seconds: float, doors: dict[str, Any] | None = None) -> dict[str, Any]:
     """E-stop + reset at 20 Hz on one connection; an e-stop on a fresh connection each second."""
     from idrive.daemon.ctl import Client, CtlError
+    from idrive.daemon.ctl import estop as ctl_estop
 
     client = await Client.connect(path)
     lat: list[float] = []
@@ -193,15 +195,11 @@ async def _probe(path: Path, seconds: float, doors: dict[str, Any] | None = None
         if time.monotonic() >= next_fresh:
             next_fresh += 1.0
             t1 = time.perf_counter()
-            try:
-                c = await Client.connect(path)
-                try:
-                    await c.call("estop", {"reason": "bench fresh"}, timeout=5.0)
-                    fresh_lat.append(time.perf_counter() - t1)
-                    fresh_ok += 1
-                    await c.call("estop.reset", timeout=5.0)
-                finally:
-                    await c.close()
+            try:  # as `idrive ctl estop` does it: a fresh connection, again until the daemon answers
+                await ctl_estop(path, {"reason": "bench fresh"}, timeout=5.0, err=io.StringIO())
+                fresh_lat.append(time.perf_counter() - t1)
+                fresh_ok += 1
+                await client.call("estop.reset", timeout=5.0)
             except CtlError as exc:
                 fresh_failed += 1
                 fresh_errors.append(str(exc)[:200])
@@ -235,6 +233,7 @@ async def _probe(path: Path, seconds: float, doors: dict[str, Any] | None = None
         "fresh_estops": fresh_ok, "fresh_estop_failures": fresh_failed, "fresh_errors": fresh_errors[:3],
         "fresh_calls": calls_ok, "lockouts": lockouts,
         "fresh_estop_p50_ms": round(1e3 * statistics.median(fresh_lat), 2) if fresh_lat else None,
+        "fresh_estop_max_ms": round(1e3 * max(fresh_lat), 2) if fresh_lat else None,
         "tick_late_max_ms": round(max(late), 2) if late else None,
         "faults": faults, "state_after": st["state"], "reasons_after": st["reasons"],
         "gc": timing.get("gc"),  # the daemon's collector pauses so far (cumulative over the attacks)
@@ -309,6 +308,7 @@ def run_abuse(seconds: float = 10.0, attacks: list[str] | None = None,
                                  preexec_fn=_niced(nice))
         daemon: subprocess.Popen[bytes] | None = None
         broker: Any = None
+        stack = contextlib.ExitStack()  # the daemon's log file
         try:
             assert serve.stdout is not None
             endpoints = json.loads(serve.stdout.readline())
@@ -318,7 +318,7 @@ def run_abuse(seconds: float = 10.0, attacks: list[str] | None = None,
             env["IDRIVE_ABUSE_TARGETS"] = json.dumps(doors)
             cfg = _write_config(tmp, endpoints, doors)
             sock = tmp / "idrive.sock"
-            log = open(tmp / "daemon.log", "wb")  # noqa: SIM115 — closed below
+            log = stack.enter_context(open(tmp / "daemon.log", "wb"))  # noqa: SIM115 — the stack closes it
             daemon = subprocess.Popen([sys.executable, "-m", "idrive.cli", "run", "--config", str(cfg),
                                        "--socket", str(sock)], stdout=log, stderr=subprocess.STDOUT, env=env,
                                       cwd=ROOT, preexec_fn=_niced(nice))
@@ -383,6 +383,9 @@ def run_abuse(seconds: float = 10.0, attacks: list[str] | None = None,
                     except subprocess.TimeoutExpired:
                         p.kill()
                         p.wait()
+            if serve.stdout is not None:
+                serve.stdout.close()
+            stack.close()
     results["all_ok"] = all(results[n]["ok"] for n in names if n in results)
     return results
 

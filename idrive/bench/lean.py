@@ -59,7 +59,8 @@ def _sim_section() -> list[str]:
 
 def _daemon_config(tmp: Path, endpoints: dict[str, Any], telemetry: str | None, encoding: str | None = None,
                    record: bool = True) -> Path:
-    lines = ["[daemon]", *([f"log_dir = {json.dumps(str(tmp / 'logs'))}"] if record else []), "", *_sim_section()]
+    log_dir = str(tmp / "logs") if record else ""  # "": off (unset would record to the default directory)
+    lines = ["[daemon]", f"log_dir = {json.dumps(log_dir)}", "", *_sim_section()]
     if encoding:
         lines += ["[recorder]", f"encoding = {json.dumps(encoding)}", ""]
     extra: dict[str, dict[str, Any]] = {

@@ -12,6 +12,7 @@ import math
 import os
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 from idrive.errors import EXIT_MEANINGS, Exit
 
@@ -63,6 +64,28 @@ def writable_file(text: str) -> str:
     if not os.access(parent, os.W_OK | os.X_OK) or (p.exists() and not os.access(p, os.W_OK)):
         raise argparse.ArgumentTypeError(f"{text}: permission denied")
     return text
+
+
+class Parser(argparse.ArgumentParser):
+    """A parser whose verbs take their options anywhere on the line (``idrive decode la25 --stats FILE``,
+    ``idrive log check --json FILE``), as every ``--help`` and the README say.
+
+    Plain argparse matches positionals in runs: in ``la25 --stats FILE`` it gives ``la25`` and the
+    optional ``file`` their values at once (``file`` none), and ``FILE`` is left over ("unrecognized
+    arguments"). Intermixed parsing takes the options first and the positionals after. It cannot
+    parse a parser that has subcommands, so a parser with subcommands parses as usual and each verb
+    under it (subparsers are made of their parent's class) parses intermixed."""
+
+    _inner = False
+
+    def parse_known_args(self, args: Any = None, namespace: Any = None) -> Any:
+        if self._inner or any(isinstance(a, argparse._SubParsersAction) for a in self._actions):
+            return super().parse_known_args(args, namespace)
+        self._inner = True  # parse_known_intermixed_args calls back in here, twice
+        try:
+            return self.parse_known_intermixed_args(args, namespace)
+        finally:
+            self._inner = False
 
 
 def exit_table() -> str:

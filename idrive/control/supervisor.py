@@ -43,6 +43,7 @@ from idrive.control.cycle import StrokeModes
 from idrive.control.devices import Devices, build_devices, spike_mm, start_simulators, tool_mm
 from idrive.control.failsafe import RULES, Action, ActuatorInput, Decision, Failsafe, Inputs, Report, SlideInput
 from idrive.control.failsafe import Limits as FailsafeLimits
+from idrive.control.feed import MachineFeed, limits_for
 from idrive.control.fsm import Machine
 from idrive.control.intake import Intake
 from idrive.control.journal import Journal
@@ -65,9 +66,9 @@ from idrive.control.records import (
     StatusRecord,
     StrokeRecord,
 )
-from idrive.control.row import NavGains
-from idrive.control.sequence import Limits, Result
+from idrive.control.sequence import Result
 from idrive.control.slide import SlideController
+from idrive.control.stops import StopLog
 from idrive.control.traction import TractionLimits, TractionMonitor
 
 log = structlog.get_logger("idrive.supervisor")
@@ -87,16 +88,12 @@ class Supervisor(Intake):
         self.cfg = cfg
         self.bus = bus or Bus()
         self._clock = clock
-        n = cfg.nav
-        gains = NavGains(n.row_control, n.lookahead_m, n.deadband_deg, n.max_correction_deg, n.turn_efficiency,
-                         end_overshoot_m=n.end_overshoot_m, end_fresh_sigma_m=n.end_fresh_sigma_m,
-                         end_wait_s=n.end_wait_s)
         tr = cfg.traction
-        self.fsm = Machine(cfg.robot, Limits(cfg.limits.stroke_end_margin_m, cfg.limits.max_heading_cycles, gains,
-                                             tr.max_retries, tr.retry_scale))
+        self.fsm = Machine(cfg.robot, limits_for(cfg))
         self.traction = TractionMonitor(TractionLimits(tr.window_m, tr.min_follow, tr.grip_within_m))
         self.ctrl = SlideController(cfg.limits, cfg.robot.stroke_m)
         self.pose = PoseEstimator(cfg.robot, cfg.estimator)
+        self.feed = MachineFeed(cfg, self.fsm, self.pose)  # the machine's observations (shared with the replay)
         self.power = PowerMonitor(cfg.power)
         self.devices: Devices | None = None
         self.last_slide: SlideTelemetry | None = None
@@ -125,7 +122,6 @@ class Supervisor(Intake):
         self._links_down: dict[str, str] = {}
         self._reports: list[Report] = []
         self._last_act: dict[str, ActuatorState] = {}
-        self._spike_out = {"left": False, "right": False}  # measured fully retracted (unknown: in the soil)
         self._pose_period = 1.0 / cfg.estimator.publish_hz  # /pose on the bus on this grid (Intake._publish_pose)
         self._pose_due = self._pose_prev_t = -math.inf  # the next grid time; the last IMU sample's
         self._pose_valid: bool | None = None  # validity of the last /pose published
@@ -133,6 +129,8 @@ class Supervisor(Intake):
         self._fs_source = ""
         self.recorder_state: RecorderState | None = None  # the last /recorder/state (None: no recorder)
         self._paused_by: str | None = None  # the failsafe cause of the pause in force, if it was one
+        self.stops = StopLog()  # why the robot stands: the pause in force and the last stop (status)
+        self._cause = ""  # the cause the caller of dispatch named, while its result is applied
 
     # ---- conveniences --------------------------------------------------------------------------
     @property
@@ -260,7 +258,7 @@ class Supervisor(Intake):
             extra["slide_m"] = self.last_slide.position_m
         self._from_failsafe = True
         try:
-            result = self.dispatch(event, source=d.device, reason=d.reason, **extra)
+            result = self.dispatch(event, source=d.device, reason=d.reason, cause=d.cause, **extra)
         finally:
             self._from_failsafe = False
         if event is Event.PAUSE and result.ok:
@@ -275,8 +273,9 @@ class Supervisor(Intake):
         self.dispatch(Event.RESUME, source="failsafe", reason=d.reason)
 
     # ---- the executor -------------------------------------------------------------------------------
-    def dispatch(self, event: Event, source: str = "", **payload: Any) -> Result:
-        """Feed an event to the FSM and execute what it decides.
+    def dispatch(self, event: Event, source: str = "", cause: str = "", **payload: Any) -> Result:
+        """Feed an event to the FSM and execute what it decides (``cause``: why, for ``status``'s
+        ``pause_cause`` / ``last_stop``, when the event itself does not say: a failsafe rule, a lease).
 
         A reset is refused while a condition that latched a stop is still present, and a resume
         while a failsafe pause still holds; a reset clears the latched conditions that are gone."""
@@ -294,10 +293,12 @@ class Supervisor(Intake):
             self.failsafe.reset()
             self._actuator_t0.clear()  # re-seeded from what is measured: nothing moves without a command
         self._journal_source = source or "supervisor"
+        outer_cause, self._cause = self._cause, cause
         try:
             self._apply(result)
         finally:
             self._journal_source = "supervisor"
+            self._cause = outer_cause
         if result.refused:
             self.bus.publish(TOPIC_REJECTED, Rejected(self.now(), event.value, result.refused, source))
         if result.ok and event is Event.PAUSE and not self._from_failsafe:
@@ -308,7 +309,7 @@ class Supervisor(Intake):
                 d = holds[0]
                 self._from_failsafe = True
                 try:
-                    paused = self.dispatch(Event.PAUSE, source=d.device, reason=d.reason)
+                    paused = self.dispatch(Event.PAUSE, source=d.device, reason=d.reason, cause=d.cause)
                 finally:
                     self._from_failsafe = False
                 if paused.ok:
@@ -356,6 +357,7 @@ class Supervisor(Intake):
         for cmd in result.commands:
             self._execute(cmd, now)
         self.journal.apply(result, self.fsm, self._journal_source)  # after the commands: they come first
+        self.stops.observe(result.transitions, self._journal_source, self._cause)
         if self.fsm.state in (State.IDLE, State.FAULT, State.ESTOP) and self.fsm.mission is None:
             self._idle.set()
         else:

@@ -24,22 +24,6 @@ def cmd_ctl(args: argparse.Namespace) -> int:
     return run(args)
 
 
-class _Intermixed(argparse.ArgumentParser):
-    """A verb whose options may come anywhere on the line (``idrive ctl mission.start --wait steps=...``):
-    argparse's intermixed parsing, used whenever the verb's arguments are parsed."""
-
-    _inner = False
-
-    def parse_known_args(self, args: Any = None, namespace: Any = None) -> Any:
-        if self._inner:  # parse_known_intermixed_args calls back in here
-            return super().parse_known_args(args, namespace)
-        self._inner = True
-        try:
-            return self.parse_known_intermixed_args(args, namespace)
-        finally:
-            self._inner = False
-
-
 def add_commands(sub: Any) -> None:
     r = sub.add_parser("run", help="run the daemon: supervisor, JSON-RPC socket, systemd notify (until SIGTERM)")
     r.add_argument("--config", default=None, help="TOML config (default: configs/sim.toml)")
@@ -49,11 +33,9 @@ def add_commands(sub: Any) -> None:
     r.add_argument("--sim-speed", type=number(gt=0, le=1e6), default=None, help=argparse.SUPPRESS)
     r.set_defaults(fn=cmd_run)
 
-    parser_class, sub._parser_class = sub._parser_class, _Intermixed
-    try:
-        c = sub.add_parser("ctl", help="call the daemon: idrive ctl METHOD [key=value ...] | idrive ctl watch")
-    finally:
-        sub._parser_class = parser_class
+    # options anywhere on the line (``mission.start --wait steps=...``): every verb's parser is
+    # idrive.console.args.Parser, which parses intermixed
+    c = sub.add_parser("ctl", help="call the daemon: idrive ctl METHOD [key=value ...] | idrive ctl watch")
     c.add_argument("--socket", default=None, help="default: $IDRIVE_SOCKET, /run/idrive/idrive.sock, "
                                                    "or idrive run's default")
     c.add_argument("--timeout", type=number(gt=0, le=3600), default=10.0,

@@ -181,6 +181,8 @@ def status_of(srv: Surface) -> dict[str, Any]:
                     "front_records_dropped": srv.port.dropped},
         "estimator": estimator_of(sup, st.t),
         **mission_of(sup.fsm),
+        # why it stands, until the next start: a pause by a lease or the recorder leaves no reason
+        **sup.stops.snapshot(),
     }
 
 
@@ -213,7 +215,8 @@ def estimator_of(sup: Any, t: float) -> dict[str, Any]:
 
 # ---- the methods ----------------------------------------------------------------------------------
 async def m_status(call: Call, p: NoParams) -> Any:
-    """State, phase, slide (position, speed), spikes, tool, pose, power, RPC and live-view counters."""
+    """State, phase, slide (position, speed), spikes, tool, pose, power, RPC and live-view counters; why the
+    robot stands (pause_cause, last_stop: state, cause, reason, source, at)."""
     srv = _server(call)
     out = await srv.port.call(status_of, srv)
     live = srv.extra.get("live")  # the front's own state: read here, not on the control loop
@@ -380,7 +383,8 @@ async def m_log_rotate(call: Call, p: NoParams) -> Any:
         if importlib.util.find_spec("idrive.recording.recorder") is None:
             raise RpcError(AppError.UNAVAILABLE, "log.rotate unavailable: this build has no recorder "
                                                  "(idrive.recording.recorder is not installed)")
-        raise RpcError(AppError.UNAVAILABLE, "log.rotate unavailable: recording is off (set daemon.log_dir)")
+        raise RpcError(AppError.UNAVAILABLE, "log.rotate unavailable: recording is off (daemon.log_dir = \"\", "
+                                             "or no $STATE_DIRECTORY, $XDG_STATE_HOME or $HOME to record under)")
     if not rec.alive():
         raise RpcError(AppError.UNAVAILABLE, f"log.rotate unavailable: recording stopped ({rec.failed or 'closed'})")
     try:  # the writer thread finishes the file (ms): off the loop, so the control loop keeps its timing

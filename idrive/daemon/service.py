@@ -47,6 +47,7 @@ from idrive.daemon.methods import build_dispatcher
 from idrive.daemon.operator import OperatorServer
 from idrive.daemon.port import ControlPort
 from idrive.daemon.sdnotify import Notifier
+from idrive.daemon.seats import LIVE
 from idrive.daemon.server import RpcServer
 from idrive.errors import InputError
 
@@ -78,6 +79,25 @@ def socket_path_for(cfg: AppConfig, override: str | None = None) -> Path:
     if cfg.daemon.socket:
         return Path(cfg.daemon.socket)
     return default_socket_path()
+
+
+def default_log_dir(env: MutableMapping[str, str] | None = None) -> Path | None:
+    """Where the daemon records when ``daemon.log_dir`` is not set: every message goes to MCAP unless a
+    config says ``log_dir = ""``.
+
+    ``$STATE_DIRECTORY/recordings`` under systemd (the unit's ``StateDirectory=``: its first directory);
+    else ``$XDG_STATE_HOME/idrive/recordings`` (an absolute path only, as the XDG spec asks); else
+    ``$HOME/.local/state/idrive/recordings``. None when the environment names no home at all (an
+    embedding that passes an empty environment): then the daemon says so and does not record."""
+    e = env if env is not None else os.environ
+    if e.get("STATE_DIRECTORY"):
+        return Path(e["STATE_DIRECTORY"].split(":")[0]) / "recordings"
+    xdg = e.get("XDG_STATE_HOME", "")
+    if xdg and os.path.isabs(xdg):
+        return Path(xdg) / "idrive" / "recordings"
+    if e.get("HOME"):
+        return Path(e["HOME"]) / ".local" / "state" / "idrive" / "recordings"
+    return None
 
 
 def all_simulated(cfg: AppConfig) -> bool:
@@ -121,13 +141,23 @@ class Daemon:
             self._stop.set()
 
     def _open_recorder(self, clock: Clock) -> None:
-        """Start recording to ``daemon.log_dir``, or refuse to start: a config that asks for a black box
-        does not get a robot that drives unrecorded (the config check only knew the path's shape)."""
-        log_dir = self.cfg.daemon.log_dir
-        if not log_dir:
+        """Start recording to ``daemon.log_dir`` (unset: ``default_log_dir``), or refuse to start: a robot
+        does not drive unrecorded because a directory was unusable (the config check only knew the
+        path's shape). ``log_dir = ""`` is the one way to run without a recording."""
+        configured = self.cfg.daemon.log_dir
+        if configured == "":
+            log.info("recording_off", reason='daemon.log_dir = "" in the config')
             return
+        default = default_log_dir(self.env) if configured is None else None
+        if configured is None and default is None:
+            log.warning("recording_off", reason="daemon.log_dir is not set and the environment has no "
+                                                "$STATE_DIRECTORY, $XDG_STATE_HOME or $HOME to record under")
+            return
+        log_dir = configured or str(default)
         if importlib.util.find_spec("idrive.recording.recorder") is None:
             log.error("recording_unavailable", reason="idrive.recording.recorder is not installed", log_dir=log_dir)
+            if configured is None:
+                return  # the default asked nothing of this build; a configured log_dir did
             raise InputError("daemon.log_dir", [f"{log_dir}: recording is not installed in this tree"])
         from idrive.recording.recorder import Recorder
 
@@ -147,7 +177,8 @@ class Daemon:
                     self.recorder.close()
             self.recorder = None
             reason = f"{exc.strerror}" if isinstance(exc, OSError) and exc.strerror else str(exc)
-            raise InputError("daemon.log_dir", [f"{log_dir}: cannot record there: {reason}"]) from None
+            where = log_dir if configured else f"{log_dir} (the default: set daemon.log_dir, or \"\" for none)"
+            raise InputError("daemon.log_dir", [f"{where}: cannot record there: {reason}"]) from None
         log.info("recording", log_dir=log_dir)
 
     async def main(self) -> int:
@@ -183,6 +214,8 @@ class Daemon:
 
             self.live = LiveServer(self.bus, self.port, clock, self.cfg.live, software_version(),
                                    geo_origin=self.cfg.field.geo_origin)
+            self.live.admit = server.seats.web_admit(LIVE, self.cfg.live.max_clients, "live viewers",
+                                                     "live.max_clients")  # its seats are counted with the others
             server.extra["live"] = self.live
         if self.cfg.operator.enabled:
             self.operator = OperatorServer(server, self.cfg.operator, self.rpc_cfg)

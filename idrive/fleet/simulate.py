@@ -94,7 +94,7 @@ def robot_config(base: dict[str, Any], plan: FieldPlan, rid: str, row: int, brok
     cfg = {**base}
     cfg["sim"] = {**base.get("sim", {}), **SIM_LIGHT, "seed": seed, "start_x_m": round(x, 4),
                   "start_y_m": round(y, 4), "start_heading_deg": plan.heading_deg}
-    cfg["daemon"] = {"socket": str(workdir / f"{rid}.sock")}
+    cfg["daemon"] = {"socket": str(workdir / f"{rid}.sock"), "log_dir": ""}  # a simulated robot records nothing
     login = {"username": rid, "password_file": broker.password_file(rid)} if broker.passwords else {}
     cfg["fleet"] = {"broker": broker.url, "robot_id": rid, "topic_prefix": broker.prefix, **login,
                     "status_period_s": min(60.0, max(1.0, speed * STATUS_WALL_PERIOD_S)), **(fleet or {})}

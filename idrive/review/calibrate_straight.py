@@ -30,13 +30,13 @@ from typing import Any
 from hal.config import RobotGeometry
 from hal.messages import ActuatorState, SlideTelemetry
 from idrive.control.records import PoseRecord, StrokeRecord
+from idrive.review.fitting import t_quantile
 from idrive.review.logs import pose_from_foxglove
 
 MIN_TURN_DEG = 2.0
 MIN_TRAVEL_M = 0.5  # shorter contractions (a retried or a corrected stroke) are left out
 SLIP_RESOLUTION_M = 0.005  # the prism's ±4 mm, averaged over the stand-still before and after
 STILL_S = (0.3, 3.0)  # the window before a stroke starts and after it ends where the frame stands still
-T95 = {1: 12.71, 2: 4.30, 3: 3.18, 4: 2.78, 5: 2.57, 6: 2.45, 7: 2.36, 8: 2.31, 9: 2.26, 10: 2.23}
 TOOL_RAISED = "record a straight run with the tool raised"
 
 
@@ -113,7 +113,8 @@ def _interval(values: list[float]) -> tuple[float, float, float]:
     m = statistics.fmean(values)
     if len(values) < 2:
         return m, -math.inf, math.inf
-    half = T95.get(len(values) - 1, 1.96) * statistics.stdev(values) / math.sqrt(len(values))
+    # Student's t at every count: a normal quantile past 10 strokes would claim 10 % more than 11 strokes show
+    half = t_quantile(len(values) - 1) * statistics.stdev(values) / math.sqrt(len(values))
     return m, m - half, m + half
 
 

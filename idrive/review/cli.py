@@ -3,19 +3,33 @@
 from __future__ import annotations
 
 import argparse
+import difflib
 import json
 import sys
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from idrive.console.args import number, writable_file
 from idrive.errors import Exit
+
+if TYPE_CHECKING:
+    from idrive.review.reader import Recording
+
+
+def _shown(v: Any) -> Any:
+    """``v`` without its unknowns (None): text output says nothing of what it does not know, rather
+    than print "None" (JSON keeps them, as null)."""
+    if isinstance(v, dict):
+        return {k: _shown(x) for k, x in v.items() if x is not None}
+    if isinstance(v, list | tuple):
+        return [_shown(x) for x in v]
+    return v
 
 
 def _print(obj: Any, as_json: bool) -> None:
     if as_json:
         print(json.dumps(obj, sort_keys=True, default=str))
         return
-    for k, v in obj.items():
+    for k, v in _shown(obj).items():
         if isinstance(v, dict | list) and v:
             print(f"{k}:")
             items = v.items() if isinstance(v, dict) else enumerate(v)
@@ -25,11 +39,37 @@ def _print(obj: Any, as_json: bool) -> None:
             print(f"{k}: {v}")
 
 
+def _read_in_part(seen: list[Recording]) -> int:
+    """Exit 6, with a line on stderr per damaged input, if any recording was read only in part: the
+    result printed covers what was readable (the exit-code table's meaning of 6)."""
+    bad = [r for r in seen if r.damaged]
+    for r in bad:
+        print(f"{r.path}: read in part ({r.error}): the result covers what was readable; "
+              f"`idrive log recover {r.path} OUT.mcap` writes every readable record into a whole copy", file=sys.stderr)
+    return Exit.PARTIAL if bad else Exit.OK
+
+
+def _recovered_note(res: dict[str, Any], path: str) -> None:
+    rf = res.get("recovered_from")
+    if rf is None:
+        return
+    lost = rf.get("lost_messages")
+    print(f"{path} is a whole copy recovered from {rf['source'] or 'a damaged file'}, which lost "
+          + (f"{lost} messages" if lost is not None else "an unknown number of messages")
+          + f" in {rf['damaged_spans']} damaged span(s)" + ("" if rf["source_complete"] else " and its end"),
+          file=sys.stderr)
+
+
 def cmd_info(args: argparse.Namespace) -> int:
     from idrive.review.logs import info
+    from idrive.review.reader import reads
 
-    _print(info(args.file), args.json)
-    return 0
+    with reads() as seen:
+        res = info(args.file)
+    _print(res, args.json)
+    if not args.json:
+        _recovered_note(res, args.file)
+    return _read_in_part(seen)
 
 
 def cmd_check(args: argparse.Namespace) -> int:
@@ -37,13 +77,16 @@ def cmd_check(args: argparse.Namespace) -> int:
 
     res = check(args.file)
     _print(res, args.json)
+    if res["partial"] and not args.json:
+        lost = res["lost_messages"]
+        print(f"{args.file} is {'damaged' if res['skipped'] else 'truncated'}"
+              + (f" ({lost} messages lost)" if lost is not None else " (how many messages were lost is unknown: "
+                 "the file has no summary to count them)")
+              + f": `idrive log recover {args.file} OUT.mcap` writes every readable record into an indexed copy",
+              file=sys.stderr)
+    elif not args.json:
+        _recovered_note(res, args.file)
     if res["partial"]:
-        if not args.json:
-            what = "a copy recovered from a damaged file" if res.get("recovered_from") else (
-                "damaged" if res["skipped"] else "truncated")
-            hint = "" if res.get("recovered_from") else (
-                f": `idrive log recover {args.file} OUT.mcap` writes every readable record into an indexed copy")
-            print(f"{args.file} is {what}{hint}", file=sys.stderr)
         return Exit.PARTIAL
     return Exit.OK if res["ok"] else Exit.CHECK
 
@@ -66,23 +109,40 @@ def cmd_recover(args: argparse.Namespace) -> int:
 
 def cmd_export(args: argparse.Namespace) -> int:
     from idrive.review.logs import export_csv, export_jsonl
+    from idrive.review.reader import reads
 
     export, what = (export_jsonl, "messages (JSON lines)") if args.json else (export_csv, "rows")
-    if args.out in (None, "-"):
-        export(args.file, args.topic, sys.stdout)
-    else:
-        with open(args.out, "w", encoding="utf-8", newline="") as f:
-            n = export(args.file, args.topic, f)
-        print(f"{n} {what} to {args.out}", file=sys.stderr)
-    return 0
+    with reads() as seen:
+        if args.out in (None, "-"):
+            n = export(args.file, args.topic, sys.stdout)
+        else:
+            with open(args.out, "w", encoding="utf-8", newline="") as f:
+                n = export(args.file, args.topic, f)
+            print(f"{n} {what} to {args.out}", file=sys.stderr)
+    if not n:
+        # not an error: a run with no fault has no /fault (and a script exporting it must not fail)
+        topics = sorted({c.topic for r in seen for c in r.channels.values()})
+        near = difflib.get_close_matches(args.topic, topics, n=1)
+        print(f"note: no messages on {args.topic} in {args.file}"
+              + (f" (did you mean {near[0]}?)" if near and near[0] != args.topic else "")
+              + f"; its topics: {', '.join(topics) or 'none'}", file=sys.stderr)
+    return _read_in_part(seen)
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
     from idrive.review.plot import plot
+    from idrive.review.reader import reads
 
-    for p in plot(args.file, args.out):
+    with reads() as seen:
+        paths = plot(args.file, args.out)
+    for p in paths:
         print(p)
-    return 0
+    return _read_in_part(seen)
+
+
+def _one_line(r: Any) -> str:
+    """A replayed or recorded decision, for people: JSON (null, not None; values, not reprs)."""
+    return json.dumps(r, default=str, sort_keys=True) if isinstance(r, dict | list) else str(r)
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
@@ -101,11 +161,11 @@ def cmd_replay(args: argparse.Namespace) -> int:
         for b in f["blocks"][:20]:
             print(f"  {b['op']} at recorded #{b['recorded_index']} / replayed #{b['replayed_index']} ({b['count']}):")
             for r in b["recorded"][:2]:
-                print(f"    recorded: {r}")
+                print(f"    recorded: {_one_line(r)}")
             for r in b["replayed"][:2]:
-                print(f"    replayed: {r}")
+                print(f"    replayed: {_one_line(r)}")
         for dev, c in res["codecs"].items():
-            print(f"codec {dev}: {c}")
+            print(f"codec {dev}: {_one_line(_shown(c))}")
     if f["partial"]:
         return Exit.PARTIAL
     return Exit.OK if f["differences"] == 0 else Exit.CHECK
@@ -124,6 +184,7 @@ def fit_params(text: str) -> tuple[str, ...]:
 def cmd_calibrate(args: argparse.Namespace) -> int:
     from idrive.review.calibrate import PARAMS, calibrate_all
     from idrive.review.calibrate_straight import HeldSoil
+    from idrive.review.reader import reads
 
     geo = None
     if args.config:
@@ -131,7 +192,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 
         geo = load_config(args.config).robot
     params = args.fit or PARAMS
-    cal = calibrate_all(args.files, params, geo, HeldSoil(depth_exponent=args.depth_exponent))
+    with reads() as seen:  # a damaged recording: the fit covers what was readable (exit 6)
+        cal = calibrate_all(args.files, params, geo, HeldSoil(depth_exponent=args.depth_exponent))
     snippets = "".join(x.toml() + "\n" for x in (cal.turn, cal.straight) if x is not None)
     if args.json:
         out: dict[str, Any] = {"notes": cal.notes}
@@ -139,7 +201,9 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             t = cal.turn
             out["turn"] = {"params": t.params, "fitted": t.fitted, "gain": t.gain, "rms_deg": t.rms_deg,
                            "points": t.points, "strokes": t.per_stroke, "warnings": t.warnings,
-                           "intervals": {k: [e.low, e.high] for k, e in t.estimates.items()}}
+                           "intervals": {k: [e.low, e.high] for k, e in t.estimates.items() if e.fitted},
+                           "not_fitted": {k: e.note for k, e in t.estimates.items() if not e.fitted},
+                           "sync_s": t.sync_s}
         if cal.straight is not None:
             s = cal.straight
             out["straight"] = {"estimates": {k: {"value": e.value, "low": e.low, "high": e.high, "n": e.n,
@@ -152,7 +216,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     if args.out:
         with open(args.out, "w", encoding="utf-8") as f:
             f.write(snippets)
-    return 0
+    return _read_in_part(seen)
 
 
 def _extend_decode(sub: Any) -> None:
@@ -175,10 +239,10 @@ def _print_calibration(cal: Any) -> None:
     t = cal.turn
     if t is not None:
         print(f"turning: {t.strokes} strokes ({t.used} with the castors swivelled), {t.points} points, "
-              f"{'both sides' if len(t.sides) > 1 else 'one side'}; contraction gain {t.gain:.3f}")
+              f"{'both sides' if len(t.sides) > 1 else 'one side'}; contraction gain {t.gain:.3f}, "
+              f"IMU to slide {t.sync_s * 1000:+.1f} ms")
         for k, e in t.estimates.items():
-            state = f"95 % {e.low:.4f} .. {e.high:.4f}" if e.fitted else f"held: {e.note}"
-            print(f"  {k} = {e.value:.4f}  ({state})")
+            print(f"  {k} = {e.value:.4f}  (95 % {e.low:.4f} .. {e.high:.4f})" if e.fitted else f"  {k}: {e.note}")
         print(f"  residual: {t.rms_deg:.3f}° rms (heading against slide position)")
         for s in t.per_stroke:
             print(f"  {s['kind']:<12} {s['side']:<5} {'' if s['used'] else '(castors swivelling) '}"
@@ -238,7 +302,8 @@ def add_commands(sub: Any) -> None:
                    help="the shifts to fit, of y1, y2, z1, z2 (default all; the rest are held)")
     c.add_argument("--depth-exponent", type=number(ge=0, le=3), default=2.0,
                    help="the soil's holding ~ depth ** m, held in the slip fit (2 loam/sand, ~1 clay)")
-    c.add_argument("--config", default=None, help="start from this config's robot (default: the recording's)")
+    c.add_argument("--config", default=None, help="start from this config's robot, which holds what is not fitted "
+                                                    "(default: the shipped default config's, never the recording's)")
     c.add_argument("--out", type=writable_file, default=None, metavar="FILE.toml",
                    help="also write the [robot] snippet here")
     c.add_argument("--json", action="store_true", help="print one JSON object")

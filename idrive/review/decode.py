@@ -7,6 +7,9 @@ rejected frame. Looked up lazily by name, like the backends, so ``idrive`` does 
 ``decode la25`` reads LA25 commands and feedback only from the configured actuators: the driver's
 defaults, the LA25 devices of ``--config FILE``, or ``--address ADDR[=NAME]`` / ``--pgn PGN``; any
 other frame comes out ``unattributed``, with the reason.
+
+A capture in which nothing decodes (every frame rejected, or none found: the wrong device, an empty
+file) is exit 4 with a message on stderr, never an empty output that looks like success.
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ from typing import IO, Any
 
 from pydantic import ValidationError
 
-from idrive.errors import InputError, format_validation_error
+from idrive.errors import Exit, InputError, format_validation_error
 
 DECODERS: dict[str, tuple[str, str]] = {
     "roboteq": ("drivers.roboteq.decode", "decode_capture"),
@@ -154,4 +157,13 @@ def run_decode(name: str, path: str, stats: bool, out: IO[str] | None = None,
     if stats:
         out.write(json.dumps({"bytes": len(data), "seconds": round(dt, 6),
                               "mb_per_s": round(len(data) / dt / 1e6, 3), "counts": dict(counts)}) + "\n")
-    return 0
+    rejected = counts.pop("error", 0)
+    if not counts:  # an empty output and exit 0 would read as "decoded, and it was fine"
+        where = "stdin" if path == "-" else path
+        what = (f"{rejected} frame{'s' if rejected != 1 else ''} rejected" if rejected
+                else "no frame of this format found")
+        hint = "the capture is empty" if not data else (
+            f"is it another device's capture? (devices: {', '.join(sorted(DECODERS))})")
+        print(f"decode {name}: nothing decoded from {where} ({len(data)} bytes; {what}): {hint}", file=sys.stderr)
+        return Exit.CHECK
+    return Exit.OK

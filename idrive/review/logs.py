@@ -17,6 +17,7 @@ from typing import IO, Any
 from mcap.reader import make_reader
 from mcap.records import Channel, Message
 
+from hal.messages import TOPIC_SIM_TRUTH, SimTruth
 from idrive.control.records import TOPIC_FAULT, TOPIC_POSE, FaultRecord, PoseRecord
 from idrive.errors import InputError
 from idrive.recording import foxglove
@@ -89,10 +90,42 @@ def check(path: str | Path) -> dict[str, Any]:
     out: dict[str, Any] = {
         "file": str(path), "messages": rec.messages, "complete": rec.complete, "indexed": indexed,
         "crc_ok": not crc_bad, "truncated": not rec.complete, "error": rec.error or index_error,
-        "ok": rec.complete and indexed and rec.error is None and not rec.recovered_gaps,
-        "partial": rec.partial, "skipped": skipped_report(rec), "lost_messages": rec.lost_messages()}
-    if rec.recovered_gaps:
-        out["recovered_from"] = dict(rec.metadata.get(RECOVER_METADATA, {}))
+        "ok": rec.complete and indexed and rec.error is None and index_error is None,
+        "partial": rec.damaged, "skipped": skipped_report(rec), "lost_messages": rec.lost_messages()}
+    recovered = recovered_from(rec)
+    if recovered is not None:
+        out["recovered_from"] = recovered
+    return out
+
+
+def recovered_from(rec: Recording) -> dict[str, Any] | None:
+    """For a copy ``recover`` wrote: what its source lost, for people (None for any other file).
+
+    The copy itself is whole, so ``check`` passes it; this says what it does not hold."""
+    meta = rec.metadata.get(RECOVER_METADATA)
+    if meta is None:
+        return None
+    epoch = epoch_of(rec)
+
+    def count(key: str) -> int | None:
+        text = meta.get(key, "")
+        return int(text) if text.isdigit() else None
+
+    out: dict[str, Any] = {"source": meta.get("source", ""), "source_complete": meta.get("source_complete") == "true",
+                           "damaged_spans": count("skipped_spans") or 0, "bytes_skipped": count("skipped_bytes") or 0,
+                           "lost_messages": count("lost_messages"),
+                           # the run's time either side of each hole (no "before": the source ended in it)
+                           "gaps": [{"after_s": round(a / 1e9 - epoch, 3) if a else None,
+                                     "before_s": round(b / 1e9 - epoch, 3) if b else None}
+                                    for a, b in rec.recovered_gaps]}
+    try:
+        by_topic = json.loads(meta["lost_by_topic"]) if meta.get("lost_by_topic") else None
+    except ValueError:
+        by_topic = None
+    if by_topic:
+        out["lost_by_topic"] = by_topic
+    if meta.get("reasons"):
+        out["reasons"] = meta["reasons"]
     return out
 
 
@@ -110,6 +143,8 @@ def info(path: str | Path) -> dict[str, Any]:
 
     def on(rec: Recording, ch: Channel, m: Message) -> None:
         t = ch.topic
+        if not counts:  # the first message: the config is attached as the file opens (the tool's place)
+            summary.use_config(rec.attachment_json("config.json"))
         counts[t] += 1
         first.setdefault(t, m.log_time)
         last[t] = m.log_time
@@ -120,6 +155,8 @@ def info(path: str | Path) -> dict[str, Any]:
             stats.update(msg if isinstance(msg, dict) else vars_of(msg))
         if isinstance(msg, FaultRecord) and t == TOPIC_FAULT:
             faults.append({"t": round(msg.t, 3), "source": msg.source, "reason": msg.reason})
+        elif isinstance(msg, SimTruth) and t == TOPIC_SIM_TRUTH:  # a simulated run: the truth's heading beside
+            summary.reference_heading("truth", msg.heading_deg)
         summary.feed(t, msg)
 
     rec = scan(path, on)
@@ -145,8 +182,11 @@ def info(path: str | Path) -> dict[str, Any]:
     out = {"file": str(path), "complete": rec.complete, "error": rec.error, "duration_s": round(duration, 3),
            "messages": rec.messages, "topics": topics, "dropped": int(stats.get("dropped", 0)),
            "faults": faults, "version": rec.metadata.get("idrive", {}).get("version", ""), "summary": figures}
-    if rec.partial:
+    if rec.damaged:
         out.update(partial=True, skipped=skipped_report(rec), lost_messages=rec.lost_messages())
+    recovered = recovered_from(rec)
+    if recovered is not None:
+        out["recovered_from"] = recovered
     return out
 
 
@@ -170,7 +210,9 @@ def _flatten(d: Any, prefix: str = "") -> dict[str, Any]:
 
 
 def export_csv(path: str | Path, topic: str, out: IO[str]) -> int:
-    """One row per message of ``topic``: log time (s) and every field, nested ones dotted."""
+    """One row per message of ``topic``: log time (s) and every field, nested ones dotted. Returns the
+    rows written: 0 (nothing written) for a topic without messages, which is a finding, not an error (a run
+    with no fault has no ``/fault``)."""
     rows: list[dict[str, Any]] = []
     seen = [False]
     dec = Decoder()
@@ -181,10 +223,9 @@ def export_csv(path: str | Path, topic: str, out: IO[str]) -> int:
             payload = dec.as_json(ch, m.data, rec.schemas.get(ch.schema_id))
             rows.append({"log_time_s": round(m.log_time / 1e9 - epoch_of(rec), 6), **_flatten(payload)})
 
-    rec = scan(path, on)
+    scan(path, on)
     if not seen[0]:
-        known = sorted({c.topic for c in rec.channels.values()})
-        raise InputError(str(path), [f"--topic: no messages on {topic!r}; topics: {', '.join(known)}"])
+        return 0  # no header either: there are no columns to name (the CLI says why on stderr)
     columns: list[str] = []
     for r in rows:
         for k in r:
@@ -212,10 +253,7 @@ def export_jsonl(path: str | Path, topic: str, out: IO[str]) -> int:
                              "log_time_s": round(m.log_time / 1e9 - epoch_of(rec), 6),
                              "message": dec.as_json(ch, m.data, rec.schemas.get(ch.schema_id))}) + "\n")
 
-    rec = scan(path, on)
-    if not n[0]:
-        known = sorted({c.topic for c in rec.channels.values()})
-        raise InputError(str(path), [f"--topic: no messages on {topic!r}; topics: {', '.join(known)}"])
+    scan(path, on)
     return n[0]
 
 

@@ -15,7 +15,8 @@ import contextlib
 import json
 import mmap
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextvars import ContextVar
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
@@ -57,6 +58,12 @@ class Recording:
         return bool(self.skipped) or not self.complete or bool(self.recovered_gaps)
 
     @property
+    def damaged(self) -> bool:
+        """This file could not be read whole (a damaged span, or no footer). A copy ``recover`` wrote is
+        whole, so not damaged, though it is ``partial``: its source's holes are in it."""
+        return bool(self.skipped) or not self.complete
+
+    @property
     def recovered_gaps(self) -> list[tuple[int, int]]:
         """For a copy written by ``recover``: the (after, before) log times (ns) of what its source lost."""
         meta = self.metadata.get(RECOVER_METADATA, {})
@@ -93,6 +100,21 @@ def open_recording(path: str | Path) -> IO[bytes]:
         raise InputError(str(path), [str(exc)]) from None
     f.seek(0)
     return f
+
+
+_READS: ContextVar[list[Recording] | None] = ContextVar("recordings_read", default=None)
+
+
+@contextlib.contextmanager
+def reads() -> Iterator[list[Recording]]:
+    """Every recording ``scan`` reads while this is open: how a verb learns that its input was damaged
+    (exit 6) whatever it computed from it, without reading the file a second time."""
+    seen: list[Recording] = []
+    token = _READS.set(seen)
+    try:
+        yield seen
+    finally:
+        _READS.reset(token)
 
 
 def _summary_of(f: IO[bytes]) -> Any:
@@ -140,6 +162,9 @@ def scan(path: str | Path, on_message: Callable[[Recording, Channel, Message], N
         rec.error = f"skipped {first.describe()}{more}"
     elif not rec.complete:
         rec.error = f"the file ends at byte {rec.end_offset} without its footer (truncated)"
+    seen = _READS.get()
+    if seen is not None:
+        seen.append(rec)
     return rec
 
 
