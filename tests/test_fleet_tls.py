@@ -16,10 +16,13 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from pydantic import ValidationError
 
 from idrive.config import validate_config
 from idrive.errors import InputError
-from idrive.fleet.broker import TlsFiles, available
+from idrive.fleet.broker import COORDINATOR_USER, TlsFiles, available
+from idrive.fleet.coordinator import Coordinator
+from idrive.fleet.plan import CoordinatorSettings
 from tests.fleet_helpers import Robots, all_of
 
 OPENSSL = shutil.which("openssl")
@@ -126,3 +129,48 @@ def test_tls_files_are_checked_at_start(pki: dict[str, Path]) -> None:
     ok = validate_config({"fleet": {**base, "ca_file": str(pki["ca"]), "cert_file": str(pki["cert"]),
                                     "key_file": str(pki["key"])}}).fleet
     assert ok is not None and ok.ca_file == str(pki["ca"])
+
+
+# paho-mqtt leaves the TLS socket of a failed handshake for the collector to close (it is, with a
+# ResourceWarning): no descriptor is kept, so the warning is paho's, not the coordinator's
+@pytest.mark.filterwarnings("ignore::ResourceWarning", "ignore::pytest.PytestUnraisableExceptionWarning")
+@pytest.mark.parametrize(("ca", "joins"), [("ca", True), ("other_ca", False)])
+def test_the_coordinator_joins_over_mqtts_with_its_ca_and_not_without(tmp_path: Path, pki: dict[str, Path],
+                                                                      ca: str, joins: bool) -> None:
+    """``[coordinator]`` takes the same TLS keys as a robot's ``[fleet]``: an mqtts:// broker is never
+    reached in clear, and a CA that does not vouch for the broker keeps the coordinator off it."""
+    tls = TlsFiles(str(pki["ca"]), str(pki["server"]), str(pki["server_key"]), require_client_cert=True)
+    robots = Robots(tmp_path, {}, speed=10.0, tls=tls)
+
+    async def scenario() -> bool:
+        settings = CoordinatorSettings.model_validate({
+            "broker": robots.broker.url, "username": COORDINATOR_USER,
+            "password_file": robots.broker.password_file(COORDINATOR_USER), "ca_file": str(pki[ca]),
+            "cert_file": str(pki["cert"]), "key_file": str(pki["key"])})
+        coord = Coordinator(robots.plan, settings, settings.password())
+        task = asyncio.create_task(coord.run())
+        try:
+            async with asyncio.timeout(8.0 if not joins else 60.0):
+                while not coord.connected:
+                    await asyncio.sleep(0.05)
+            return True
+        except TimeoutError:
+            return False
+        finally:
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError, BaseExceptionGroup):
+                await task
+
+    try:
+        robots.start(spawn=False)
+        connected = asyncio.run(scenario())
+    finally:
+        robots.close()
+    assert connected is joins
+
+
+def test_coordinator_tls_keys_are_checked_like_a_robots(pki: dict[str, Path]) -> None:
+    with pytest.raises(ValidationError, match="ca_file, cert_file and key_file need an mqtts:// broker"):
+        CoordinatorSettings.model_validate({"broker": "mqtt://127.0.0.1:1883", "ca_file": str(pki["ca"])})
+    with pytest.raises(ValidationError, match="no PEM CA certificate could be read"):
+        CoordinatorSettings.model_validate({"broker": "mqtts://127.0.0.1:8883", "ca_file": str(pki["key"])})

@@ -12,7 +12,7 @@ import os
 import re
 import ssl
 import stat
-from typing import Literal
+from typing import Literal, Self
 from urllib.parse import urlsplit
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
@@ -71,56 +71,26 @@ def _tls_files(ca_file: str | None, cert_file: str | None, key_file: str | None)
                              f"private key ({str(exc)[:120]})") from None
 
 
-class FleetConfig(BaseModel):
-    """Optional: without it the daemon knows only itself. Where the broker is, who this robot is, and what
-    it does when the broker is gone (``idrive.daemon.mqtt``)."""
+class BrokerLogin(BaseModel):
+    """How one client of the fleet reaches the broker: the robot's ``[fleet]`` and the coordinator's
+    ``[coordinator]`` alike, so that both are held to the same rules (TLS files loaded at start, no
+    password in clear across the network) and connect the same way (``tls_context``)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
 
     broker: str = Field(min_length=1, max_length=300, description="mqtt://host:port, or mqtts://host:port for TLS")
-    robot_id: str = Field(min_length=1, max_length=64, description="this robot's name in the fleet: letters, "
-                          "digits, _ and -")
-    topic_prefix: str = Field("idrive/fleet", min_length=1, max_length=200,
-                              description="topics live under it (no wildcards, no leading or trailing /)")
     username: str | None = Field(None, min_length=1, max_length=200, description="broker login")
     password_file: str | None = Field(None, description="file holding the broker password (one line; must not be "
                                       "world-readable)")
     ca_file: str | None = Field(None, description="mqtts: CA certificate(s) to verify the broker (default: the "
                                 "system's)")
-    cert_file: str | None = Field(None, description="mqtts: this robot's client certificate")
+    cert_file: str | None = Field(None, description="mqtts: this client's certificate")
     key_file: str | None = Field(None, description="mqtts: its private key (must not be world-readable)")
-    role: Literal["viewer", "operator"] = Field("operator", description="the JSON-RPC role the fleet's commands "
-                                                "have here (viewer: the robot reports, takes no assignment)")
-    status_period_s: float = Field(1.0, ge=0.05, le=60, description="publish status and pose at least this often "
-                                   "(and at once on a change of state, step or phase)")
-    keepalive_s: int = Field(10, ge=2, le=600, description="MQTT keepalive: a silent broker is lost after 1.5x")
-    timeout_s: float = Field(5.0, ge=0.5, le=120, description="a publish not acknowledged in this long: the "
-                             "broker is taken for lost")
-    reconnect_s: float = Field(1.0, ge=0.05, le=60, description="wait between attempts to reach the broker")
-    on_broker_loss: BrokerLoss = Field("finish_stroke", description="finish_stroke: finish the stroke under way, "
-                                       "then pause; pause: pause at once; estop: stop and latch")
-    lease_s: float = Field(60.0, ge=0.5, le=600, description="after the broker's last answer the robot drives "
-                           "on no longer than this, whatever the policy (a stroke takes 27-40 s)")
 
     @field_validator("broker")
     @classmethod
     def _broker(cls, v: str) -> str:
         parse_broker(v)
-        return v
-
-    @field_validator("robot_id")
-    @classmethod
-    def _robot_id(cls, v: str) -> str:
-        if not ID_RE.match(v):
-            raise ValueError(f"{v!r}: only letters, digits, _ and - (it is a topic level)")
-        return v
-
-    @field_validator("topic_prefix")
-    @classmethod
-    def _prefix(cls, v: str) -> str:
-        if not PREFIX_RE.match(v):
-            raise ValueError(f"{v!r}: levels of letters, digits, _ and - separated by / (no +, #, spaces, "
-                             "leading or trailing /)")
         return v
 
     @field_validator("password_file", "key_file")
@@ -136,7 +106,7 @@ class FleetConfig(BaseModel):
         return v
 
     @model_validator(mode="after")
-    def _together(self) -> FleetConfig:
+    def _together(self) -> Self:
         _, _, tls = parse_broker(self.broker)
         if (self.username is None) != (self.password_file is None):
             raise ValueError("username and password_file go together (give both, or neither)")
@@ -157,3 +127,50 @@ class FleetConfig(BaseModel):
             return None
         with open(self.password_file, encoding="utf-8") as f:
             return f.readline().rstrip("\r\n")
+
+    def tls_context(self) -> ssl.SSLContext | None:
+        """The client's TLS: the broker verified against ``ca_file`` (else the system's CAs), this client's
+        certificate when given; None for a plain mqtt:// broker."""
+        if not parse_broker(self.broker)[2]:
+            return None
+        ctx = ssl.create_default_context(cafile=self.ca_file)
+        if self.cert_file is not None:
+            ctx.load_cert_chain(self.cert_file, self.key_file)
+        return ctx
+
+
+class FleetConfig(BrokerLogin):
+    """Optional: without it the daemon knows only itself. Where the broker is, who this robot is, and what
+    it does when the broker is gone (``idrive.daemon.mqtt``)."""
+
+    robot_id: str = Field(min_length=1, max_length=64, description="this robot's name in the fleet: letters, "
+                          "digits, _ and -")
+    topic_prefix: str = Field("idrive/fleet", min_length=1, max_length=200,
+                              description="topics live under it (no wildcards, no leading or trailing /)")
+    role: Literal["viewer", "operator"] = Field("operator", description="the JSON-RPC role the fleet's commands "
+                                                "have here (viewer: the robot reports, takes no assignment)")
+    status_period_s: float = Field(1.0, ge=0.05, le=60, description="publish status and pose at least this often "
+                                   "(and at once on a change of state, step or phase)")
+    keepalive_s: int = Field(10, ge=2, le=600, description="MQTT keepalive: a silent broker is lost after 1.5x")
+    timeout_s: float = Field(5.0, ge=0.5, le=120, description="a publish not acknowledged in this long: the "
+                             "broker is taken for lost")
+    reconnect_s: float = Field(1.0, ge=0.05, le=60, description="wait between attempts to reach the broker")
+    on_broker_loss: BrokerLoss = Field("finish_stroke", description="finish_stroke: finish the stroke under way, "
+                                       "then pause; pause: pause at once; estop: stop and latch")
+    lease_s: float = Field(60.0, ge=0.5, le=600, description="after the broker's last answer the robot drives "
+                           "on no longer than this, whatever the policy (a stroke takes 27-40 s)")
+
+    @field_validator("robot_id")
+    @classmethod
+    def _robot_id(cls, v: str) -> str:
+        if not ID_RE.match(v):
+            raise ValueError(f"{v!r}: only letters, digits, _ and - (it is a topic level)")
+        return v
+
+    @field_validator("topic_prefix")
+    @classmethod
+    def _prefix(cls, v: str) -> str:
+        if not PREFIX_RE.match(v):
+            raise ValueError(f"{v!r}: levels of letters, digits, _ and - separated by / (no +, #, spaces, "
+                             "leading or trailing /)")
+        return v

@@ -43,7 +43,7 @@ from paho.mqtt.subscribeoptions import SubscribeOptions
 from idrive.config.fleet import FleetConfig, parse_broker
 from idrive.control._state import Event, State
 from idrive.daemon.fleetseat import Seat
-from idrive.daemon.mqttlink import PahoLog, connect_properties, explain, tls_context
+from idrive.daemon.mqttlink import PahoLog, connect_properties, explain
 from idrive.daemon.surface import Session
 from idrive.wire.fleet import (
     NODELAY,
@@ -181,7 +181,7 @@ class FleetClient:
                         identifier=identifier, protocol=aiomqtt.ProtocolVersion.V5,
                         socket_options=NODELAY, will=will, properties=connect_properties(),
                         keepalive=self.cfg.keepalive_s, timeout=self.cfg.timeout_s * scale,
-                        tls_context=tls_context(self.cfg), max_queued_incoming_messages=1000) as client:
+                        tls_context=self.cfg.tls_context(), max_queued_incoming_messages=1000) as client:
                     # retain-as-published: a command sent retained keeps its flag, so it is known and not run
                     await client.subscribe(self.topics.cmd(rid),
                                            options=SubscribeOptions(qos=1, retainAsPublished=True))

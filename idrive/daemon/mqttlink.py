@@ -10,22 +10,12 @@ from __future__ import annotations
 
 import logging
 import re
-import ssl
 
 from paho.mqtt.packettypes import PacketTypes
 from paho.mqtt.properties import Properties
 
 from idrive.config.fleet import FleetConfig, parse_broker
 from idrive.wire.fleet import MAX_PACKET
-
-
-def tls_context(cfg: FleetConfig) -> ssl.SSLContext | None:
-    if not parse_broker(cfg.broker)[2]:
-        return None
-    ctx = ssl.create_default_context(cafile=cfg.ca_file)
-    if cfg.cert_file is not None:
-        ctx.load_cert_chain(cfg.cert_file, cfg.key_file)
-    return ctx
 
 
 def connect_properties() -> Properties:

@@ -9,11 +9,10 @@ import json
 import logging
 import os
 import sys
-from pathlib import Path
 from typing import Any
 
 from idrive.console.args import number
-from idrive.errors import Exit, InputError
+from idrive.errors import Exit, InputError, format_validation_error
 
 
 async def serve_status(coord: Any, path: str) -> None:
@@ -62,22 +61,22 @@ def _logs(level: int) -> None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from idrive.config.fleet import parse_broker
+    from pydantic import ValidationError
+
     from idrive.fleet.coordinator import Coordinator
     from idrive.fleet.plan import load_field
 
     plan, settings = load_field(args.field)
     over = {k: v for k, v in (("broker", args.broker), ("username", args.username),
                               ("password_file", args.password_file), ("socket", args.socket)) if v is not None}
-    settings = settings.model_copy(update=over)
-    try:
-        parse_broker(settings.broker)
-    except ValueError as exc:
-        raise InputError("--broker", [str(exc)]) from None
-    password = None
-    if settings.password_file:
-        password = Path(settings.password_file).read_text().splitlines()[0]
-    coord = Coordinator(plan, settings, password)
+    try:  # the command line's over the file's, held to the same rules
+        settings = type(settings).model_validate({**settings.model_dump(), **over})
+    except ValidationError as exc:  # a value from the command line is named as its option
+        lines = format_validation_error(exc, "coordinator")
+        for key in over:
+            lines = [line.replace(f"coordinator.{key}:", f"--{key.replace('_', '-')}:", 1) for line in lines]
+        raise InputError(f"{args.field} [coordinator]", lines) from None
+    coord = Coordinator(plan, settings, settings.password())
     _logs(logging.INFO)
 
     async def main() -> None:

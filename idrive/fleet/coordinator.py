@@ -140,6 +140,7 @@ class Coordinator(Presence):
                     async with aiomqtt.Client(host, port, username=self.s.username, password=self.password,
                                               identifier=self.s.username or "idrive-coordinator",
                                               socket_options=NODELAY, protocol=aiomqtt.ProtocolVersion.V5,
+                                              tls_context=self.s.tls_context(),
                                               properties=props, keepalive=10, timeout=10) as client:
                         self.client = client
                         await client.subscribe(self.topics.all_robots("state"), qos=1)

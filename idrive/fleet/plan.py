@@ -24,22 +24,21 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import Field, ValidationError
 
+from idrive.config.fleet import BrokerLogin
 from idrive.control.mission import FieldStep, Mission, parse_mission
 from idrive.errors import InputError, format_validation_error, read_toml
 
 NEAR, FAR = 0, 1
 
 
-class CoordinatorSettings(BaseModel):
-    """``[coordinator]`` of a field file: how the swarm shares it."""
+class CoordinatorSettings(BrokerLogin):
+    """``[coordinator]`` of a field file: how the swarm shares it (the broker login as a robot's, TLS too)."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
-    broker: str = Field("mqtt://127.0.0.1:1883", min_length=1, max_length=300)
+    broker: str = Field("mqtt://127.0.0.1:1883", min_length=1, max_length=300,
+                        description="mqtt://host:port, or mqtts://host:port for TLS")
     topic_prefix: str = Field("idrive/fleet", min_length=1, max_length=200)
-    username: str | None = Field(None, min_length=1, max_length=200)
-    password_file: str | None = None
     margin_rows: int = Field(1, ge=0, le=20, description="cells held either side of a headland turn")
     min_distance_m: float = Field(1.0, ge=0, le=100, description="no row is started within this of a row "
                                   "another robot is on (centre lines)")

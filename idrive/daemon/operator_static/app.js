@@ -9,10 +9,13 @@ const CALL_TIMEOUT_MS = 5000;
 const TRACK_MAX = 20000;
 const RANK = { none: 0, viewer: 1, operator: 2, maintainer: 3 };
 const LEASE_HELD = -32008;
+const STALE_MS = 3000;  // no status for this long (six polls): what the page shows is no longer the robot's
 
 const page = {
   ws: null, nextId: 1, pending: new Map(), role: "none", why: "", status: null, missions: [],
   selected: null, track: [], trackSpan: 0, lastPose: null, pollTimer: null, lastError: "", retryAction: null,
+  // the mission's figures as last seen while it ran: kept once it has stopped (the daemon forgets them)
+  run: null, statusAt: 0, stale: true,
 };
 
 // ---- the token: from the URL's #token= once (never sent in a request line), then kept -------------
@@ -48,6 +51,7 @@ function connect() {
     page.pending.clear();
     clearInterval(page.pollTimer);
     setConn("down", "not connected: retrying");
+    showWaiting("waiting for the robot…");
     updateButtons();
     setTimeout(connect, 1000);
   };
@@ -90,6 +94,7 @@ function onSession(s) {
   page.why = s.why;
   if (s.role === "none") {
     setConn("limited", "e-stop only — " + s.why);
+    showWaiting("no status: this page may only e-stop");
     $("token-why").textContent = s.why;
     if (!$("token-dialog").open) openDialog($("token-dialog"));
   } else {
@@ -111,7 +116,26 @@ async function start() {
 }
 
 async function poll() {
-  try { render(await call("status")); } catch (e) { /* the next poll tries again; the conn badge says why */ }
+  try {
+    render(await call("status"));
+  } catch (e) {
+    // the next poll tries again; past STALE_MS without an answer the page says it is waiting
+    if (performance.now() - page.statusAt > STALE_MS) showWaiting("waiting for the robot…");
+  }
+}
+
+// No status yet, or none any more: the state box says so in words (a "—" alone reads as "nothing
+// there", not "not known"); the last known figures stay, greyed, and no command is offered on them.
+function showWaiting(text) {
+  page.stale = true;
+  const s = $("state");
+  s.textContent = text;
+  s.className = "state state-waiting";
+  if (page.status) document.body.classList.add("stale");
+  renderFaults();
+  if (!page.missions.length) $("missions").replaceChildren(Object.assign(document.createElement("p"),
+    { className: "none", textContent: text }));
+  updateButtons();
 }
 
 let pollSoonTimer = null;
@@ -148,28 +172,80 @@ function addTrack(x, y) {
 }
 
 // ---- rendering ---------------------------------------------------------------------------------------
+const CAUSES = { estop: "e-stop", done: "mission done", aborted: "aborted" };
+const causeText = (c) => CAUSES[c] || String(c).replace(/_/g, " ");
+
+// The mission's figures: live while it runs; once it has stopped (the daemon's status then has no
+// mission) the last ones seen stay, marked stopped, with the stop's step and cycle and its cause
+// when status gives them (last_stop, pause_cause: absent from an older daemon, and then not shown).
+function renderRun(st) {
+  if (st.mission) {
+    page.run = { mission: st.mission, step: st.step, steps: st.steps, cycle: st.cycle, row: st.row,
+                 maneuver: st.maneuver, leg: st.leg };
+  }
+  const stop = st.state === "PAUSED" && st.pause_cause ? st.pause_cause : st.last_stop || null;
+  const ended = !st.mission && (page.run !== null || stop !== null);
+  // a stop outside any mission (an e-stop from IDLE: step -1) is not the last mission's: no figures for it
+  const outside = stop !== null && known(stop.step) && stop.step < 0;
+  const was = ended && !outside;
+  if (was && stop) {  // the stop's own step and cycle: newer than the last poll that saw the mission
+    page.run = page.run || {};
+    if (known(stop.step)) page.run.step = stop.step;
+    if (known(stop.cycle)) page.run.cycle = stop.cycle;
+  }
+  const r = st.mission || was ? page.run || {} : {};
+  const has = st.mission || was;
+  const text = (id, v) => { $(id).textContent = v; $(id).title = v; };
+  text("mission", r.mission || "—");
+  text("step", has && known(r.step) ? `${r.step + 1}${r.steps ? " / " + r.steps : ""}` : "—");
+  text("maneuver", r.maneuver ? (r.leg && r.leg !== r.maneuver ? `${r.maneuver}: ${r.leg}` : r.maneuver) : "—");
+  text("cycle", has && known(r.cycle) ? String(r.cycle) : "—");
+  text("row", known(r.row) ? String(r.row + 1) : "—");
+  const done = ended && stop !== null && stop.cause === "done";
+  $("facts").classList.toggle("was", was);
+  $("facts").classList.toggle("done", done);
+  const last = $("last");
+  const paused = st.state === "PAUSED";
+  if (ended || (paused && stop)) {
+    const tag = paused ? "PAUSED" : done ? "DONE" : "STOPPED";
+    let why = stop && stop.cause ? causeText(stop.cause) : "";
+    const reason = stop && stop.reason ? stop.reason : "";
+    if (reason) why = reason.toLowerCase().includes(why.toLowerCase()) ? reason : `${why} — ${reason}`;
+    if (!why) why = "cause not reported";
+    $("last-tag").textContent = tag;
+    $("last-why").textContent = why;
+    last.title = why;
+    last.className = "last" + (paused ? " paused" : done ? " done" : "");
+    last.hidden = false;
+  } else {
+    last.hidden = true;
+  }
+}
+
 const fmt = (v, digits, unit) => (v === null || v === undefined || Number.isNaN(v)) ? "—"
   : `${Number(v).toFixed(digits)}${unit ? " " + unit : ""}`;
 
+const known = (v) => v !== null && v !== undefined;
+
 function render(st) {
   page.status = st;
+  page.statusAt = performance.now();
+  page.stale = false;
+  document.body.classList.remove("stale");
   const s = $("state");
   s.textContent = st.state;
   s.className = "state state-" + st.state;
   $("phase").textContent = st.phase;
-  $("mission").textContent = st.mission || "—";
-  $("step").textContent = st.mission ? `${st.step + 1} / ${st.steps}` : "—";
-  $("maneuver").textContent = st.maneuver ? (st.leg && st.leg !== st.maneuver ? `${st.maneuver}: ${st.leg}` : st.maneuver) : "—";
-  $("cycle").textContent = st.mission ? String(st.cycle) : "—";
-  $("row").textContent = st.row === null || st.row === undefined ? "—" : String(st.row + 1);
+  $("phase").title = st.phase;
+  renderRun(st);
   const pw = st.power || {};
   $("soc").textContent = pw.soc === null || pw.soc === undefined ? "—" : `${Math.round(100 * pw.soc)} %`;
   $("power").textContent = fmt(st.power_w, 0, "W");
   $("volts").textContent = fmt(pw.volts, 1, "V");
   $("energy").textContent = fmt(st.energy_wh, 1, "Wh");
   const h = pw.autonomy_h, c = pw.autonomy_cycles;
-  $("autonomy").textContent = h === null || h === undefined ? "—"
-    : `${fmt(h, 1, "h")}${c === null || c === undefined ? "" : " · " + Math.floor(c) + " cycles"}`;
+  $("autonomy").textContent = fmt(h, 1, "h");
+  $("autonomy-cycles").textContent = known(h) && known(c) ? `${Math.floor(c)} cycles` : "";
   if (st.x_m !== null && st.y_m !== null && page.track.length === 0) addTrack(st.x_m, st.y_m);
   renderFaults();
   updateButtons();
@@ -182,6 +258,9 @@ function renderFaults() {
   const items = [];
   if (st) {
     for (const r of st.reasons || []) items.push([st.state === "PAUSED" ? "warn" : "", `${st.state}: ${r}`]);
+    // why it is paused (a lease that ran out, the recorder down) even once the condition has cleared
+    const why = st.state === "PAUSED" ? st.pause_cause : null;
+    if (why) items.push(["warn", `paused: ${why.cause}${why.reason && why.reason !== why.cause ? " — " + why.reason : ""}`]);
     if (st.failsafe && st.failsafe !== "none") items.push(["warn", `failsafe: ${st.failsafe}`]);
     if (st.recorder === "down") items.push(["", `recorder down: ${st.recorder_reason}`]);
   }
@@ -189,7 +268,9 @@ function renderFaults() {
     const text = `${f.source}: ${f.reason}${f.action ? " → " + f.action : ""}`;
     if (!items.some((i) => i[1].endsWith(f.reason))) items.push([f.action === "warn" ? "warn" : "", text]);
   }
-  ul.replaceChildren(...(items.length ? items : [["none", "none"]]).map(([cls, text]) => {
+  // "none" only while the robot says so: before its first status, or once it is gone, it is not known
+  const empty = !page.status ? "not known: no status yet" : page.stale ? "not known: no status" : "none";
+  ul.replaceChildren(...(items.length ? items : [["none", empty]]).map(([cls, text]) => {
     const li = document.createElement("li");
     if (cls) li.className = cls;
     li.textContent = text;
@@ -199,7 +280,7 @@ function renderFaults() {
 
 function updateButtons() {
   const st = page.status ? page.status.state : null;
-  const op = RANK[page.role] >= RANK.operator && page.ws !== null;
+  const op = RANK[page.role] >= RANK.operator && page.ws !== null && !page.stale;
   $("start").disabled = !(op && st === "IDLE" && page.selected);
   $("pause").disabled = !(op && st === "RUNNING");
   $("resume").disabled = !(op && st === "PAUSED");
@@ -314,7 +395,7 @@ async function loadMissions() {
   const buttons = res.missions.map((m) => {
     const b = document.createElement("button");
     b.dataset.file = m.file;
-    b.setAttribute("aria-pressed", "false");
+    b.setAttribute("aria-pressed", String(page.selected !== null && page.selected.file === m.file));
     b.append(m.name);
     const small = document.createElement("small");
     small.textContent = `${m.file} · ${m.summary}`;
@@ -330,7 +411,20 @@ async function loadMissions() {
   }
   box.replaceChildren(...(buttons.length ? buttons : [Object.assign(document.createElement("p"), { textContent: "no mission files" })]));
   updateButtons();
+  moreCue();
 }
+
+// A touch screen shows no scrollbar until touched: the list's heading says how many there are and
+// which way the rest of them lie.
+function moreCue() {
+  const box = $("missions");
+  const n = page.missions.length;
+  const below = box.scrollTop + box.clientHeight < box.scrollHeight - 2, above = box.scrollTop > 2;
+  const where = below && above ? "▲▼ scroll" : below ? "▼ more below" : above ? "▲ more above" : "";
+  $("missions-more").textContent = n ? `· ${n}${where ? " · " + where : ""}` : "";
+}
+$("missions").addEventListener("scroll", moreCue, { passive: true });
+window.addEventListener("resize", moreCue);
 
 function select(m, button) {
   page.selected = m;
