@@ -61,7 +61,7 @@ class Watch:
             if msg.retain:
                 continue  # what the broker kept from before the attack
             with contextlib.suppress(ValueError):
-                data = json.loads(bytes(msg.payload)) if msg.payload else {}  # type: ignore[arg-type]
+                data = json.loads(bytes(msg.payload)) if msg.payload else {}
                 if str(msg.topic).endswith("/state"):
                     if data.get("online") is False:
                         self.offline += 1
