@@ -1,6 +1,6 @@
-"""Every figure ``idrive log info`` prints agrees with ``idrive simulate --json`` for the same run (issue 16).
+"""Every figure ``idrive log info`` prints agrees with ``idrive simulate --json`` for the same run.
 
-The issue saw log info's power block (16.61 Wh) contradict its own top line (18.04 Wh). Two causes,
+Log info's power block once read 16.61 Wh against its own top line's 18.04 Wh. Two causes,
 both fixed in ``idrive.control.summary``: the mission's span went on taking samples after the mission
 ended (a recording goes on: a daemon's, or one past a stop), and the power block was a difference of
 the first and last 1 Hz statuses of the whole file rather than the mission's. And ``simulate --log``

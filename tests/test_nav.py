@@ -1,4 +1,4 @@
-"""Row following, headland turns and whole fields on the simulated soil (issue: navigation).
+"""Row following, headland turns and whole fields on the simulated soil.
 
 Kept cheap for a loaded machine: 12 m rows on two seeds (each leaves the 10 cm margin within 12 m
 without control), a 3-row field of 5 m rows (both headland sides, both directions). The long rows

@@ -6,12 +6,14 @@ at 0.01 °/s (its sign by seed) with a random walk and the VN-100's rate noise, 
 latency). The runs: 100 m rows at headings 0°, 37° and 90° on five seeds, and a 6-row × 50 m
 field. Per row, against ``/sim/truth`` (which only the bench reads):
 
-- cross-track RMS and max of the true reference point from the row's line, over the whole row;
+- cross-track RMS and max of the true reference point from the row's line, over the whole row, and
+  of the true tool point (``robot.tool_x_m`` behind it on the frame's axis: what weeds, swung off the
+  line by every heading error);
 - the end error: where the row truly ended along its line, minus where it was to end;
 - the heading error at the row's end (estimate − truth), and the largest over the run;
 - the prism fixes gated (outliers) and dropped (no fix, or none at all);
-- the daemon's own cross-track figures (``cross_track_rms_m`` / ``_max_m`` from its estimate) and
-  how far they are from the truth's;
+- the daemon's own cross-track figures (``cross_track_rms_m`` / ``_max_m`` from its estimate, and
+  ``tool_cross_track_rms_m`` / ``_max_m`` for the tool point) and how far they are from the truth's;
 - NEES of (x, y, heading) at every epoch: its mean, the share of epochs inside the 95 % band of
   χ²(3), and the mean over epochs a minute apart (about independent) with its 95 % band.
 
@@ -80,7 +82,8 @@ def _norm_quantile(p: float) -> float:
 class TruthLog:
     """What a run's figures need from the bus: truth, legs, poses and estimates (all in memory)."""
 
-    def __init__(self) -> None:
+    def __init__(self, tool_x_m: float | None = None) -> None:
+        self.tool_x_m = tool_x_m  # body x of the tool: its point's figures too (None: not asked)
         self.t: list[float] = []
         self.truth: list[SimTruth] = []
         self.legs: list[LegRecord] = []
@@ -133,12 +136,19 @@ class TruthLog:
             if e is None:
                 continue
             line = Line(b.line_ox, b.line_oy, b.line_heading_deg)
-            xt = [line.cross_track(tr.x_m, tr.y_m) for tr in self.truth if b.t <= tr.t <= e.t]
+            on_row = [tr for tr in self.truth if b.t <= tr.t <= e.t]
+            xt = [line.cross_track(tr.x_m, tr.y_m) for tr in on_row]
             end = self.at(e.t)
             row: dict[str, Any] = {"row": b.row, "length_m": b.length_m}
             if xt:
                 row["truth_rms_m"] = math.sqrt(sum(v * v for v in xt) / len(xt))
                 row["truth_max_m"] = max(abs(v) for v in xt)
+            a = self.tool_x_m
+            if on_row and a is not None:
+                tool = [line.cross_track(tr.x_m + a * math.cos(math.radians(tr.heading_deg)),
+                                         tr.y_m + a * math.sin(math.radians(tr.heading_deg))) for tr in on_row]
+                row["tool_truth_rms_m"] = math.sqrt(sum(v * v for v in tool) / len(tool))
+                row["tool_truth_max_m"] = max(abs(v) for v in tool)
             if end is not None and math.isfinite(e.end_along_m):
                 row["end_error_m"] = line.along(end[0], end[1]) - e.end_along_m
             herr = [h for t, h in self.heading_err if b.t <= t <= e.t]
@@ -213,7 +223,7 @@ def nav_run(seed: int, heading_deg: float, length_m: float, rows: int = 1, hard:
     mission = parse_mission({"name": f"nav-{rows}x{length_m:g}m-{heading_deg:g}deg",
                              "field": {"origin": [0.0, 0.0], "heading_deg": heading_deg}, "steps": [step]},
                             cfg.robot.stroke_m)
-    log = TruthLog()
+    log = TruthLog(cfg.robot.tool_x_m)
     kept: dict[str, Any] = {}
 
     def setup(sup: Supervisor, bus: Bus) -> None:
@@ -230,6 +240,8 @@ def nav_run(seed: int, heading_deg: float, length_m: float, rows: int = 1, hard:
     for fig, mine in zip(figures, own_rows, strict=False):
         fig["daemon_rms_m"] = mine.get("cross_track_rms_m")
         fig["daemon_max_m"] = mine.get("cross_track_max_m")
+        fig["daemon_tool_rms_m"] = mine.get("tool_cross_track_rms_m")
+        fig["daemon_tool_max_m"] = mine.get("tool_cross_track_max_m")
     f = sup.pose.filter
     herr = [abs(h) for _, h in log.heading_err]
     herr_all = [abs(h) for _, h in log.heading_err_all]
@@ -274,6 +286,8 @@ def summarise(runs: list[dict[str, Any]]) -> dict[str, Any]:
         "rows": len(rows),
         "truth_rms_m_max": max((row.get("truth_rms_m", math.nan) for _, row in rows), default=None),
         "truth_max_m_max": max((row.get("truth_max_m", math.nan) for _, row in rows), default=None),
+        "tool_truth_rms_m_max": max((row.get("tool_truth_rms_m", math.nan) for _, row in rows), default=None),
+        "tool_truth_max_m_max": max((row.get("tool_truth_max_m", math.nan) for _, row in rows), default=None),
         "end_error_m_max": max((abs(row.get("end_error_m", math.nan)) for _, row in single), default=None),
         "daemon_vs_truth_m_max": max((max(abs((row.get("daemon_rms_m") or math.nan) - row["truth_rms_m"]),
                                           abs((row.get("daemon_max_m") or math.nan) - row["truth_max_m"]))
@@ -298,9 +312,9 @@ def _cm(v: Any) -> str:
 def table_lines(runs: list[dict[str, Any]], header: bool = True) -> list[str]:
     lines = []
     if header:
-        lines += ["| run | seed | heading | row | RMS cm | max cm | end cm | hdg err ° (end / max) | gated | dropped "
-                  "| daemon RMS / max cm | NEES mean (in band) |",
-                  "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+        lines += ["| run | seed | heading | row | RMS cm | max cm | end cm | tool RMS / max cm | hdg err ° (end / max) "
+                  "| gated | dropped | daemon RMS / max cm | daemon tool RMS / max cm | NEES mean (in band) |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in runs:
         kind = f"{len(r['rows'])}×{r['length_m']:g} m field" if len(r["rows"]) > 1 else f"{r['length_m']:g} m row"
         nees = r.get("nees") or {}
@@ -312,8 +326,11 @@ def table_lines(runs: list[dict[str, Any]], header: bool = True) -> list[str]:
             lines.append(
                 f"| {kind if first else ''} | {r['seed'] if first else ''} | {r['heading_deg']:g}° | {row['row']} "
                 f"| {_cm(row.get('truth_rms_m'))} | {_cm(row.get('truth_max_m'))} | {_cm(row.get('end_error_m'))} "
-                f"| {hd} | {r['gated'] if first else ''} | {r['dropped'] if first else ''} "
-                f"| {_cm(row.get('daemon_rms_m'))} / {_cm(row.get('daemon_max_m'))} | {ne if first else ''} |")
+                f"| {_cm(row.get('tool_truth_rms_m'))} / {_cm(row.get('tool_truth_max_m'))} | {hd} "
+                f"| {r['gated'] if first else ''} "
+                f"| {r['dropped'] if first else ''} | {_cm(row.get('daemon_rms_m'))} / {_cm(row.get('daemon_max_m'))} "
+                f"| {_cm(row.get('daemon_tool_rms_m'))} / {_cm(row.get('daemon_tool_max_m'))} "
+                f"| {ne if first else ''} |")
         if r["final_state"] != "IDLE" or r["faults"]:
             counts = Counter(r["faults"])
             lines.append(f"|   | {r['final_state']}; failsafe records: "
@@ -343,7 +360,8 @@ def main(args: Any) -> int:
     res["machine"] = m
     s = res["summary"]
     out(f"worst of {s['rows']} rows against the truth: cross-track RMS {_cm(s['truth_rms_m_max'])} cm, "
-        f"max {_cm(s['truth_max_m_max'])} cm; row end {_cm(s['end_error_m_max'])} cm; the daemon's own "
+        f"max {_cm(s['truth_max_m_max'])} cm (the tool point: RMS {_cm(s['tool_truth_rms_m_max'])} cm, "
+        f"max {_cm(s['tool_truth_max_m_max'])} cm); row end {_cm(s['end_error_m_max'])} cm; the daemon's own "
         f"figures within {_cm(s['daemon_vs_truth_m_max'])} cm of the truth's; field: worst row max "
         f"{_cm(s.get('field_row_max_m_max'))} cm, final heading error {_deg(s.get('field_final_heading_error_deg'))}°; "
         f"{res['wall_s']} s wall on {res['jobs']} jobs")

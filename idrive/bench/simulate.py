@@ -2,7 +2,9 @@
 
 With ``truth`` (and always with a recording) the simulator's ground truth goes on the bus as
 ``/sim/truth`` (``sim_backends.truth``), beside the daemon's estimate: for review and the
-benchmarks only — nothing in the daemon listens to it (``tests/test_layers.py``)."""
+benchmarks only — nothing in the daemon listens to it (``tests/test_layers.py``). The summary then
+gives the truth's heading change beside the estimate's, under its own key
+(``truth_heading_change_deg``, fed here: the summary itself never reads the truth)."""
 
 from __future__ import annotations
 
@@ -11,6 +13,7 @@ from collections.abc import Callable
 from typing import Any
 
 from hal.clock import Clock
+from hal.messages import TOPIC_SIM_TRUTH
 from idrive.bus import Bus
 from idrive.config import DEVICES, AppConfig
 from idrive.control._state import State
@@ -74,12 +77,14 @@ def simulate(
         if mission.field is not None:
             summary.row_spacing_m = mission.field.row_spacing_m
         summary.listen(bus, cfg)
+        if truth or log_path is not None:  # the truth's heading beside the estimate's: truth_heading_change_deg
+            bus.listen(lambda _topic, msg: summary.reference_heading("truth", msg.heading_deg), [TOPIC_SIM_TRUTH])
         sup = Supervisor(cfg, bus, clock)
         if setup is not None:
             setup(sup, bus)
         recorder = None
         if log_path is not None:
-            from idrive.recording.recorder import Recorder  # the MCAP recorder (its own issue)
+            from idrive.recording.recorder import Recorder  # the MCAP recorder: only for --log
 
             recorder = Recorder.for_run(log_path, clock=clock, cfg=cfg, mission=mission)
             recorder.attach(bus, machine=sup.fsm)

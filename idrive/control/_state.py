@@ -1,5 +1,5 @@
 """Every state machine of the robot, as tables (h11's ``_state.py`` rule: everything that affects
-states and transitions lives in this file).
+states and transitions lives in this file; why tables and not a library: ``docs/decisions.md``).
 
 Five tables, each total over its (state, event) product — every pair is either a transition
 (``Go``), a no-op that is recorded (``Ignore``), or a refusal with a reason (``Refuse``). A missing
@@ -47,7 +47,7 @@ class Event(StrEnum):
     HEADING_REACHED = "heading_reached"
     DISTANCE_REACHED = "distance_reached"
     TRACTION_LOST = "traction_lost"  # the failsafe's spike_tearout (retry): the spikes tore out
-    FIX = "fix"  # a prism epoch, fed only while the row's end waits for one (Phase.AWAIT_FIX)
+    FIX = "fix"  # a prism epoch, fed only while an end waits for one (Phase.AWAIT_FIX)
     STROKE_TIMEOUT = "stroke_timeout"
     ACTUATOR_TIMEOUT = "actuator_timeout"
     FAULT = "fault"
@@ -55,7 +55,7 @@ class Event(StrEnum):
     BEGIN_STEP = "begin_step"
     CORRECT = "correct"  # a row's contraction reached the point where one spike is lifted
     NEXT_CYCLE = "next_cycle"
-    WAIT_FIX = "wait_fix"  # near a row's end with no fresh fix: the end is decided on one
+    WAIT_FIX = "wait_fix"  # near a row's end, or a headland advance stopped, with no fresh fix: decided on one
     STEP_DONE = "step_done"
     NEXT_STEP = "next_step"
     MISSION_DONE = "mission_done"
@@ -74,7 +74,7 @@ class Phase(StrEnum):
     SET_EXPAND = "set_expand"  # spikes to their expansion modes
     EXPANDING = "expanding"  # slide to the front
     CYCLE_END = "cycle_end"
-    AWAIT_FIX = "await_fix"  # near a row's end, standing: its end is decided on a fresh prism fix
+    AWAIT_FIX = "await_fix"  # standing near a row's end or where an advance stopped: decided on a fresh prism fix
     STEP_END = "step_end"
 
 
@@ -273,6 +273,9 @@ SEQUENCE: dict[tuple[Phase, Event], Outcome] = {
     (P.AWAIT_FIX, E.FIX): Go(P.AWAIT_FIX, "await_fix"),
     (P.AWAIT_FIX, E.NEXT_CYCLE): Go(P.SET_CONTRACT, "set_contract"),
     (P.AWAIT_FIX, E.STEP_DONE): Go(P.STEP_END, "end_step"),
+    # a headland advance stopped on a dead-reckoned estimate (a dropout): where the next row's line is,
+    # is decided on a fresh fix too; then the advance is planned again (done, or on, or back)
+    (P.STEP_END, E.WAIT_FIX): Go(P.AWAIT_FIX, "await_fix"),
     (P.STEP_END, E.NEXT_STEP): Go(P.PREPARE, "prepare"),
 }
 for _ph, _ev in product(Phase, SEQUENCE_EVENTS):

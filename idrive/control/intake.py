@@ -17,7 +17,7 @@ import structlog
 from hal.messages import ActuatorState, DeviceFault, ImuSample, LinkState, Message, PrismFix, SlideTelemetry, topic_for
 from idrive.config import DEVICES
 from idrive.control._state import Event
-from idrive.control.devices import ROLE_OF, mode_at
+from idrive.control.devices import ROLE_OF
 from idrive.control.failsafe import Report
 from idrive.control.records import TOPIC_ESTIMATE, TOPIC_POSE, TOPIC_POWER, TOPIC_RECORDER, PoseRecord, RecorderState
 
@@ -25,6 +25,7 @@ if TYPE_CHECKING:
     from idrive.bus import Bus
     from idrive.config import AppConfig
     from idrive.control.devices import Devices
+    from idrive.control.feed import MachineFeed
     from idrive.control.fsm import Machine
     from idrive.control.pose import PoseEstimator
     from idrive.control.power import PowerMonitor
@@ -56,7 +57,7 @@ class Intake:
         _reports: list[Report]
         _last_act: dict[str, ActuatorState]
         recorder_state: RecorderState | None
-        _spike_out: dict[str, bool]
+        feed: MachineFeed
         _pose_period: float
         _pose_due: float
         _pose_prev_t: float
@@ -95,8 +96,7 @@ class Intake:
 
     def _on_slide(self, topic: str, msg: SlideTelemetry) -> None:
         self.last_slide = msg
-        self.pose.on_slide(msg)
-        self.fsm.observe_slide(msg.position_m)
+        self.feed.slide(msg)
         self._mark_seen("slide")
         self._last_seen["slide"] = msg.t
         self.bus.publish(TOPIC_POWER, self.power.on_slide(msg))
@@ -118,12 +118,7 @@ class Intake:
         role = ROLE_OF[msg.device]
         self.power.on_actuator(msg)
         self._mark_seen(role)
-        mode = mode_at(self.cfg, role, msg.position_mm)
-        self.fsm.observe_actuator(role, mode)
-        if role in self._spike_out:
-            # both spikes out of the soil: the slide moves alone, the frame stands (the estimator's model)
-            self._spike_out[role] = mode == "retracted"
-            self.pose.on_spikes(not all(self._spike_out.values()))
+        self.feed.actuator(role, msg)
         self._last_seen[msg.device] = msg.t
         self._last_act[msg.device] = msg
         if msg.current_a > self.cfg.limits.actuator_current_limit_a:
@@ -140,7 +135,7 @@ class Intake:
         """Every IMU sample steps the pose estimator and gives the machine the pose now; the bus gets
         it at ``estimator.publish_hz`` (a 200 Hz IMU's every sample on the record costs more than the
         whole control loop, and nothing reads /pose faster than a person or a plot does)."""
-        pose = self.pose.on_imu(msg)
+        pose = self.feed.imu(msg)
         t = pose.t
         early = min(t - self._pose_prev_t, self._pose_period) * 0.5  # half a sample: an IMU at the rate
         self._pose_prev_t = t
@@ -151,9 +146,6 @@ class Intake:
         heading = pose.heading_deg
         self.yaw_rate_dps = self.pose.yaw_rate_dps
         self.heading = heading
-        self.fsm.observe_heading(heading)
-        self.fsm.observe_pose(pose)
-        self.fsm.observe_drift(self.pose.drift_sigma_m)
         self._mark_seen("imu")
         self._last_seen[msg.device] = msg.t
         tgt = self.ctrl.target
@@ -187,11 +179,8 @@ class Intake:
         self._mark_seen("position")
         if msg.valid:
             self._last_seen[msg.device] = msg.t
-        self.bus.publish(TOPIC_ESTIMATE, self.pose.on_fix(msg))
-        self.fsm.observe_drift(self.pose.drift_sigma_m)
-        if self.fsm.awaiting_fix:  # a row's end waits for this: decided on the pose the fix corrected
-            assert self.pose.last is not None
-            self.fsm.observe_pose(self.pose.current(self.pose.last.t))
+        self.bus.publish(TOPIC_ESTIMATE, self.feed.fix(msg))
+        if self.feed.awaiting_fix:  # an end waits for this: decided on the pose the fix corrected (``feed.fix``)
             self._apply(self.fsm.handle(Event.FIX, self.now()))
         pose = self.pose.last
         if msg.valid and pose is not None:  # the frame's follow of the slide, judged on corrected poses

@@ -172,8 +172,10 @@ class Sequencer:
 
     def _record(self, result: Result, table: str, frm: str, to: str, ev: str, action: str = "",
                 reason: str = "") -> None:
+        # states and events as their names (``str`` of a StrEnum): the record, the bus and a replay
+        # all hold one type, never an enum on one side and a string on the other
         result.transitions.append(
-            Transition(self._t, table, frm, to, ev, action, reason, self.step_index, self.cycle)
+            Transition(self._t, table, str(frm), str(to), str(ev), action, reason, self.step_index, self.cycle)
         )
 
     def _step_table(self, name: str, table: dict, state: Any, ev: Any, result: Result, kind: type,
@@ -468,16 +470,19 @@ class Sequencer:
         return self.drift_sigma_m <= self.limits.nav.end_fresh_sigma_m
 
     def _s_await_fix(self, result: Result, resumed: bool = False) -> None:
-        """Near the row's end, standing: each prism epoch, is the estimate fresh again? Then the
-        cycle's decision on it; a dropout that outlasts ``end_wait_s`` pauses (resume waits again)."""
+        """Near the row's end, or where a headland advance stopped, standing: each prism epoch, is the
+        estimate fresh again? Then the cycle's decision on it (an advance: planned again); a dropout
+        that outlasts ``end_wait_s`` pauses (resume waits again)."""
         if resumed or self._await_since is None:
             self._await_since = self._t
         if self._fix_fresh():
             self._await_since = None
             self._decide_cycle()
         elif self._t - self._await_since > self.limits.nav.end_wait_s:
+            what = ("headland advance", "the next row's line is found") if isinstance(self.leg, AdvanceLeg) \
+                else ("row end", "the row's end is decided")
             self._queue.append((Event.PAUSE, {"reason": (
-                f"row end: no usable prism fix for {self.limits.nav.end_wait_s:.0f} s; the row's end is decided "
+                f"{what[0]}: no usable prism fix for {self.limits.nav.end_wait_s:.0f} s; {what[1]} "
                 f"on a fix (check the total station's lock on the prism), then resume")}))
 
     @property
@@ -521,6 +526,15 @@ class Sequencer:
             self.slide = self._step_table("slide", SLIDE, self.slide, SlideEvent.STOP, result, SlideState)
             self._slide_target = None
         assert self.mission is not None and self.leg is not None
+        if isinstance(self.leg, AdvanceLeg) and not self._fix_fresh():
+            # The closed loop stopped the advance on dead reckoning (a dropout), which lags or leads
+            # the frame by centimetres: the second turn would land the robot off the next row's line.
+            # As at a row's end, the robot stands and decides on a fresh fix: the advance is then planned
+            # again from there (done within a centimetre, or on, or back). Counted as one of its cycles.
+            self.cycle += 1
+            self._await_since = self._t
+            self._queue.append((Event.WAIT_FIX, {}))
+            return
         end = LegRecord(self._t, self.step_index, self.leg_index, self.leg.maneuver, "end")
         if self.row is not None:
             line = self.row.line

@@ -1,7 +1,22 @@
 """The figures a run is judged by, accumulated from bus messages only.
 
-It reads what the daemon measured (fused pose, IMU heading, prism track, power, FSM transitions),
+It reads what the daemon measured (fused pose, IMU yaw, prism track, power, FSM transitions),
 never the simulator's truth, so the same code summarises a field run or a recorded log.
+
+Headings: ``heading_change_deg`` is the pose estimate's (``/pose``: the gyro with its bias estimated,
+held to the grid by the prism track), which is the robot's. The IMU's own yaw drifts with the gyro's
+bias (0.01 °/s made 70–150° of turn out of each straight 80 m row of a field); its change is kept
+under its own name, ``gyro_heading_change_deg``, to show that drift. Another heading source, such as a simulation's
+ground truth, can be set beside them over the same spans (``reference_heading``): the caller names
+it and feeds it; this module never reads one by itself.
+
+Cross-track, on rows: of the reference point (``cross_track_*``, what the row controller steers)
+and of the tool point (``tool_cross_track_*``, what weeds: ``tool_x_m`` behind it on the frame's axis,
+so a heading error swings it off the line), both from the pose estimate. The tool point's figure is
+only as good as the estimate's heading: it counts the poses taken while the heading's sigma
+(``/nav/estimate``) is within ``TOOL_HEADING_SIGMA_DEG``, which keeps the heading's doubt under
+half a centimetre at the tool; the first strokes of a run, which learn the heading from the prism
+track, are left out (there the estimate's heading is degrees off, and so would the figure be).
 """
 
 from __future__ import annotations
@@ -13,6 +28,7 @@ from typing import Any
 from hal.messages import ImuSample, PrismFix
 from idrive.control.pose import YawUnwrapper
 from idrive.control.records import (
+    EstimateRecord,
     FaultInjected,
     FaultRecord,
     LegRecord,
@@ -25,6 +41,7 @@ from idrive.control.row import Line
 from idrive.control.sequence import Transition
 
 PATH_STEP_M = 0.05  # ignore jitter below this (prism noise is ±4 mm per fix) when adding up the path
+TOOL_HEADING_SIGMA_DEG = 0.25  # 0.95 m behind the reference point: 4 mm (1 sigma) at the tool
 
 
 @dataclass
@@ -32,7 +49,7 @@ class _Span:
     """Figures over one interval (the whole mission or one step)."""
 
     t0: float
-    heading0: float | None
+    heading0: float | None  # the pose estimate's heading (unwrapped)
     pose0: PoseRecord | None = None
     pose1: PoseRecord | None = None
     path_m: float = 0.0
@@ -42,6 +59,9 @@ class _Span:
     peak_w: float = 0.0
     t1: float = 0.0
     heading1: float | None = None
+    gyro0: float | None = None  # the IMU's yaw (unwrapped)
+    gyro1: float | None = None
+    refs: dict[str, list[float]] = field(default_factory=dict)  # another heading source: [first, last]
     cycles: int = 0
     prism: list[tuple[float, float]] = field(default_factory=list)
     strokes: list[StrokeRecord] = field(default_factory=list)
@@ -50,10 +70,14 @@ class _Span:
     xt_sq: float = 0.0
     xt_n: int = 0
     xt_max: float = 0.0
+    tool_x_m: float | None = None  # body x of the tool (None: not known, no tool figures)
+    tool_sq: float = 0.0
+    tool_n: int = 0
+    tool_max: float = 0.0
     rows: list[dict[str, Any]] = field(default_factory=list)
     area_m2: float = 0.0
 
-    def add_pose(self, p: PoseRecord) -> None:
+    def add_pose(self, p: PoseRecord, heading_known: bool = False) -> None:
         if not p.valid:
             return
         if self.line is not None:
@@ -61,6 +85,13 @@ class _Span:
             self.xt_sq += e * e
             self.xt_n += 1
             self.xt_max = max(self.xt_max, abs(e))
+            a = self.tool_x_m
+            if a is not None and heading_known:
+                h = math.radians(p.heading_deg)
+                e = self.line.cross_track(p.x_m + a * math.cos(h), p.y_m + a * math.sin(h))
+                self.tool_sq += e * e
+                self.tool_n += 1
+                self.tool_max = max(self.tool_max, abs(e))
         if self.pose0 is None:
             self.pose0 = p
         self.pose1 = p
@@ -87,10 +118,15 @@ class _Span:
         heading = 0.0
         if self.heading0 is not None and self.heading1 is not None:
             heading = self.heading1 - self.heading0
+        gyro = self.gyro1 - self.gyro0 if self.gyro0 is not None and self.gyro1 is not None else 0.0
+        refs = {f"{key}_heading_change_deg": round(h1 - h0, 3) for key, (h0, h1) in sorted(self.refs.items())}
         nav: dict[str, Any] = {}
         if self.xt_n:
             nav = {"cross_track_rms_m": round(math.sqrt(self.xt_sq / self.xt_n), 4),
                    "cross_track_max_m": round(self.xt_max, 4)}
+            if self.tool_n:
+                nav.update(tool_cross_track_rms_m=round(math.sqrt(self.tool_sq / self.tool_n), 4),
+                           tool_cross_track_max_m=round(self.tool_max, 4))
         if self.rows:
             nav["rows"] = self.rows
             nav["rows_completed"] = len(self.rows)
@@ -101,6 +137,8 @@ class _Span:
             "distance_m": round(dist, 4),
             "path_m": round(max(self.path_m, dist), 4),
             "heading_change_deg": round(heading, 3),
+            "gyro_heading_change_deg": round(gyro, 3),
+            **refs,
             "duration_s": round(duration, 3),
             "cycles": self.cycles,
             "energy_wh": round(energy, 4),
@@ -123,10 +161,15 @@ class _Span:
 class Summary:
     """Feed it (topic, message) pairs; ``result()`` gives simulate's JSON object."""
 
-    def __init__(self, imu_device: str = "imu", position_device: str = "position") -> None:
+    def __init__(self, imu_device: str = "imu", position_device: str = "position",
+                 tool_x_m: float | None = None) -> None:
         self.imu_topic = f"/{imu_device}/imu"
         self.fix_topic = f"/{position_device}/fix"
-        self.heading = YawUnwrapper()
+        self.heading = YawUnwrapper()  # the pose estimate's (a recorded /pose is wrapped: unwrapped here)
+        self.gyro = YawUnwrapper()  # the IMU's own yaw
+        self.refs: dict[str, YawUnwrapper] = {}  # other heading sources (``reference_heading``)
+        self.tool_x_m = tool_x_m
+        self.heading_known = False  # the estimate's heading sigma within TOOL_HEADING_SIGMA_DEG
         self.mission: _Span | None = None
         self.step: _Span | None = None
         self.steps: list[_Span] = []
@@ -147,7 +190,34 @@ class Summary:
         from idrive.control import records as r
 
         return [self.imu_topic, self.fix_topic, r.TOPIC_POSE, r.TOPIC_POWER, r.TOPIC_POWER_STATUS,
-                r.TOPIC_TRANSITION, r.TOPIC_STROKE, r.TOPIC_FAULT, r.TOPIC_FAULT_INJECTED, r.TOPIC_LEG]
+                r.TOPIC_TRANSITION, r.TOPIC_STROKE, r.TOPIC_FAULT, r.TOPIC_FAULT_INJECTED, r.TOPIC_LEG,
+                r.TOPIC_ESTIMATE]
+
+    def use_config(self, cfg: Any) -> None:
+        """The robot's geometry from a config (an ``AppConfig`` or its JSON, as a recording attaches it):
+        where the tool is, for the tool point's cross-track. Anything unreadable leaves it unknown."""
+        robot = getattr(cfg, "robot", None)
+        if robot is not None:
+            self.tool_x_m = float(robot.tool_x_m)
+        elif isinstance(cfg, dict) and isinstance(cfg.get("robot"), dict):
+            x = cfg["robot"].get("tool_x_m")
+            if isinstance(x, int | float) and not isinstance(x, bool):
+                self.tool_x_m = float(x)
+
+    def reference_heading(self, key: str, heading_deg: float) -> None:
+        """Another heading source, tracked over the same spans: its change goes under
+        ``{key}_heading_change_deg`` in the mission, each step and each row. The caller feeds it."""
+        u = self.refs.get(key)
+        if u is None:
+            u = self.refs[key] = YawUnwrapper()
+        h = u.update(heading_deg)
+        for sp in self._open():
+            if sp is not None:
+                r = sp.refs.get(key)
+                if r is None:
+                    sp.refs[key] = [h, h]
+                else:
+                    r[1] = h
 
     def listen(self, bus: Any, cfg: Any = None) -> None:
         """Subscribe to ``bus``: ``feed`` for the rare topics, and one handler per frequent topic (a pose
@@ -155,6 +225,9 @@ class Summary:
         ``feed``'s chain of type tests. Each handler does what ``feed`` does for its kind (and hands
         anything else to ``feed``): the figures are the same."""
         from idrive.control import records as r
+
+        if cfg is not None:
+            self.use_config(cfg)
 
         fast = {r.TOPIC_POSE: self._feed_pose, self.imu_topic: self._feed_imu, r.TOPIC_POWER: self._feed_power,
                 self.fix_topic: self._feed_fix}
@@ -167,24 +240,37 @@ class Summary:
             self.feed(topic, msg)
             return
         self._t = msg.t
+        self._pose_heading(msg.heading_deg)
         if not msg.valid:  # add_pose's own first test, once for every span
             return
+        known = self.heading_known
         if self.mission is not None and not self._over:
-            self.mission.add_pose(msg)
+            self.mission.add_pose(msg, known)
         if self.step is not None:
-            self.step.add_pose(msg)
+            self.step.add_pose(msg, known)
         if self.row is not None:
-            self.row.add_pose(msg)
+            self.row.add_pose(msg, known)
+
+    def _pose_heading(self, heading_deg: float) -> None:
+        """The estimate's heading, valid position or not (the heading is known before the position is)."""
+        h = self.heading.update(heading_deg)
+        for sp in self._open():
+            if sp is not None:
+                if sp.heading0 is None:
+                    sp.heading0 = h
+                sp.heading1 = h
 
     def _feed_imu(self, topic: str, msg: Any) -> None:
         if type(msg) is not ImuSample:
             self.feed(topic, msg)
             return
         self._t = t = msg.t
-        heading = self.heading.update(msg.yaw_deg)
+        gyro = self.gyro.update(msg.yaw_deg)
         for s in (None if self._over else self.mission, self.step, self.row):
             if s is not None:
-                s.heading1 = heading
+                if s.gyro0 is None:
+                    s.gyro0 = gyro
+                s.gyro1 = gyro
                 s.t1 = t
 
     def _feed_power(self, topic: str, msg: Any) -> None:
@@ -222,14 +308,17 @@ class Summary:
         # the frequent kinds first (a pose and an IMU sample at the IMU's rate): the branches exclude
         # each other by type, so their order changes nothing but the cost
         if isinstance(msg, PoseRecord):
+            self._pose_heading(msg.heading_deg)
             for s in self._open():
                 if s is not None:
-                    s.add_pose(msg)
+                    s.add_pose(msg, self.heading_known)
         elif topic == self.imu_topic and isinstance(msg, ImuSample):
-            heading = self.heading.update(msg.yaw_deg)
+            gyro = self.gyro.update(msg.yaw_deg)
             for s in self._open():
                 if s is not None:
-                    s.heading1 = heading
+                    if s.gyro0 is None:
+                        s.gyro0 = gyro
+                    s.gyro1 = gyro
                     s.t1 = t
         elif isinstance(msg, PowerRecord):
             for s in self._open():
@@ -265,6 +354,8 @@ class Summary:
                                       "reactions": []})
         elif isinstance(msg, PowerStatus):
             self._on_power_status(msg)
+        elif isinstance(msg, EstimateRecord):
+            self.heading_known = msg.heading_sigma_deg <= TOOL_HEADING_SIGMA_DEG
 
     def _on_power_status(self, msg: PowerStatus) -> None:
         """The power block covers the mission, as the top line does: from the last status before it
@@ -315,6 +406,7 @@ class Summary:
         if rec.event == "begin":
             self.row = self._new_span(rec.t)
             self.row.line = Line(rec.line_ox, rec.line_oy, rec.line_heading_deg)
+            self.row.tool_x_m = self.tool_x_m
             self.row.label = {"row": rec.row, "length_m": rec.length_m}
             return
         if self.row is None:
@@ -331,10 +423,16 @@ class Summary:
             owner.xt_sq += self.row.xt_sq
             owner.xt_n += self.row.xt_n
             owner.xt_max = max(owner.xt_max, self.row.xt_max)
+            owner.tool_x_m = self.row.tool_x_m
+            owner.tool_sq += self.row.tool_sq
+            owner.tool_n += self.row.tool_n
+            owner.tool_max = max(owner.tool_max, self.row.tool_max)
         self.row = None
 
     def _new_span(self, t: float) -> _Span:
-        return _Span(t0=t, heading0=self.heading.value, heading1=self.heading.value, t1=t)
+        h, g = self.heading.value, self.gyro.value
+        refs = {k: [u.value, u.value] for k, u in self.refs.items() if u.value is not None}
+        return _Span(t0=t, heading0=h, heading1=h, gyro0=g, gyro1=g, refs=refs, t1=t)
 
     def _close_step(self, t: float) -> None:
         if self.step is not None:

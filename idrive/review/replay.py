@@ -1,10 +1,11 @@
 """``idrive log replay FILE``: re-run the recorded inputs against today's code (ArduPilot's idea).
 
 - The FSM: a fresh ``Machine`` (built from the config recorded in the file) gets the same
-  observations the supervisor made (slide and actuator telemetry, the heading and pose from a
-  fresh ``PoseEstimator`` fed the recorded IMU samples, slide telemetry and prism fixes) and the
-  same calls (``/fsm/input``), in the file's order, which is the bus's
-  order. Its decisions are compared one by one with the recorded ``/fsm/transition`` records;
+  observations the supervisor made, through the same code (``idrive.control.feed``: slide and
+  actuator telemetry, the heading, the pose and its drift since the last fix from a fresh
+  ``PoseEstimator`` fed the recorded IMU samples, slide telemetry and prism fixes) and the same
+  calls (``/fsm/input``, the fix events a row's end waits on included), in the file's order, which
+  is the bus's order. Its decisions are compared one by one with the recorded ``/fsm/transition`` records;
   every difference is reported. A recording of a simulated run replays with zero differences; a
   changed table or action shows up as the first decision that moved and everything after it.
 - The codecs: the recorded raw frames (``RawFrame`` topics, present when real drivers ran) are fed
@@ -21,6 +22,7 @@ from __future__ import annotations
 import difflib
 import json
 from collections import Counter, defaultdict
+from enum import Enum
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +30,7 @@ from pydantic import ValidationError
 
 from hal.messages import ActuatorState, ImuSample, PrismFix, RawFrame, SlideTelemetry
 from idrive.config import AppConfig
+from idrive.control.devices import ROLE_OF
 from idrive.control.records import TOPIC_TRANSITION
 from idrive.errors import InputError, format_validation_error
 from idrive.review.logs import read_messages
@@ -35,11 +38,21 @@ from idrive.review.reader import RECOVER_METADATA, Recording
 
 DECODER_FOR_BACKEND = {"roboteq": "roboteq", "vn100": "vn100", "la25": "la25"}
 FIELDS = ("table", "from_state", "to_state", "event", "action", "reason", "step", "cycle")
+SLIDE_TOPIC, FIX_TOPIC, IMU_TOPIC = "/slide/telemetry", "/position/fix", "/imu/imu"
+# what the machine was fed (``idrive.control.feed``) and decided: all a replay of the FSM reads
+FSM_TOPICS = {TOPIC_TRANSITION, "/fsm/input", SLIDE_TOPIC, FIX_TOPIC, IMU_TOPIC,
+              *(f"/{n}/state" for n in ROLE_OF)}
+
+
+def _plain(v: Any) -> Any:
+    """A recorded value and a replayed one compare as the same type: a state or an event is its name
+    (a string), as the record has it, never an enum beside a string."""
+    return v.value if isinstance(v, Enum) else v
 
 
 def _key(tr: Any) -> tuple[Any, ...]:
     d = tr if isinstance(tr, dict) else {k: getattr(tr, k) for k in ("t", *FIELDS)}
-    return (round(float(d["t"]), 6), *(d[k] for k in FIELDS))
+    return (round(float(d["t"]), 6), *(_plain(d[k]) for k in FIELDS))
 
 
 Messages = list[tuple[str, float, Any]]
@@ -70,25 +83,26 @@ def _unreadable_inputs(rec: Recording, read: int) -> int | None:
 
 def replay_fsm(path: str | Path, machine_factory: Any = None,
                read: tuple[Recording, Messages] | None = None) -> dict[str, Any]:
-    """Feed the recorded inputs to a fresh Machine; compare its transitions with the recorded ones."""
+    """Feed the recorded inputs to a fresh Machine; compare its transitions with the recorded ones.
+
+    The sensor messages go through ``MachineFeed``, the very code the supervisor's intake feeds the
+    machine with (the pose, its drift since the last fix, the actuators' modes), so the replayed
+    machine observes what the recorded one did; the events and calls come from ``/fsm/input``."""
     from idrive.control._state import Event
-    from idrive.control.devices import ROLE_OF, mode_at
+    from idrive.control.feed import MachineFeed, limits_for
     from idrive.control.fsm import Machine
     from idrive.control.mission import Mission
     from idrive.control.pose import PoseEstimator
-    from idrive.control.sequence import Limits
 
-    rec, messages = read or read_messages(path)
+    rec, messages = read or read_messages(path, FSM_TOPICS)  # alone: what the machine is fed, nothing else
     cfg = _config(path, rec)
-    machine = (machine_factory or Machine)(cfg.robot, Limits(cfg.limits.stroke_end_margin_m,
-                                                             cfg.limits.max_heading_cycles))
+    machine = (machine_factory or Machine)(cfg.robot, limits_for(cfg))
     gaps = rec.gaps
     stop_ns = gaps[0][0] if gaps else None  # the last message read before the first hole
     epoch = float(rec.metadata.get("idrive", {}).get("clock_wall_epoch", 0.0))
-    pose = PoseEstimator(cfg.robot, cfg.estimator)
-    slide_topic, fix_topic = "/slide/telemetry", "/position/fix"
-    imu_topic, act_topics = "/imu/imu", {f"/{n}/state": role for n, role in ROLE_OF.items()}
-    spike_out = {"left": False, "right": False}
+    feed = MachineFeed(cfg, machine, PoseEstimator(cfg.robot, cfg.estimator))
+    slide_topic, fix_topic, imu_topic = SLIDE_TOPIC, FIX_TOPIC, IMU_TOPIC
+    act_topics = {f"/{n}/state": role for n, role in ROLE_OF.items()}
     recorded: list[tuple[Any, ...]] = []
     replayed: list[tuple[Any, ...]] = []
     inputs = after_hole = 0
@@ -98,22 +112,14 @@ def replay_fsm(path: str | Path, machine_factory: Any = None,
             continue
         if topic == TOPIC_TRANSITION:
             recorded.append(_key(msg))
-        elif topic == slide_topic and isinstance(msg, SlideTelemetry):
-            pose.on_slide(msg)
-            machine.observe_slide(msg.position_m)
-        elif topic == fix_topic and isinstance(msg, PrismFix):
-            pose.on_fix(msg)
-        elif topic in act_topics and isinstance(msg, ActuatorState):
-            role = act_topics[topic]
-            mode = mode_at(cfg, role, msg.position_mm)
-            machine.observe_actuator(role, mode)
-            if role in spike_out:
-                spike_out[role] = mode == "retracted"
-                pose.on_spikes(not all(spike_out.values()))
         elif topic == imu_topic and isinstance(msg, ImuSample):
-            p = pose.on_imu(msg)
-            machine.observe_heading(p.heading_deg)
-            machine.observe_pose(p)
+            feed.imu(msg)
+        elif topic == slide_topic and isinstance(msg, SlideTelemetry):
+            feed.slide(msg)
+        elif topic == fix_topic and isinstance(msg, PrismFix):
+            feed.fix(msg)
+        elif topic in act_topics and isinstance(msg, ActuatorState):
+            feed.actuator(act_topics[topic], msg)
         elif topic == "/fsm/input":
             inputs += 1
             payload = json.loads(msg.payload)
