@@ -129,8 +129,9 @@ def test_the_coordinator_clears_retained_commands_and_names_a_retained_estop(tmp
             await c.publish(t.cmd("r1"), _start("r1", robots.plan.row_mission("x", 0, 1, 5.0), "left"), qos=1,
                             retain=True)
             await c.publish(t.estop, dumps({"reason": "held"}), qos=1, retain=True)
-        settings = CoordinatorSettings(broker=robots.broker.url, username=COORDINATOR_USER)
-        coord = Coordinator(robots.plan, settings, robots.broker.passwords[COORDINATOR_USER], expected=1)
+        settings = CoordinatorSettings(broker=robots.broker.url, username=COORDINATOR_USER,
+                                       password_file=robots.broker.password_file(COORDINATOR_USER))
+        coord = Coordinator(robots.plan, settings, settings.password(), expected=1)
         task = asyncio.create_task(coord.run())
         try:
             async with asyncio.timeout(30):

@@ -135,11 +135,11 @@ class Fleet:
                 self.procs[rid] = subprocess.Popen(
                     [sys.executable, "-m", "idrive.fleet.simrobot", "--config", str(path), "--speed", str(self.speed)],
                     stdout=out, stderr=subprocess.STDOUT, env=env, start_new_session=True)
-        login = {"username": COORDINATOR_USER} if self.broker.passwords else {}
+        login = ({"username": COORDINATOR_USER, "password_file": self.broker.password_file(COORDINATOR_USER)}
+                 if self.broker.passwords else {})
         settings = CoordinatorSettings.model_validate({"broker": self.broker.url, "topic_prefix": self.broker.prefix,
                                                        **login, **self.settings_overrides})
-        self.coordinator = Coordinator(self.plan, settings, self.broker.passwords.get(COORDINATOR_USER),
-                                       expected=self.n)
+        self.coordinator = Coordinator(self.plan, settings, settings.password(), expected=self.n)
         return self
 
     def kill(self, rid: str) -> None:
