@@ -16,9 +16,8 @@ from collections.abc import Sequence
 from typing import Any, ClassVar, TextIO, cast
 
 from hal.errors import HalError
-from idrive.config import DEVICES, ROOT, load_config
+from idrive import ROOT
 from idrive.console.args import Parser, number, seed, with_exit_table, writable_file
-from idrive.control.mission import load_mission
 from idrive.errors import Exit, InputError
 
 # An OSError with one of these is a path the user gave that is not usable: bad input, not a failure.
@@ -31,7 +30,6 @@ PLUGINS = [
     "idrive.review.cli",  # idrive log ..., idrive calibrate
     "idrive.daemon.cli",  # idrive run, idrive ctl
     "idrive.bench.soak_cli",  # idrive soak
-    "idrive.bench.paper",  # idrive paper
     "idrive.fleet.cli",  # idrive fleet run / simulate / bench
 ]
 
@@ -44,6 +42,8 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def cmd_config_check(args: argparse.Namespace) -> int:
+    from idrive.config import DEVICES, load_config
+
     cfg = load_config(args.file)
     if cfg.devices.simulate_missing and cfg.devices.hardware():
         simulated = [n for n in DEVICES if n not in cfg.devices.model_fields_set]
@@ -91,6 +91,8 @@ def cmd_fsm(args: argparse.Namespace) -> int:
 
 def cmd_simulate(args: argparse.Namespace) -> int:
     from idrive.bench.simulate import simulate
+    from idrive.config import load_config
+    from idrive.control.mission import load_mission
 
     cfg = load_config(args.config, _overrides(args))
     mission = load_mission(args.mission, cfg.robot.stroke_m)
@@ -103,7 +105,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         except FaultScheduleError as exc:
             raise InputError(exc.source, exc.errors) from None
     # the truth on the bus (it changes nothing in the run): its figures beside the estimate's
-    result = simulate(cfg, mission, speed=args.speed, log_path=args.log, faults=faults, truth=True)
+    try:
+        result = simulate(cfg, mission, speed=args.speed, log_path=args.log, faults=faults, truth=True)
+    except InputError as exc:  # the mission refused where the robot stands: name the file
+        raise InputError(args.mission, exc.errors) from None
     if args.log:
         result = _as_recorded(result, args.log)
     if args.json:
@@ -129,8 +134,16 @@ def _as_recorded(result: dict[str, Any], path: str) -> dict[str, Any]:
     return {**result, **figures}
 
 
+def cmd_paper(args: argparse.Namespace) -> int:
+    from idrive.bench.paper import cmd_paper as paper
+
+    return paper(args)
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from idrive.bench.demo import run_demo
+    from idrive.config import load_config
+    from idrive.control.mission import load_mission
 
     cfg = load_config(args.config, _overrides(args))
     mission = load_mission(args.mission, cfg.robot.stroke_m)
@@ -229,6 +242,10 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--jobs", type=number(integer=True, ge=1, le=64), default=None,
                    help="nav: runs in parallel (default: the CPUs)")
     b.set_defaults(fn=cmd_bench)
+    pp = sub.add_parser("paper", help="the paper's figures next to the simulator's, and energy per soil")
+    pp.add_argument("--seed", type=seed(), default=1, help="the simulated world's seed (0 .. 2^63-1)")
+    pp.add_argument("--json", action="store_true", help="print one JSON object")
+    pp.set_defaults(fn=cmd_paper)
     for name in PLUGINS:
         try:
             module = importlib.import_module(name)

@@ -5,9 +5,10 @@ from __future__ import annotations
 import tomllib
 from enum import IntEnum
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from pydantic import ValidationError
+if TYPE_CHECKING:  # only a type here: a command that validates nothing need not load pydantic
+    from pydantic import ValidationError
 
 
 class InputError(Exception):

@@ -155,7 +155,8 @@ def test_a_wrong_name_on_the_page_is_caught(tmp_path: Path) -> None:
                                                 "defines no cal (idrive/daemon/port.py)",
         "`idrive.daemon.port.DRAIN_BATCH.x`": "`idrive.daemon.port.DRAIN_BATCH.x`: idrive.daemon.port.DRAIN_BATCH is "
                                               "not a class: name it where it is defined",
-        "`hal.Clock.now`": "`hal.Clock.now`: hal.Clock is an import: name it where it is defined",
+        "`idrive.config.InputError.report`": "`idrive.config.InputError.report`: idrive.config.InputError is an "
+                                             "import: name it where it is defined",
         "`nowhere.at.all`": "",  # not a package of the tree: a config key, left alone
         "`idrive_x.y`": "",
         "`ControlPort.call`": "`ControlPort.call`: name it with its module (package.module.ControlPort.call)",

@@ -23,7 +23,6 @@ from hal.messages import SlideTelemetry
 from idrive.bench.simulate import simulate
 from idrive.bus import Bus
 from idrive.config import AppConfig, load_config
-from idrive.console.args import seed
 from idrive.control.mission import Mission, StraightStep, TurnStep
 from idrive.control.records import TOPIC_POWER, TOPIC_STROKE, PowerRecord, StrokeRecord
 from idrive.control.supervisor import Supervisor
@@ -185,8 +184,3 @@ def cmd_paper(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_commands(sub: Any) -> None:
-    p = sub.add_parser("paper", help="the paper's figures next to the simulator's, and energy per soil")
-    p.add_argument("--seed", type=seed(), default=1, help="the simulated world's seed (0 .. 2^63-1)")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.set_defaults(fn=cmd_paper)

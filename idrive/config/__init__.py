@@ -28,11 +28,12 @@ from hal.config import ACTUATOR_MAX_A, MOTOR_MAX_A, RobotGeometry, SimConfig
 from hal.errors import BackendNotFound
 from hal.interfaces import Device
 from hal.registry import backend_class, simulator_class
+from idrive import ROOT as PROJECT_ROOT
 from idrive.config.fleet import FleetConfig
 from idrive.config.web import WILDCARD_HOSTS, HostName, WebOrigin
 from idrive.errors import InputError, format_validation_error, read_toml
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = PROJECT_ROOT
 DEFAULT_CONFIG = ROOT / "configs" / "sim.toml"
 
 # device name -> HAL kind. The names are the robot's parts; the kinds are the HAL interfaces.
@@ -141,6 +142,12 @@ class NavConfig(_Strict):
     end_fresh_sigma_m: float = Field(0.005, gt=0, le=0.5, description="near a row's end, decide only when dead "
                                      "reckoning has added no more doubt than this since the last fix")
     end_wait_s: float = Field(60.0, gt=0, le=3600, description="... waiting this long for such a fix, then pause")
+    start_tolerance_m: float = Field(0.05, gt=0, le=1, description="a row begins where the robot stands when it "
+                                     "is within this of the row's start, along the row and across its line")
+    approach_max_m: float = Field(10.0, ge=0, le=1000, description="standing farther behind a row's start on its "
+                                  "line, the robot drives there first (tool raised), up to this; farther, or past "
+                                  "the start, or off the line: the row is refused, the distance named (0: never "
+                                  "drive to a start)")
 
 
 # The failsafe table is evaluated on the supervisor's tick; its shortest stale bound is 0.2 s
