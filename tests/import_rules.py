@@ -116,9 +116,9 @@ def violations(root: Path, packages: Iterable[str] = PACKAGES) -> list[Violation
         if a.imported.split(".")[0] not in PACKAGES:
             continue
         for importer, forbidden, why in RULES:
-            if _within(a.importer, importer) and any(_within(a.imported, f) for f in forbidden):
-                if not any(_within(a.importer, i) and _within(a.imported, t) for i, t, _ in EXCEPTIONS):
-                    out.append(Violation(a, why))
+            allowed = any(_within(a.importer, i) and _within(a.imported, t) for i, t, _ in EXCEPTIONS)
+            if _within(a.importer, importer) and any(_within(a.imported, f) for f in forbidden) and not allowed:
+                out.append(Violation(a, why))
         if _within(a.imported, "sim_backends") and not any(_within(a.importer, p) for p in SIM_IMPORTERS):
             out.append(Violation(a, "only idrive.bench and idrive.cli import sim_backends"))
     return out

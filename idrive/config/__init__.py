@@ -7,19 +7,16 @@ are validated by the backend's own model (looked up by name in the HAL registry)
 
 from __future__ import annotations
 
-import ipaddress
 import math
 import os
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Any, Literal
 
 from pydantic import (
     BaseModel,
     ConfigDict,
     Field,
-    SecretStr,
     ValidationError,
-    ValidationInfo,
     field_validator,
     model_validator,
 )
@@ -29,8 +26,9 @@ from hal.errors import BackendNotFound
 from hal.interfaces import Device
 from hal.registry import backend_class, simulator_class
 from idrive import ROOT as PROJECT_ROOT
+from idrive.config.base import Strict
 from idrive.config.fleet import FleetConfig
-from idrive.config.web import WILDCARD_HOSTS, HostName, WebOrigin
+from idrive.config.front import LiveConfig, OperatorConfig, RpcConfig
 from idrive.errors import InputError, format_validation_error, read_toml
 
 ROOT = PROJECT_ROOT
@@ -47,13 +45,7 @@ DEVICES: dict[str, str] = {
 }
 
 
-class _Strict(BaseModel):
-    """Unknown keys, wrong types (``"60"`` for a number), NaN and infinity are errors (see hal.config.Strict)."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
-
-
-class DeviceConfig(_Strict):
+class DeviceConfig(Strict):
     backend: str = Field("sim", min_length=1, description="HAL backend: sim, or the device's real driver")
     settings: dict[str, Any] = Field(default_factory=dict, description="the backend's own settings (its model)")
     simulator: str | None = Field(
@@ -66,7 +58,7 @@ class DeviceConfig(_Strict):
         return self.backend != "sim" and self.simulator is None
 
 
-class DevicesConfig(_Strict):
+class DevicesConfig(Strict):
     """One section per part of the robot.
 
     A config that drives real hardware anywhere must give every device with its backend: a device left
@@ -105,7 +97,7 @@ class DevicesConfig(_Strict):
         return out
 
 
-class LimitsConfig(_Strict):
+class LimitsConfig(Strict):
     """What the safety logic holds the robot to. Each bound is what the hardware can do, with room."""
 
     stroke_end_margin_m: float = Field(0.005, ge=0, le=0.1, description="stop this far from each end")
@@ -123,13 +115,13 @@ class LimitsConfig(_Strict):
     heading_lead_s: float = Field(0.15, ge=0, le=2, description="stop early by this much of the yaw rate")
 
 
-class PowerConfig(_Strict):
+class PowerConfig(Strict):
     base_load_a: float = Field(0.8, ge=0, le=20, description="electronics not measured by the Roboteq")
     battery_ah: float = Field(17.0, gt=0, le=1000)
     nominal_volts: float = Field(24.0, ge=10, le=30, description="the SDC2130 runs on 10-30 V")
 
 
-class NavConfig(_Strict):
+class NavConfig(Strict):
     """Row following (see idrive.control.row)."""
 
     row_control: bool = Field(True, description="false: straight strokes only (to see what control does)")
@@ -172,7 +164,7 @@ def _directory_or_creatable(path: str) -> str:
                 raise ValueError(f"cannot be created: {parent} is not a directory")
             break
     return path
-class EstimatorConfig(_Strict):
+class EstimatorConfig(Strict):
     """The pose estimator (``idrive.control.estimator``): the sensors' noise, the gate, the bounds."""
 
     prism_latency_s: float = Field(0.0, ge=0, le=1, description="a fix arrives this long after it was measured")
@@ -204,7 +196,7 @@ class EstimatorConfig(_Strict):
             raise ValueError(f"resume_position_sigma_m ({self.resume_position_sigma_m}) must be below "
                              f"max_position_sigma_m ({self.max_position_sigma_m})")
         return self
-class TractionConfig(_Strict):
+class TractionConfig(Strict):
     """Spike tear-out (idrive.control.traction): how it is seen and what is tried before a pause."""
 
     window_m: float = Field(0.15, gt=0, le=1.0, description="slide travel over which the frame's follow is judged")
@@ -214,7 +206,7 @@ class TractionConfig(_Strict):
     retry_scale: float = Field(0.5, gt=0.1, lt=1, description="each retry's stroke, relative to the last")
 
 
-class DaemonConfig(_Strict):
+class DaemonConfig(Strict):
     tick_hz: float = Field(10.0, ge=TICK_MIN_HZ, le=200,
                            description="supervisor tick: timeouts and the failsafe table are evaluated on it")
     socket: str | None = Field(None, description="JSON-RPC unix socket path (default: $RUNTIME_DIRECTORY/idrive.sock)")
@@ -242,130 +234,7 @@ class DaemonConfig(_Strict):
         return v if v is None or v == "" else _directory_or_creatable(v)  # "": recording off, on purpose
 
 
-Role = Literal["viewer", "operator", "maintainer"]
-UidRole = Literal["none", "viewer", "operator", "maintainer"]  # "none": a uid held to e-stop only
-ROLE_RANK: dict[str, int] = {"none": 0, "viewer": 1, "operator": 2, "maintainer": 3}
-# uid/gid keys: TOML keys are strings ("1000"), so they are the one place a number is parsed from text.
-Id = Annotated[int, Field(strict=False, ge=0, lt=2**32)]
-_NUMERIC_KEYS: dict[str, Any] = {"propertyNames": {"pattern": "^[0-9]{1,10}$"}}
-
-
-class RpcConfig(_Strict):
-    """``[rpc]``: the socket's limits, client leases, and who may do what."""
-
-    socket_mode: int = Field(0o660, ge=0, le=0o777,
-                             description="file mode of the socket, in octal (0o660: owner and group); never "
-                                         "world-writable, since connecting is writing")
-    max_request_bytes: int = Field(65536, ge=1024, le=16 * 1024 * 1024, description="longest request line")
-    max_clients: int = Field(16, ge=1, le=1024)
-    lease_s: float = Field(2.0, ge=0.05, le=60.0, description="a motion owner must call something this often")
-    max_subscriptions: int = Field(8, ge=1, le=64, description="per client")
-    subscription_queue: int = Field(256, ge=8, le=100_000, description="messages buffered per subscription")
-    max_write_buffer: int = Field(1 << 20, ge=4096, le=64 << 20,
-                                  description="bytes queued to a client before telemetry drops (per client)")
-    slow_subscriber_s: float = Field(2.0, ge=0.1, le=60,
-                                     description="a subscriber not reading for this long is dropped")
-    max_rate_hz: float = Field(200.0, gt=0, le=10_000, description="highest telemetry rate a client may ask for")
-    max_batch: int = Field(100, ge=1, le=10_000, description="longest batch; a longer one is answered -32600")
-    rate_hz: float = Field(200.0, gt=0, le=100_000, description="requests per second per client (a batch costs "
-                                                                "its length); over it, its next line waits")
-    burst: float = Field(400.0, ge=1, le=1_000_000, description="requests a client may send at once")
-    none_rate_hz: float = Field(5.0, gt=0, le=1000, description="lines per second from a peer with role none")
-    accept_rate_hz: float = Field(20.0, gt=0, le=100_000, description="new connections per second from one "
-                                                                    "peer process")
-    accept_burst: float = Field(20.0, ge=1, le=100_000, description="new connections at once from one process")
-    max_clients_per_uid: int = Field(8, ge=1, le=1024, description="connections one peer uid may hold over the "
-                                                                   "socket, the operator page and the live view "
-                                                                   "together (an e-stop is served beyond it)")
-    reserved_slots: int = Field(1, ge=0, le=64, description=(
-        "slots of each surface (the socket's rpc.max_clients, operator.max_clients and the page's e-stop-only "
-        "slots, live.max_clients) kept for peers whose role is operator or maintainer; at most all but one; "
-        "a peer without such a role also holds at most half of the rest"))
-    uid_roles: dict[Id, UidRole] = Field(
-        default_factory=dict, description="peer uid -> role (wins over gid_roles); \"none\": e-stop only",
-        json_schema_extra=_NUMERIC_KEYS)
-    gid_roles: dict[Id, Role] = Field(default_factory=dict, description="peer gid or supplementary gid -> role",
-                                      json_schema_extra=_NUMERIC_KEYS)
-    default_role: Role | Literal["none"] = Field("viewer", description="role of a peer matched by no mapping")
-    owner_role: Role = Field("maintainer", description="role of root and of the daemon's own uid, if unmapped")
-
-    @field_validator("socket_mode")
-    @classmethod
-    def _not_world_writable(cls, v: int) -> int:
-        if v & 0o002:
-            raise ValueError(f"0o{v:03o} is world-writable: every local user could command the robot "
-                             "(0o660: owner and group)")
-        if v & 0o600 != 0o600:
-            raise ValueError(f"0o{v:03o}: the owner (the daemon's user) needs read and write (0o6..)")
-        return v
-
-    def role_for(self, uid: int, gids: tuple[int, ...], own_uid: int) -> str:
-        """uid mapping first; else the highest role among the peer's groups; else owner/default."""
-        if uid in self.uid_roles:
-            return self.uid_roles[uid]
-        best = max((self.gid_roles[g] for g in gids if g in self.gid_roles), key=ROLE_RANK.__getitem__, default=None)
-        if best is not None:
-            return best
-        if uid in (0, own_uid):
-            return self.owner_role
-        return self.default_role
-
-
-def is_loopback(host: str) -> bool:
-    """``localhost`` or a loopback address (127.0.0.0/8, ::1): reachable from this machine only."""
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False  # a name: it may resolve to any interface
-
-
-class LiveConfig(_Strict):
-    """``[live]``: the Foxglove WebSocket live view (``idrive.daemon.live``).
-
-    Off by default, and on loopback only unless ``allow_remote`` says otherwise: the live view is
-    read-only, but it shows where the robot is and what it does to anyone who can connect, and a field
-    engineer should not put the control daemon's port on the farm's network by accident."""
-
-    enabled: bool = Field(False, description="serve the live view (ws://host:port, subprotocol foxglove.websocket.v1)")
-    allow_remote: bool = Field(False, description="allow a host other than loopback (anyone on that network "
-                                                  "can watch the robot)")
-    server_names: list[HostName] = Field(
-        [], max_length=32,
-        description="host names and addresses (no port, no scheme) viewers on the network connect by, e.g. "
-                    "robot.farm or 192.168.1.20; localhost, 127.0.0.1, [::1] and a specific listen host are "
-                    "always served; any other Host is refused (DNS rebinding)")
-    allowed_origins: list[WebOrigin] = Field(
-        [], max_length=32,
-        description="web pages (scheme://host[:port]) allowed to watch besides this server's own, e.g. "
-                    "https://app.foxglove.dev; clients that send no Origin and desktop viewers (file://) "
-                    "are always admitted, any other browser page is refused")
-    host: str = Field("127.0.0.1", min_length=1, max_length=253,
-                      description="address to listen on; loopback (127.0.0.1, ::1, localhost) unless allow_remote")
-    port: int = Field(8765, ge=1, le=65535, description="TCP port (Foxglove's default is 8765)")
-    max_rate_hz: float = Field(20.0, gt=0, le=1000, description="most messages per second sent per channel "
-                                                                "and client (a display needs no more)")
-    max_clients: int = Field(4, ge=1, le=64, description="clients at once; more are told so and closed")
-    queue: int = Field(256, ge=8, le=100_000, description="messages buffered per client; when full, new ones "
-                                                          "are dropped and counted")
-    max_write_buffer: int = Field(1 << 20, ge=4096, le=64 << 20, description="bytes unsent to a client past "
-                                                                            "which its messages are dropped")
-
-    @field_validator("host")
-    @classmethod
-    def _loopback_unless_allowed(cls, v: str, info: ValidationInfo) -> str:
-        if not is_loopback(v) and not info.data.get("allow_remote", False):
-            raise ValueError(f"{v!r} is not a loopback address: the live view would be open to the network; "
-                             "use 127.0.0.1, or set live.allow_remote = true on purpose")
-        if v in WILDCARD_HOSTS and info.data.get("server_names") == []:
-            raise ValueError(f"{v!r} listens on every interface, but live.server_names is empty: a viewer "
-                             "on the network would be refused (its Host is not a name this server serves); "
-                             "list the names and addresses it connects by")
-        return v
-
-
-class GeoOrigin(_Strict):
+class GeoOrigin(Strict):
     """Where the total station's local grid sits on the earth (WGS84), for the map.
 
     The grid's origin (x = y = z = 0) is at ``lat``, ``lon``, ``alt``; its y axis ("grid north")
@@ -380,57 +249,13 @@ class GeoOrigin(_Strict):
                                                                      "clockwise from true north")
 
 
-class FieldConfig(_Strict):
+class FieldConfig(Strict):
     """``[field]`` of the daemon's config: what ties the field to the world (the rows are the mission's)."""
 
     geo_origin: GeoOrigin | None = Field(None, description="{lat, lon, alt, heading_deg}: geo-reference the "
                                          "local grid; then recordings and the live view carry "
                                          "/position/location (foxglove.LocationFix) and /field/rows "
                                          "(foxglove.GeoJSON) for Foxglove's Map panel")
-
-
-class OperatorConfig(_Strict):
-    """``[operator]``: the operator page, the touch-screen console served by the daemon (``idrive.daemon.operator``).
-
-    Off by default, and on loopback only unless a token is set: the page starts missions, so a browser
-    elsewhere on the farm's network must prove it may (``?token=`` once; the page keeps it). On
-    loopback a browser's role is its user's, looked up as the unix socket's is (``rpc.uid_roles``,
-    ``gid_roles``); with the token it is at least ``token_role``. Without either, only the e-stop."""
-
-    enabled: bool = Field(False, description="serve the operator page (http://host:port/)")
-    token: SecretStr | None = Field(None, description="a shared secret (≥ 16 characters) that lets a browser "
-                                                      "from the network in; required for a non-loopback host")
-    token_role: Role = Field("operator", description="role of a browser that presents the token")
-    server_names: list[HostName] = Field(
-        [], max_length=32,
-        description="host names and addresses (no port, no scheme) browsers on the network open the page by, "
-                    "e.g. robot.farm or 192.168.1.20; localhost, 127.0.0.1, [::1] and a specific listen host are "
-                    "always served; any other Host is refused, token or not (DNS rebinding)")
-    host: str = Field("127.0.0.1", min_length=1, max_length=253,
-                      description="address to listen on; loopback (127.0.0.1, ::1, localhost) unless a token is set")
-    port: int = Field(8766, ge=1, le=65535, description="TCP port of the page and its WebSocket (/rpc)")
-    max_clients: int = Field(4, ge=1, le=64, description="browsers at once; a few more are held to the e-stop")
-    missions_dir: str | None = Field(None, max_length=4096, description="mission files the page (and "
-                                     "mission.list) offers; default: configs/missions of this installation")
-
-    @field_validator("token")
-    @classmethod
-    def _long_enough(cls, v: SecretStr | None) -> SecretStr | None:
-        if v is not None and len(v.get_secret_value()) < 16:
-            raise ValueError("at least 16 characters: a token is all that keeps the farm's network from the robot")
-        return v
-
-    @field_validator("host")
-    @classmethod
-    def _loopback_unless_token(cls, v: str, info: ValidationInfo) -> str:
-        if not is_loopback(v) and info.data.get("token") is None:
-            raise ValueError(f"{v!r} is not a loopback address: the operator page would be open to the network; "
-                             "use 127.0.0.1, or set operator.token (≥ 16 characters) for LAN access")
-        if v in WILDCARD_HOSTS and info.data.get("server_names") == []:
-            raise ValueError(f"{v!r} listens on every interface, but operator.server_names is empty: a browser "
-                             "on the network would be refused (its Host is not a name this page serves); "
-                             "list the names and addresses it opens the page by")
-        return v
 
 
 FaultAction = Literal["warn", "pause", "safe_stop"]
@@ -478,7 +303,7 @@ class RecorderConfig(BaseModel):
         return v
 
 
-class AppConfig(_Strict):
+class AppConfig(Strict):
     robot: RobotGeometry = RobotGeometry()
     devices: DevicesConfig = DevicesConfig()
     limits: LimitsConfig = LimitsConfig()

@@ -40,7 +40,7 @@ from typing import Any
 from websockets.datastructures import Headers
 from websockets.http11 import Response
 
-from idrive.config import is_loopback
+from idrive.config.front import is_loopback
 from idrive.config.web import listen_names
 
 LOOPBACK_NAMES = ("localhost", "127.0.0.1", "[::1]")

@@ -69,7 +69,7 @@ from websockets.http11 import Request, Response
 from hal.clock import Clock
 from hal.messages import TOPIC_SUFFIX, PrismFix
 from idrive.bus import Bus, Subscription
-from idrive.config import LiveConfig
+from idrive.config.front import LiveConfig
 from idrive.control.mission import Mission
 from idrive.control.records import (
     TOPIC_FAULT,

@@ -60,7 +60,7 @@ from websockets.datastructures import Headers
 from websockets.exceptions import ConnectionClosed
 from websockets.http11 import Request, Response
 
-from idrive.config import ROLE_RANK, OperatorConfig, RpcConfig
+from idrive.config.front import ROLE_RANK, OperatorConfig, RpcConfig
 from idrive.daemon.admission import RefusalLog, Served, Verdict, shown
 from idrive.daemon.listener import Peer
 from idrive.daemon.webpeer import is_loopback_peer, loopback_owner

@@ -13,7 +13,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
-from idrive.config import ROLE_RANK, RpcConfig
+from idrive.config.front import ROLE_RANK, RpcConfig
 from idrive.daemon.budget import UidShares
 from idrive.daemon.webpeer import loopback_owner
 

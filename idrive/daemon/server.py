@@ -58,7 +58,7 @@ import structlog
 
 from hal.clock import sleep_to_grid
 from idrive.bus import Bus
-from idrive.config import ROLE_RANK, RpcConfig
+from idrive.config.front import ROLE_RANK, RpcConfig
 from idrive.control._state import Event, State
 from idrive.daemon.budget import AcceptGate, TokenBucket
 from idrive.daemon.listener import FIRST_REQUEST_MAX, Listener, Peer, check_socket_path

@@ -39,7 +39,8 @@ import structlog
 
 from hal.clock import Clock, sleep_to_grid
 from idrive.bus import Bus
-from idrive.config import DEVICES, AppConfig, RpcConfig
+from idrive.config import DEVICES, AppConfig
+from idrive.config.front import RpcConfig
 from idrive.control.supervisor import MissionFinished, Supervisor
 from idrive.daemon.gcwatch import GcWatch
 from idrive.daemon.live import LiveServer

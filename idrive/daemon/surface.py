@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Protocol
 
 from idrive.bus import Bus, Subscription
-from idrive.config import RpcConfig
+from idrive.config.front import RpcConfig
 from idrive.daemon.budget import TokenBucket
 from idrive.daemon.port import ControlPort
 
