@@ -168,6 +168,7 @@ def test_the_daemons_lines_run_in_order(tmp_path: Path, capsys: pytest.CaptureFi
     async def ctl(line: str) -> tuple[int, str, str]:
         argv = shlex.split(line)
         assert argv[:2] == ["idrive", "ctl"], line
+        await asyncio.sleep(3.0)  # a person types the next line seconds later: a returned ctl's lease has ended
         capsys.readouterr()
         args = build_parser().parse_args(argv[1:])
         try:

@@ -71,19 +71,22 @@ def recorded(tmp_path_factory: pytest.TempPathFactory) -> Callable[[Path], tuple
 
 
 def random_mission(seed: int, stroke_m: float) -> Mission:
-    """Straight and turn steps (by cycles and by heading), then a row, a headland and a field, all short."""
+    """A row, a headland and a field, then straight and turn steps (by cycles and by heading), all short.
+
+    The rows first: a row begins at its start on the field, where the simulation puts the robot, and
+    a straight or a turn step before it would leave the robot off the row's line (refused)."""
     rng = random.Random(seed)
     side = rng.choice(["left", "right"])
     other = "right" if side == "left" else "left"
     angle = rng.uniform(20.0, 60.0)
     length = round(rng.uniform(1.0, 1.6), 2)
     steps: list[dict[str, Any]] = [
-        {"maneuver": "straight", "cycles": 1},
-        {"maneuver": "turn", "direction": side, "cycles": 1},
-        {"maneuver": "turn", "direction": other, "heading_deg": round(angle, 1)},
         {"maneuver": "row", "length_m": length},
         {"maneuver": "headland", "side": side},
         {"maneuver": "field", "rows": 1, "length_m": length},  # back along the next row, to the field's edge
+        {"maneuver": "straight", "cycles": 1},
+        {"maneuver": "turn", "direction": side, "cycles": 1},
+        {"maneuver": "turn", "direction": other, "heading_deg": round(angle, 1)},
     ]
     return parse_mission({"name": f"random-{seed}", "steps": steps,
                           "field": {"origin": [0.0, 0.0], "heading_deg": round(rng.uniform(-180.0, 180.0), 1),

@@ -19,7 +19,7 @@ from idrive.config import DEVICES, AppConfig
 from idrive.control._state import State
 from idrive.control.mission import Mission
 from idrive.control.summary import Summary
-from idrive.control.supervisor import MissionFinished, Supervisor
+from idrive.control.supervisor import MissionFinished, MissionRefused, Supervisor
 from idrive.vtime import run_virtual
 
 SIM_EPOCH = 1_750_000_000.0  # fixed wall time for simulated recordings: same seed, same file
@@ -92,6 +92,8 @@ def simulate(
         tasks = [*(extra_tasks or []), end_unattended_pause] if until_done else extra_tasks
         try:
             await sup.run(mission, extra_tasks=tasks, until_done=until_done)
+        except* MissionRefused as group:  # not started: bad input (the caller names the file), not a crash
+            raise group.exceptions[0] from None
         finally:
             if recorder is not None:
                 recorder.close()

@@ -35,11 +35,11 @@ TURN_LEFT = CyclePlan(StrokeModes(R, A), StrokeModes(A, R), +1)
 TURN_RIGHT = CyclePlan(StrokeModes(A, R), StrokeModes(R, A), -1)
 
 DEFAULT_TOOL = {"straight": ToolMode.LOWERED, "turn": ToolMode.RAISED, "row": ToolMode.LOWERED,
-                "advance": ToolMode.RAISED, "headland_turn": ToolMode.RAISED}
+                "advance": ToolMode.RAISED, "headland_turn": ToolMode.RAISED, "approach": ToolMode.RAISED}
 
 
 def plan_for(maneuver: str, direction: str | None = None) -> CyclePlan:
-    if maneuver in ("straight", "row", "advance"):
+    if maneuver in ("straight", "row", "advance", "approach"):
         return STRAIGHT
     if maneuver in ("turn", "headland_turn"):
         return TURN_LEFT if direction == "left" else TURN_RIGHT

@@ -14,8 +14,8 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 from idrive.control.devices import mode_at
+from idrive.control.limits import Limits
 from idrive.control.row import NavGains
-from idrive.control.sequence import Limits
 
 if TYPE_CHECKING:
     from hal.messages import ActuatorState, ImuSample, PrismFix, SlideTelemetry
@@ -29,7 +29,8 @@ def limits_for(cfg: AppConfig) -> Limits:
     """The machine's limits as the config sets them (the row controller's gains, the tear-out retries)."""
     n, tr = cfg.nav, cfg.traction
     gains = NavGains(n.row_control, n.lookahead_m, n.deadband_deg, n.max_correction_deg, n.turn_efficiency,
-                     end_overshoot_m=n.end_overshoot_m, end_fresh_sigma_m=n.end_fresh_sigma_m, end_wait_s=n.end_wait_s)
+                     end_overshoot_m=n.end_overshoot_m, end_fresh_sigma_m=n.end_fresh_sigma_m, end_wait_s=n.end_wait_s,
+                     start_tolerance_m=n.start_tolerance_m, approach_max_m=n.approach_max_m)
     return Limits(cfg.limits.stroke_end_margin_m, cfg.limits.max_heading_cycles, gains, tr.max_retries,
                   tr.retry_scale)
 

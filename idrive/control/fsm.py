@@ -141,6 +141,10 @@ class Machine(Sequencer):
             if self.slide is SlideState.UNKNOWN:
                 self._record(result, "supervisor", self.state, self.state, ev, "", "no slide telemetry yet")
                 return "slide position unknown: no telemetry yet"
+            refused = self.start_refusal(mission)  # a first row the robot cannot begin from where it stands
+            if refused:
+                self._record(result, "supervisor", self.state, self.state, ev, "", refused)
+                return refused
         before = self.state
         self.state = State(outcome.to)
         self._record(result, "supervisor", before, self.state, ev, outcome.action, reason)

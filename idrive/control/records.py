@@ -177,7 +177,7 @@ class LegRecord:
     t: float
     step: int
     leg: int
-    kind: str  # row | headland_turn | advance | straight | turn
+    kind: str  # row | approach (the drive to a row's start) | headland_turn | advance | straight | turn
     event: str  # begin | end
     row: int = 0
     line_ox: float = 0.0

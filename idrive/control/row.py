@@ -70,6 +70,8 @@ class NavGains:
     end_overshoot_m: float = 0.01  # the last contraction's slide travel: what is left plus at most this
     end_fresh_sigma_m: float = 0.005  # near the end, decide only with no more dead-reckoned doubt than this
     end_wait_s: float = 60.0  # ... waiting this long for such a fix, then pause (the operator decides)
+    start_tolerance_m: float = 0.05  # a row begins where the robot stands within this of its start
+    approach_max_m: float = 10.0  # ... farther behind it on its line, it drives there first, up to this
 
 
 @dataclass(frozen=True, slots=True)

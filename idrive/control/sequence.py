@@ -7,7 +7,6 @@ adds the supervisor table on top: the one entry point, its actions and the manua
 Both halves are pure: no asyncio, no I/O.
 """
 
-
 from __future__ import annotations
 
 import math
@@ -45,19 +44,12 @@ from idrive.control.commands import (
     SlideTo,
 )
 from idrive.control.cycle import DEFAULT_TOOL, REVERSE, CyclePlan, StrokeModes, plan_for
-from idrive.control.mission import FieldStep, HeadlandStep, Mission, RowStep, StraightStep, TurnStep
-from idrive.control.nav import (
-    AdvanceLeg,
-    HeadlandTurnLeg,
-    Leg,
-    RowLeg,
-    advance_distance,
-    expand,
-    row_line,
-    turn_target_deg,
-)
+from idrive.control.legs import FieldLegs
+from idrive.control.limits import Limits
+from idrive.control.mission import Mission, StraightStep, TurnStep
+from idrive.control.nav import AdvanceLeg, Leg
 from idrive.control.records import LegRecord, PoseRecord
-from idrive.control.row import Correction, NavGains, RowController, wrap_deg
+from idrive.control.row import Correction, RowController
 
 SIDES = ("left", "right")
 MAX_REASONS = 16  # the first (what latched the stop) and the 15 latest distinct others
@@ -97,19 +89,9 @@ class Result:
         self.records += other.records
 
 
-@dataclass(frozen=True, slots=True)
-class Limits:
-    end_margin_m: float = 0.005
-    max_heading_cycles: int = 8
-    nav: NavGains = field(default_factory=NavGains)
-    tearout_retries: int = 2  # re-sets with a shorter stroke after a spike tear-out, then a pause
-    tearout_scale: float = 0.5  # each retry's stroke, relative to the one before
-    min_stroke_m: float = 0.1
+class Sequencer(FieldLegs):
+    """The sequence over the legs of a mission (the field's legs: ``idrive.control.legs``)."""
 
-
-
-
-class Sequencer:
     def __init__(self, geometry: RobotGeometry, limits: Limits | None = None) -> None:
         self.geo = geometry
         self.limits = limits or Limits()
@@ -139,6 +121,7 @@ class Sequencer:
         self.leg_index = -1
         self.nav_row = 0
         self.nav_dir = 1
+        self.nav_along = 0.0  # where on its line the last row ended (the next row step starts there)
         self.pose: PoseRecord | None = None
         self.row: RowController | None = None
         self._correction: Correction | None = None
@@ -227,55 +210,6 @@ class Sequencer:
             return REVERSE
         return plan_for(s.maneuver, getattr(s, "direction", None) or getattr(s, "side", None))
 
-    def _begin_leg(self) -> None:
-        """Take the next leg: the step itself, or the next of the legs a field step expands into."""
-        assert self.mission is not None
-        if not self.legs:
-            step = self.mission.steps[self.step_index]
-            if isinstance(step, RowStep | HeadlandStep | FieldStep):
-                self.legs.extend(expand(step, self.nav_row, self.nav_dir))
-            else:
-                self.legs.append(step)
-        self.leg = self.legs.popleft()
-        self.leg_index += 1
-        self.row = None
-        leg, f = self.leg, self.mission.field
-        rec = LegRecord(self._t, self.step_index, self.leg_index, leg.maneuver, "begin")
-        if isinstance(leg, RowLeg) and f is not None:
-            line = row_line(f, leg.row, leg.travel)
-            # a field's rows end on its edges (the line's origin is on the first one); a row step
-            # ends length_m from where it begins
-            end = (leg.length_m if leg.travel > 0 else 0.0) if leg.to_edge else None
-            self.row = RowController(line, leg.length_m, self.geo, self.back_m, self.front_m, self.limits.nav,
-                                     end_along=end)
-            if self.pose is not None:
-                self.row.on_pose(self.pose)
-            rec = LegRecord(self._t, self.step_index, self.leg_index, "row", "begin", leg.row, line.ox, line.oy,
-                            line.heading_deg, leg.length_m, self.row.end_along if self.row.end_along is not None
-                            else math.nan)
-        elif isinstance(leg, HeadlandTurnLeg) and f is not None:
-            if leg.which == 1 and self.pose is not None:
-                self._turn_start = (self.pose, self.grid_heading())
-        elif isinstance(leg, AdvanceLeg):
-            self.nav_row, self.nav_dir = leg.target_row, leg.travel
-        self._records.append(rec)
-
-    def _heading_goal(self) -> float | None:
-        """The IMU heading this leg's turn must reach, if it is a closed-loop turn."""
-        step = self.step
-        if self.heading_deg is None:
-            return None
-        if isinstance(step, HeadlandTurnLeg) and self.mission is not None and self.mission.field is not None:
-            rel = wrap_deg(turn_target_deg(self.mission.field, step) - self.grid_heading())
-            sign = 1 if step.side == "left" else -1
-            if sign * rel < 0:
-                rel += sign * 360.0
-            return self.heading_deg + rel
-        heading = getattr(step, "heading_deg", None)
-        if heading is not None:
-            return self.heading_deg + self.plan.turn_sign * heading
-        return None
-
     def _set_actuators(self, modes: StrokeModes | None, tool: ToolMode | None, result: Result,
                        resumed: bool = False) -> None:
         self.pending.clear()
@@ -301,7 +235,8 @@ class Sequencer:
             self.cycle = self.strokes = 0
             self.retries, self.stroke_scale = 0, 1.0
             self._tool_lifted = False
-            self._begin_leg()
+            if not self._begin_leg():
+                return
             self.heading_start = self.heading_deg
             self.heading_target = self._heading_goal()
         tool = self.step.tool or DEFAULT_TOOL[self.step.maneuver]
@@ -328,18 +263,9 @@ class Sequencer:
 
     def _s_set_contract(self, result: Result, resumed: bool = False) -> None:
         step = self.step
-        if isinstance(step, AdvanceLeg) and not resumed:
-            self._advance = None
-            if self._turn_start is not None and self.pose is not None:
-                assert self.mission is not None and self.mission.field is not None
-                start, start_heading = self._turn_start
-                heading = self.grid_heading()
-                dist = advance_distance(self.mission.field, step, self.pose, heading, start, start_heading)
-                if abs(dist) <= 0.01:
-                    self._queue.append((Event.DISTANCE_REACHED, {}))
-                    return
-                h = math.radians(heading) + (math.pi if dist < 0 else 0.0)
-                self._advance = (self.pose.x_m, self.pose.y_m, math.cos(h), math.sin(h), abs(dist), dist < 0)
+        if isinstance(step, AdvanceLeg) and not resumed and not self._plan_advance(step):
+            self._queue.append((Event.DISTANCE_REACHED, {}))
+            return
         self._set_actuators(self.plan.contraction, None, result, resumed)
 
     def _s_set_expand(self, result: Result, resumed: bool = False) -> None:
@@ -466,25 +392,6 @@ class Sequencer:
             return
         self._decide_cycle()
 
-    def _fix_fresh(self) -> bool:
-        return self.drift_sigma_m <= self.limits.nav.end_fresh_sigma_m
-
-    def _s_await_fix(self, result: Result, resumed: bool = False) -> None:
-        """Near the row's end, or where a headland advance stopped, standing: each prism epoch, is the
-        estimate fresh again? Then the cycle's decision on it (an advance: planned again); a dropout
-        that outlasts ``end_wait_s`` pauses (resume waits again)."""
-        if resumed or self._await_since is None:
-            self._await_since = self._t
-        if self._fix_fresh():
-            self._await_since = None
-            self._decide_cycle()
-        elif self._t - self._await_since > self.limits.nav.end_wait_s:
-            what = ("headland advance", "the next row's line is found") if isinstance(self.leg, AdvanceLeg) \
-                else ("row end", "the row's end is decided")
-            self._queue.append((Event.PAUSE, {"reason": (
-                f"{what[0]}: no usable prism fix for {self.limits.nav.end_wait_s:.0f} s; {what[1]} "
-                f"on a fix (check the total station's lock on the prism), then resume")}))
-
     @property
     def awaiting_fix(self) -> bool:
         return self.phase is Phase.AWAIT_FIX
@@ -535,13 +442,8 @@ class Sequencer:
             self._await_since = self._t
             self._queue.append((Event.WAIT_FIX, {}))
             return
-        end = LegRecord(self._t, self.step_index, self.leg_index, self.leg.maneuver, "end")
-        if self.row is not None:
-            line = self.row.line
-            end = LegRecord(self._t, self.step_index, self.leg_index, "row", "end", getattr(self.leg, "row", 0),
-                            line.ox, line.oy, line.heading_deg, self.row.length_m,
-                            self.row.end_along if self.row.end_along is not None else math.nan)
-        self._records.append(end)
+        self._records.append(self._row_record("end") if self.row is not None else
+                             LegRecord(self._t, self.step_index, self.leg_index, self.leg.maneuver, "end"))
         if self.legs:
             self._queue.append((Event.NEXT_STEP, {}))
             return

@@ -47,6 +47,7 @@ from idrive.control.feed import MachineFeed, limits_for
 from idrive.control.fsm import Machine
 from idrive.control.intake import Intake
 from idrive.control.journal import Journal
+from idrive.control.legs import begins_with_row, position_known
 from idrive.control.mission import Mission
 from idrive.control.pose import PoseEstimator
 from idrive.control.power import PowerMonitor
@@ -70,6 +71,7 @@ from idrive.control.sequence import Result
 from idrive.control.slide import SlideController
 from idrive.control.stops import StopLog
 from idrive.control.traction import TractionLimits, TractionMonitor
+from idrive.errors import InputError
 
 log = structlog.get_logger("idrive.supervisor")
 
@@ -79,6 +81,14 @@ STROKE_PHASES = {Phase.CONTRACTING: "contraction", Phase.EXPANDING: "expansion",
 
 class MissionFinished(Exception):
     """Raised inside the TaskGroup to end a run on purpose (the documented sentinel recipe)."""
+
+
+class MissionRefused(InputError):
+    """The machine refused to start the run's mission (a row the robot does not stand at the start of):
+    the mission, not the program, is at fault, so it is reported as bad input, naming the field."""
+
+
+POSITION_WAIT_S = 30.0  # a mission that begins with a row waits this long for the robot's first position
 
 
 class Supervisor(Intake):
@@ -195,12 +205,22 @@ class Supervisor(Intake):
     async def _run_mission(self, mission: Mission | None, until_done: bool) -> None:
         await self._ready.wait()
         if mission is not None:
+            await self._position_known(mission)
             result = self.dispatch(Event.START, mission=mission)
             if result.refused:
-                raise RuntimeError(f"mission not started: {result.refused}")
+                raise MissionRefused(mission.name, [result.refused])
         if until_done:
             await self._idle.wait()
             raise MissionFinished
+
+    async def _position_known(self, mission: Mission) -> None:
+        """A mission that begins with a row begins at the row's start, so the machine must know where the
+        robot stands: the devices are up before the first prism fix has made a pose of it."""
+        if not begins_with_row(mission):
+            return
+        t0 = self.now()
+        while not position_known(self.fsm) and self.now() - t0 < POSITION_WAIT_S:
+            await asyncio.sleep(0.05)
 
     def safe_stop(self, reason: str) -> None:
         """Slide stopped, actuators held; each step on its own so one failure cannot skip the rest."""

@@ -19,6 +19,7 @@ from typing import Any, Literal
 from pydantic import Field
 
 from idrive.control._state import Event
+from idrive.control.legs import begins_with_row, position_known
 from idrive.control.mission import parse_mission
 from idrive.daemon.missions import field_rows, list_missions, missions_dir
 from idrive.daemon.surface import Session, Surface
@@ -120,6 +121,9 @@ async def _dispatch(srv: Surface, call: Call, event: Event, **payload: Any) -> d
     return {"state": state, "phase": phase}
 
 
+POSITION_WAIT_S = 5.0  # mission.start of a mission that begins with a row waits this long for a position
+
+
 def _need_ready(srv: Surface) -> None:
     if not srv.sup.ready:
         raise RpcError(AppError.NOT_READY, "devices not ready: the HAL self-test has not passed yet "
@@ -132,6 +136,11 @@ async def _start(srv: Surface, call: Call, data: dict[str, Any]) -> dict[str, An
         mission = parse_mission(data, srv.sup.cfg.robot.stroke_m, "params")
     except InputError as exc:
         raise RpcError(INVALID_PARAMS, "Invalid params: " + "; ".join(exc.errors), exc.errors) from None
+    if begins_with_row(mission):  # a start that comes a moment before the first prism fix is not refused
+        for _ in range(int(POSITION_WAIT_S / 0.05)):
+            if await srv.port.call(position_known, srv.sup.fsm):
+                break
+            await asyncio.sleep(0.05)
     out = await _dispatch(srv, call, Event.START, mission=mission)
     out["mission"] = mission.name
     return out

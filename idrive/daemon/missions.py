@@ -6,18 +6,17 @@ Each file is validated here as ``mission.start`` would (against the robot's stro
 file is listed with its error instead of a button that can only fail.
 
 The rows come from the state machine's own expansion of field steps (``idrive.control.nav``), so
-the plan view draws the lines the row controller follows.
+the plan view draws the rows the row controller drives, from their starts to their ends.
 """
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Any
 
 from idrive.config import ROOT
-from idrive.control.mission import FieldStep, HeadlandStep, Mission, RowStep, parse_mission
-from idrive.control.nav import AdvanceLeg, RowLeg, expand, row_line
+from idrive.control.mission import Mission, parse_mission
+from idrive.control.nav import row_point, row_spans
 from idrive.errors import InputError, read_toml
 
 DEFAULT_DIR = ROOT / "configs" / "missions"
@@ -30,24 +29,13 @@ def missions_dir(configured: str | None) -> Path:
 
 
 def field_rows(mission: Mission) -> list[list[float]]:
-    """Each row the mission drives as ``[x0, y0, x1, y1]`` in the grid, in the order first driven."""
+    """Each row the mission drives as ``[x0, y0, x1, y1]`` in the grid, in the order first driven: where
+    the row controller starts and ends it (``idrive.control.nav.row_spans``, as ``/field/rows`` draws it)."""
     f = mission.field
     if f is None:
         return []
-    rows: dict[int, list[float]] = {}
-    row, direction = 0, 1
-    for step in mission.steps:
-        if not isinstance(step, RowStep | HeadlandStep | FieldStep):
-            continue
-        for leg in expand(step, row, direction):
-            if isinstance(leg, RowLeg) and leg.row not in rows and len(rows) < MAX_ROWS:
-                line = row_line(f, leg.row, 1)
-                h = math.radians(line.heading_deg)
-                rows[leg.row] = [round(v, 4) for v in (line.ox, line.oy, line.ox + leg.length_m * math.cos(h),
-                                                       line.oy + leg.length_m * math.sin(h))]
-            elif isinstance(leg, AdvanceLeg):
-                row, direction = leg.target_row, leg.travel
-    return list(rows.values())
+    return [[round(v, 4) for v in (*row_point(f, r, a), *row_point(f, r, b))]
+            for r, a, b in row_spans(mission)[:MAX_ROWS]]
 
 
 def summary(mission: Mission) -> str:

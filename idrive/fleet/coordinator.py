@@ -460,12 +460,15 @@ class Coordinator(Presence):
         travel = 1 if r.end == NEAR else -1
         parts = row_parts(worked, self.plan.length_m, travel, TOL_M)
         first, rest = parts[0], parts[1:]
-        r.queue = [{"row": target, "travel": travel, "to_along": to, "tool": tool} for to, tool in rest]
+        # each part from where the one before stops: the mission's row is the stretch the robot drives
+        r.queue = [{"row": target, "travel": travel, "to_along": to, "tool": tool, "from_along": before[0]}
+                   for (to, tool), before in zip(rest, parts, strict=False)]
         return self._row_job(r, target, travel, first[0], first[1])
 
-    def _row_job(self, r: Robot, row: int, travel: int, to_along: float, tool: str | None) -> Job:
+    def _row_job(self, r: Robot, row: int, travel: int, to_along: float, tool: str | None,
+                 from_along: float | None = None) -> Job:
         jid = f"{r.id}-{next(self.ids)}"
-        mission = self.plan.row_mission(jid, row, travel, to_along, tool)
+        mission = self.plan.row_mission(jid, row, travel, to_along, tool, from_along)
         return Job(jid, r.id, "row", row, travel, mission, FAR if travel > 0 else NEAR, to_along=to_along, tool=tool)
 
     def _issue(self, r: Robot, job: Job) -> None:

@@ -7,9 +7,11 @@ origin to its left; along a row, 0 is the origin's edge (*near*) and ``length_m`
 Every job is one mission of the form the robot already drives, so the robot's own validation and
 failsafes apply to it unchanged:
 
-- a **row** job: ``field`` step of one row in a frame whose origin is that row's start for the travel
-  direction, ``length_m`` the along-row point to stop at (a whole row: its length; an interrupted
-  row: where the other robot stopped, or from there). The robot drives from where it stands.
+- a **row** job: ``field`` step of one row in a frame whose origin is where the job takes the row up
+  (its edge for the travel direction, or where the part before it stopped), ``length_m`` on to the
+  along-row point to stop at (a whole row: its length; an interrupted row: where the other robot
+  stopped, or from there). The robot drives to that start if it stands behind it on the row's line
+  (past the edge, after a headland).
 - a **headland** job: one ``headland`` step (``rows`` over) in the frame of the row just driven.
 
 Headland cells: each edge of the field is cut into cells one row wide. A turn from row a to row b
@@ -83,21 +85,25 @@ class FieldPlan:
     def row_of(self, x: float, y: float) -> int:
         return round(self.locate(x, y)[0])
 
-    def frame(self, row: int, travel: int) -> dict[str, Any]:
-        """The mission ``[field]`` whose row 0 is ``row``, driven in ``travel`` (+1: near to far)."""
-        start = self.point(row, 0.0 if travel > 0 else self.length_m)
+    def frame(self, row: int, travel: int, from_along: float | None = None) -> dict[str, Any]:
+        """The mission ``[field]`` whose row 0 is ``row``, driven in ``travel`` (+1: near to far), its origin
+        where the row is taken up (default: the edge it is entered from)."""
+        start = self.point(row, (0.0 if travel > 0 else self.length_m) if from_along is None else from_along)
         heading = self.heading_deg if travel > 0 else _wrap(self.heading_deg + 180.0)
         return {"origin": [round(start[0], 4), round(start[1], 4)], "heading_deg": round(heading, 4),
                 "row_spacing_m": self.spacing_m}
 
-    def row_mission(self, name: str, row: int, travel: int, to_along: float, tool: str | None = None
-                    ) -> dict[str, Any]:
-        """Drive ``row`` in ``travel`` from where the robot stands to ``to_along`` (near-edge along)."""
-        frame_along = to_along if travel > 0 else self.length_m - to_along
+    def row_mission(self, name: str, row: int, travel: int, to_along: float, tool: str | None = None,
+                    from_along: float | None = None) -> dict[str, Any]:
+        """Drive ``row`` in ``travel`` from ``from_along`` (near-edge along; default: the edge it is entered
+        from) to ``to_along``. The mission's row is the field's from there: the robot drives to its start
+        if it stands on the row's line behind it, and is refused anywhere else (``idrive.control.legs``)."""
+        edge = 0.0 if travel > 0 else self.length_m
+        frame_along = travel * (to_along - (edge if from_along is None else from_along))
         step: dict[str, Any] = {"maneuver": "field", "rows": 1, "length_m": round(max(frame_along, 0.01), 4)}
         if tool is not None:
             step["tool"] = tool
-        return {"name": name, "field": self.frame(row, travel), "steps": [step]}
+        return {"name": name, "field": self.frame(row, travel, from_along), "steps": [step]}
 
     def headland_mission(self, name: str, row: int, travel: int, target: int) -> dict[str, Any]:
         """From the end of ``row`` (driven in ``travel``) into ``target``: one headland step."""

@@ -108,44 +108,17 @@ def geodetic_to_grid(lat: float, lon: float, alt: float, o: Origin) -> tuple[flo
 
 
 def field_rows(mission: Any) -> list[tuple[int, tuple[float, float], tuple[float, float]]]:
-    """(row, start, end) in the grid for every row a mission drives, in the order it drives them.
+    """(row, one end, the other) in the grid for every row a mission drives, in the order it first drives
+    them, the ends in the field's heading (the near edge first).
 
-    The rows follow the mission's own expansion into legs (``idrive.control.nav``): a field's rows
-    span its edges (0 .. length_m along the field's heading from the row line's origin), a lone row
-    step runs length_m on from where the previous one ended. A row driven twice is given once."""
-    from idrive.control.mission import FieldStep, HeadlandStep, RowStep
-    from idrive.control.nav import RowLeg, expand, row_line
+    The rows are the state machine's own (``idrive.control.nav.mission_rows``): each starts and ends
+    where the row controller starts and ends it, so the map shows the rows the robot drives."""
+    from idrive.control.nav import row_point, row_spans
 
     f = getattr(mission, "field", None)
     if f is None:
         return []
-    h = math.radians(f.heading_deg)
-    ux, uy = math.cos(h), math.sin(h)
-    row, direction, along = 0, 1, 0.0
-    spans: dict[int, tuple[float, float]] = {}
-    for step in mission.steps:
-        if not isinstance(step, RowStep | HeadlandStep | FieldStep):
-            continue
-        for leg in expand(step, row, direction):
-            if isinstance(leg, RowLeg):
-                if leg.to_edge:
-                    a, b = 0.0, leg.length_m
-                    along = b if leg.travel > 0 else a
-                else:
-                    a, b = along, along + leg.travel * leg.length_m
-                    along = b
-                lo, hi = spans.get(leg.row, (min(a, b), max(a, b)))
-                spans[leg.row] = (min(lo, a, b), max(hi, a, b))
-                row, direction = leg.row, leg.travel
-            else:
-                target = getattr(leg, "target_row", None)
-                if target is not None:
-                    row, direction = target, leg.travel
-    out = []
-    for r, (a, b) in spans.items():
-        line = row_line(f, r, 1)
-        out.append((r, (line.ox + a * ux, line.oy + a * uy), (line.ox + b * ux, line.oy + b * uy)))
-    return out
+    return [(r, row_point(f, r, a), row_point(f, r, b)) for r, a, b in row_spans(mission)]
 
 
 def field_geojson(mission: Any, o: Origin) -> str | None:
