@@ -39,7 +39,7 @@ from idrive.config import ROOT, AppConfig, load_config
 from idrive.console.progress import Progress
 from idrive.control._state import Event, State
 from idrive.control.mission import Mission, load_mission
-from idrive.control.records import TOPIC_FAULT_INJECTED, FaultInjected, FaultRecord
+from idrive.control.records import TOPIC_FAULT_INJECTED, FaultInjected, FaultRecord, PoseRecord
 from idrive.control.sequence import Transition
 from idrive.control.supervisor import MissionFinished, Supervisor
 from idrive.vtime import run_virtual
@@ -161,7 +161,10 @@ async def _drive(sup: Supervisor, mon: Monitor, hours: float, seed: int, faults:
             sup.power.battery_replaced()
             report["battery_swaps"] += 1
             await asyncio.sleep(2.0)
-        m = rng.choice(missions)
+        m = _here(rng.choice(missions), sup.pose.last)
+        if m is None:  # a row mission while the position is not known (a prism dropout): refused, rightly
+            await asyncio.sleep(5.0)
+            continue
         if sup.dispatch(Event.START, source="soak", mission=m).refused:
             mon._violate(f"{sup.now():.2f}: mission {m.name} refused: {sup.state.value}")
             await asyncio.sleep(5.0)
@@ -203,6 +206,19 @@ async def _drive(sup: Supervisor, mon: Monitor, hours: float, seed: int, faults:
             report["objects_first_hour"] = len(gc.get_objects())
         await asyncio.sleep(2.0)
     raise MissionFinished
+
+
+def _here(m: Mission, pose: PoseRecord | None) -> Mission | None:
+    """A mission's field laid from where the robot stands, as an operator sets ``field.origin`` at the row's
+    start: missions back to back leave the robot wherever the last one ended, and a row is the field's, so
+    a row mission is refused anywhere but at its start. None: it has rows and the position is not known."""
+    if m.field is None:
+        return m
+    if pose is None or not pose.valid:
+        return None
+    heading = (pose.heading_deg + 180.0) % 360.0 - 180.0
+    field = m.field.model_copy(update={"origin": (pose.x_m, pose.y_m), "heading_deg": heading})
+    return m.model_copy(update={"field": field})
 
 
 def run_soak(hours: float, seed: int = 1, faults: str | None = "random", *, record: bool = True,
