@@ -213,6 +213,9 @@ def headline(figures: dict[str, Any]) -> dict[str, float]:
         "daemon_cpu_mission_pct_real_drivers": ("daemon_real_drivers", "mission_pct"),
         "grid_floor_pct": ("daemon_real_drivers", "grid_floor_pct"),
         "recording_mb_per_field_hour_real_drivers": ("daemon_real_drivers", "mb_per_field_hour"),
+        "slim_mb_per_field_hour_real_drivers": ("daemon_real_drivers", "slim_mb_per_field_hour"),
+        "slim_mb_per_field_hour_simulated_full_rates": ("recorder_mb_per_field_hour",
+                                                        "slim_mb_per_field_hour_full_rates"),
         "recorder_vs_bare_writer_real_mix": ("daemon_real_drivers", "recorder_ratio"),
     }
     out: dict[str, float] = {}

@@ -49,6 +49,7 @@ GOAL_IDLE_PCT = 1.0
 GOAL_MISSION_PCT = 2.0
 GOAL_MB_PER_H = 20.0
 GOAL_RECORDER_RATIO = 1.3
+GOAL_SLIM_MB_PER_H = 10.0  # the uplink's copy: a field day's worth over a mobile link
 MISSION = [{"maneuver": "straight", "cycles": 3}]
 
 
@@ -288,6 +289,8 @@ def bench_real_drivers(idle_s: float = 20.0, mission_s: float = 20.0, n: int = 1
         keep = Path(d) / "run.mcap"
         out = bench_daemon(idle_s, mission_s, keep=keep)
         out["recorder_mix"] = bench_recorder_mix(keep, n) if keep.exists() else {"error": "no recording kept"}
+        out["slim"] = _slim_figure(keep)
+        out["slim_mb_per_field_hour"] = out["slim"].get("slim_mb_per_field_hour")
     off = bench_daemon(idle_s / 2, mission_s / 2, record=False)  # the same daemon, recording off
     out["recording_off"] = {"idle_pct": off["idle_pct"], "mission_pct": off["mission_pct"]}
     out["grid_floor"] = bench_grid_floor()  # what the grid alone costs on this machine
@@ -298,9 +301,32 @@ def bench_real_drivers(idle_s: float = 20.0, mission_s: float = 20.0, n: int = 1
     return out
 
 
+def _slim_figure(path: Path) -> dict[str, Any]:
+    """The uplink's copy of that run's recording (``idrive log slim``): its size per field hour."""
+    if not path.exists():
+        return {"error": "no recording kept"}
+    from idrive.bench.recsize import slim_mb_per_hour
+
+    try:
+        return slim_mb_per_hour(path)
+    except Exception as exc:  # a broken figure is reported, not fatal
+        return {"error": f"{type(exc).__name__}: {exc}"}
+
+
+def slim_line(f: dict[str, Any]) -> str:
+    """``slim recording, MB per field hour``, beside the full recording's (the same file, the same span)."""
+    s = f.get("slim")
+    if not isinstance(s, dict) or "slim_mb_per_field_hour" not in s:
+        return ""
+    return (f"; slim recording, MB per field hour: {s['slim_mb_per_field_hour']} (goal <= {GOAL_SLIM_MB_PER_H:g}; "
+            f"`idrive log slim` of that run's file, {s['full_mb_per_field_hour']} MB/h whole over the same "
+            f"{s['recorded_s']} s: high-rate topics at {s['rate_hz']:g} Hz, {len(s['dropped_topics'])} raw-frame "
+            f"topics left out; {s['slim_cpu_s']} s CPU to write)")
+
+
 def line(f: dict[str, Any]) -> str:
     """The human line ``idrive bench`` prints (figures beside their goals)."""
-    text = _line("daemon_real_drivers", f)
+    text = _line("daemon_real_drivers", f) + slim_line(f)
     floor = f.get("imu_raw_floor")
     if isinstance(floor, dict) and "xz9e_one_stream" in floor:
         text += (f" (encodings {'+'.join(f.get('message_encodings', []))}; the raw VN-100 bytes alone compress to "

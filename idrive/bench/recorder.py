@@ -67,6 +67,12 @@ def bench_mb_per_hour(mission: str = "demo", encoding: str | None = None) -> dic
             out[f"dropped{label}"] = rec["dropped"]
             out[f"rates_hz{label}"] = {"imu": cfg.sim.imu_rate_hz, "slide": cfg.sim.slide_rate_hz,
                                        "actuators": cfg.sim.actuator_rate_hz, "prism": cfg.sim.prism_rate_hz}
+            if label:  # the uplink's copy of the full-rate run (`idrive log slim`), per simulated field hour
+                from idrive.bench.recsize import slim_mb_per_hour
+
+                slimmed = slim_mb_per_hour(path)
+                out["slim_mb_per_field_hour_full_rates"] = slimmed["slim_mb_per_field_hour"]
+                out["slim_full_rates"] = slimmed
             if not label:
                 out["simulated_s"] = result["duration_s"]
                 indexed = Path(d) / "indexed.mcap"  # the same messages with message indexes

@@ -90,6 +90,38 @@ def options(path: Path) -> dict[str, Any]:
     return out
 
 
+def slim_mb_per_hour(path: Path, rate_hz: float | None = None) -> dict[str, Any]:
+    """The slim copy of a kept recording (``idrive log slim``, the uplink's file) beside the full one, both
+    per field hour over the recording's own span (first to last message), and how long the copy took."""
+    import tempfile
+    import time
+
+    from mcap.reader import make_reader
+
+    from idrive.recording.slimjob import DEFAULT_RATE_HZ
+    from idrive.review.slim import slim
+
+    rate = DEFAULT_RATE_HZ if rate_hz is None else rate_hz
+    with path.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    if summary is None or summary.statistics is None:
+        raise ValueError(f"{path}: no summary (not a finished recording)")
+    stats = summary.statistics
+    span = max(1e-9, (stats.message_end_time - stats.message_start_time) / 1e9)
+    with tempfile.TemporaryDirectory() as d:
+        w0, c0 = time.perf_counter(), time.process_time()
+        res = slim(path, Path(d) / "slim.mcap", rate_hz=rate)
+        wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+    hours = span / 3600.0
+    return {"rate_hz": rate, "recorded_s": round(span, 1),
+            "slim_mb_per_field_hour": round(res["bytes"] / 1e6 / hours, 2),
+            "full_mb_per_field_hour": round(res["source_bytes"] / 1e6 / hours, 1), "ratio": res["ratio"],
+            "messages": res["messages"], "source_messages": res["source_messages"],
+            "dropped_topics": sorted(k for k, v in res["topics"].items() if v["how"] == "dropped"),
+            "decimated_topics": sorted(k for k, v in res["topics"].items() if v["how"] == "decimated"),
+            "slim_wall_s": round(wall, 2), "slim_cpu_s": round(cpu, 2)}
+
+
 if __name__ == "__main__":
     if len(sys.argv) != 2:
         sys.exit("usage: python -m idrive.bench.recsize FILE.mcap")

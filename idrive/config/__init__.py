@@ -294,6 +294,12 @@ class RecorderConfig(BaseModel):
         "most; longer chunks compress better"))
     zstd_level: int = Field(3, ge=1, le=19, description=(
         "zstd level of the chunks: higher is smaller and costs the writer thread more CPU"))
+    slim: bool = Field(False, description=(
+        "also write a slim copy of each closed recording beside it (NAME.slim.mcap, as `idrive log slim` "
+        "writes: every event whole, high-rate topics at slim_rate_hz, raw frames left out), for the uplink; "
+        "in a niced child process, after the file closes"))
+    slim_rate_hz: float = Field(5.0, gt=0.0, le=1000.0, description=(
+        "the slim copy's rate for high-rate topics (over twice this in the file) (Hz)"))
 
     @field_validator("*", mode="before")
     @classmethod

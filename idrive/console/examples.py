@@ -47,6 +47,9 @@ EXAMPLES: dict[str, list[str]] = {
     "idrive log export": ["idrive log export run.mcap --topic /power --csv --out power.csv",
                           "idrive log export run.mcap --topic /fault --json --out faults.jsonl  # one object a line"],
     "idrive log recover": ["idrive log recover killed.mcap ok.mcap   # a new file; the input is never touched"],
+    "idrive log slim": ["idrive log slim run.mcap uplink.mcap       # events whole, high-rate topics at 5 Hz, no raw "
+                        "frames",
+                        "idrive log slim run.mcap uplink.mcap --rate 2 --force   # thinner, replacing uplink.mcap"],
     "idrive calibrate": ["idrive calibrate runs/*.mcap --out calibrated.toml # turning shifts, slip and draft"],
     "idrive run": ["idrive run --config configs/tablet.toml           # supervisor and JSON-RPC (until SIGTERM)",
                    "idrive run                                         # the all-simulated robot"],

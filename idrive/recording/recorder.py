@@ -19,7 +19,9 @@ the ``recorder_down`` condition, a pause by default, and ``status`` shows it), h
 write in memory, retries every ``retry_s``, and when the disk has room again seals the failed file in
 place and goes on in a new one, the held messages first (``idrive.recording.writer``). Only the
 writer thread dying stops it for good (``failed``, ``on_fault``). It never raises into the daemon.
-Files are created 0640 (``Sink``); ``retention`` deletes the oldest closed recordings first.
+Files are created 0640 (``Sink``); ``retention`` deletes the oldest closed recordings first. With
+``[recorder] slim`` each closed file gets its uplink copy beside it (``idrive.recording.slimjob``: ``idrive
+log slim`` in a niced child process, so the control loop never waits for it nor competes for the lock).
 
 Channels: one per topic, in the ``[recorder] encoding``: protobuf by default (``idrive.recording.pbcodec``:
 the message type ``idrive.<Type>`` of each dataclass, its schema a self-contained FileDescriptorSet that
@@ -75,6 +77,7 @@ from idrive.recording.config import recorder_config
 from idrive.recording.pbcodec import ProtoCodec, proto_codec_for
 from idrive.recording.retention import Retention
 from idrive.recording.sink import Sink
+from idrive.recording.slimjob import SlimJobs
 from idrive.recording.views import TOPIC_FIELD_ROWS, TOPIC_POSE_INVALID, TOPIC_TF, FoxgloveViews
 from idrive.recording.writer import (
     _STOP,
@@ -87,6 +90,9 @@ from idrive.recording.writer import (
 log = structlog.get_logger("idrive.recorder")
 
 DAEMON_BATCH_S = 0.25  # the daemon's writer thread rests this long after draining the queue
+# At stop, how long the daemon waits for the last file's slim copy: systemd's TimeoutStopSec is 15 s; a
+# copy not done by then is killed with the unit, and the next start writes it (SlimJobs.catch_up).
+SLIM_STOP_WAIT_S = 10.0
 VIRTUAL_QUEUE_MAX = 20_000  # the queue's bound on virtual time, where a full queue waits instead of dropping
 __all__ = ["TOPIC_FIELD_ROWS", "TOPIC_POSE_INVALID", "TOPIC_TF", "Recorder", "RecorderError"]
 ENCODINGS = ("protobuf", "json")  # [recorder] encoding
@@ -132,7 +138,8 @@ class Recorder(FoxgloveViews):
                  message_index: bool = False, backpressure: bool | None = None,
                  retry_s: float = 5.0, hold_bytes: int = 32_000_000, retention: Retention | None = None,
                  free_bytes_of: Callable[[Path], int] | None = None, batch_s: float = 0.05,
-                 encoding: str = "protobuf", zstd_level: int = 3) -> None:
+                 encoding: str = "protobuf", zstd_level: int = 3, slim_rate_hz: float | None = None,
+                 slim_wait_s: float = SLIM_STOP_WAIT_S) -> None:
         if encoding not in ENCODINGS:
             raise ValueError(f"encoding: {encoding!r} is not one of {', '.join(ENCODINGS)}")
         self._path_for = path_for
@@ -178,6 +185,9 @@ class Recorder(FoxgloveViews):
         self.state = "idle"  # idle | recording | down | stopped
         self.states: list[RecorderState] = []  # every change, in order (also on /recorder/state)
         self.files: list[Path] = []
+        # [recorder] slim: each closed file's slim copy beside it, written by a child process (slimjob)
+        self.slims: SlimJobs | None = SlimJobs(slim_rate_hz) if slim_rate_hz else None
+        self.slim_wait_s = slim_wait_s
         self._bus: Any = None
         self._entry: Any = None
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -201,6 +211,7 @@ class Recorder(FoxgloveViews):
 
         kw.setdefault("geo_origin", geo_origin_of(cfg))
         _encoding_from(recorder_config(cfg), kw)
+        kw.setdefault("slim_wait_s", 600.0)  # a simulation's one file: its copy is part of the run
         return cls(path_for, clock, config_json=_dump_json(cfg),
                    mission_json=_dump_json(mission) if mission is not None else None, **kw)
 
@@ -222,6 +233,7 @@ class Recorder(FoxgloveViews):
             return d / f"idrive-{stamp}-{index:03d}.mcap"
 
         _encoding_from(rc, kw)
+        kw.setdefault("slim_wait_s", SLIM_STOP_WAIT_S)
         # The writer thread's every wake-up costs the tablet as much as a small callback: on real time it
         # takes a quarter second's messages at once (about 180 at full rates; the chunk closes each second).
         kw.setdefault("batch_s", DAEMON_BATCH_S)
@@ -229,12 +241,15 @@ class Recorder(FoxgloveViews):
         kw.setdefault("hold_bytes", int(rc.hold_mb * 1e6))
         kw.setdefault("retention", Retention(d, int(rc.keep_gb * 1e9), rc.keep_days * 86400.0))
         kw.setdefault("geo_origin", geo_origin_of(cfg))
-        return cls(path_for, clock, config_json=_dump_json(cfg),
-                   mission_json=_dump_json(mission) if mission is not None else None,
-                   rotate_bytes=int((rc.rotate_mb if rotate_mb is None else rotate_mb) * 1e6),
-                   rotate_s=rc.rotate_s if rotate_s is None else rotate_s,
-                   min_free_bytes=int((rc.min_free_mb if min_free_mb is None else min_free_mb) * 1e6),
-                   fsync=rc.fsync if fsync is None else fsync, **kw)
+        rec = cls(path_for, clock, config_json=_dump_json(cfg),
+                  mission_json=_dump_json(mission) if mission is not None else None,
+                  rotate_bytes=int((rc.rotate_mb if rotate_mb is None else rotate_mb) * 1e6),
+                  rotate_s=rc.rotate_s if rotate_s is None else rotate_s,
+                  min_free_bytes=int((rc.min_free_mb if min_free_mb is None else min_free_mb) * 1e6),
+                  fsync=rc.fsync if fsync is None else fsync, **kw)
+        if rec.slims is not None:
+            rec.slims.catch_up(d)  # started by the writer thread, after the file it opens
+        return rec
 
     # ---- the control-loop side ----------------------------------------------------------------
     def attach(self, bus: Any, machine: Any = None, logs: bool = True,
@@ -403,6 +418,8 @@ class Recorder(FoxgloveViews):
             self._q.put(_STOP)
             self._thread.join(timeout)
             self._thread = None
+        if self.slims is not None:  # the last file's copy: under systemd, what outlives the daemon is killed
+            self.slims.wait(self.slim_wait_s)
 
     # ---- the writer thread -------------------------------------------------------------------------
     def _run(self) -> None:
@@ -462,6 +479,8 @@ def _encoding_from(rc: RecorderConfig, kw: dict[str, Any]) -> None:
     kw.setdefault("encoding", rc.encoding)
     kw.setdefault("flush_s", rc.chunk_s)
     kw.setdefault("zstd_level", rc.zstd_level)
+    if rc.slim:
+        kw.setdefault("slim_rate_hz", rc.slim_rate_hz)
 
 
 def geo_origin_of(cfg: Any) -> geo.Origin | None:

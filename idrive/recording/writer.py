@@ -370,6 +370,9 @@ class _FileWriter:
             with contextlib.suppress(AttributeError, ValueError):
                 os.fsync(self.stream.fileno())  # EIO here is a write error like any other
         self.confirm()
+        slims = getattr(rec, "slims", None)
+        if slims is not None:
+            slims.pump()  # a copy ended? start the next one waiting
         self.check_free(self.path.parent if self.path is not None else None)
         age = (self.last_ns - (self.first_ns or self.last_ns)) / 1e9
         if (rec.rotate_bytes is not None and size >= rec.rotate_bytes) or (
@@ -388,7 +391,10 @@ class _FileWriter:
             raise FreeSpaceLow(errno.ENOSPC, f"only {free / 1e6:.1f} MB free, under the "
                                              f"{(rec.min_free_bytes + extra) / 1e6:.0f} MB limit")
 
-    def finish(self) -> None:
+    def finish(self, slim: bool = True) -> None:
+        """Close the file whole (its last chunk, summary, indexes); ``slim``: then queue its slim copy
+        (``[recorder] slim``; not on the way down for lack of space, which a copy would only use up)."""
+        closed = self.path if self.stream is not None else None
         if self.writer is not None:
             self.writer.flush()  # the last chunk first: once it is out, a failing summary costs no message
             self.confirm()
@@ -403,6 +409,9 @@ class _FileWriter:
         self.writer = self.stream = None
         self.rec._current = None
         self.prune()
+        slims = getattr(self.rec, "slims", None)
+        if slim and slims is not None and closed is not None:
+            slims.start(closed)
 
     def abandon(self) -> None:
         """After a failure: close the descriptor, leave the file as it is (``idrive log recover``)."""
@@ -419,7 +428,7 @@ class _FileWriter:
         reason = _disk_reason(exc, self.path)
         if isinstance(exc, FreeSpaceLow) and self.writer is not None:
             with contextlib.suppress(OSError):
-                self.finish()  # under the floor, not out of space: the file ends whole (summary, indexes)
+                self.finish(slim=False)  # under the floor, not out of space: the file ends whole (summary, indexes)
         pending = [item for item, _cid, _ns in self.unconfirmed if item is not None]
         self.unconfirmed = []
         failed = self.path if self.writer is not None else None

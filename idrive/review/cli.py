@@ -69,7 +69,17 @@ def cmd_info(args: argparse.Namespace) -> int:
     _print(res, args.json)
     if not args.json:
         _recovered_note(res, args.file)
+        _slim_note(res, args.file)
     return _read_in_part(seen)
+
+
+def _slim_note(res: dict[str, Any], path: str) -> None:
+    so = res.get("slim_of")
+    if so is None:
+        return
+    print(f"{path} is a slim copy of {so['source'] or 'a recording'} (sha256 {so['source_sha256'][:16]}...): "
+          f"{len(so['decimated'])} high-rate topic(s) at {so['rate_hz']} Hz, {len(so['dropped'])} raw-frame topic(s) "
+          "left out, every other message kept; the full recording has everything", file=sys.stderr)
 
 
 def cmd_check(args: argparse.Namespace) -> int:
@@ -105,6 +115,31 @@ def cmd_recover(args: argparse.Namespace) -> int:
               + (f", {lost} messages lost" if lost is not None else ", how many messages were lost is unknown"),
               file=sys.stderr)
     return Exit.PARTIAL if res["lossy"] else Exit.OK
+
+
+def cmd_slim(args: argparse.Namespace) -> int:
+    from idrive.review.reader import reads
+    from idrive.review.slim import slim
+
+    with reads() as seen:
+        res = slim(args.input, args.output, rate_hz=args.rate, force=args.force)
+    if args.json:
+        print(json.dumps(res, sort_keys=True, default=str))
+    else:
+        kept = {k: v for k, v in res["topics"].items() if v["how"] == "decimated"}
+        dropped = [k for k, v in res["topics"].items() if v["how"] == "dropped"]
+        print(f"{res['output']}: {res['bytes'] / 1e6:.2f} MB, {res['ratio'] * 100 if res['ratio'] else 0:.1f} % of "
+              f"{args.input} ({res['source_bytes'] / 1e6:.2f} MB); {res['messages']} of {res['source_messages']} "
+              f"messages")
+        print(f"decimated to {res['rate_hz']:g} Hz: "
+              + (", ".join(f"{k} {v['kept']}/{v['of']}" for k, v in kept.items()) or "none"))
+        print(f"dropped (raw frames): {', '.join(dropped) or 'none'}")
+        print("kept whole: every other topic")
+    if res["partial"]:
+        print(f"{args.input}: read in part ({res['stopped_at']}): the slim copy holds what was readable, "
+              f"and says so (idrive.recover in it)", file=sys.stderr)
+        return Exit.PARTIAL
+    return _read_in_part(seen)
 
 
 def cmd_export(args: argparse.Namespace) -> int:
@@ -295,6 +330,18 @@ def add_commands(sub: Any) -> None:
     r.add_argument("--force", action="store_true", help="replace OUTPUT if it exists")
     r.add_argument("--json", action="store_true", help="print one JSON object")
     r.set_defaults(fn=cmd_recover)
+
+    from idrive.recording.slimjob import DEFAULT_RATE_HZ, MAX_RATE_HZ
+
+    r = ls.add_parser("slim", help="a small copy for the uplink: every event whole, high-rate topics thinned to "
+                                   "--rate, raw frames dropped (exit 6 if the input is damaged)")
+    r.add_argument("input", help="the full MCAP recording (only read)")
+    r.add_argument("output", help="a new file: never the input (refused); an existing one only with --force")
+    r.add_argument("--rate", type=number(gt=0, le=MAX_RATE_HZ), default=DEFAULT_RATE_HZ, metavar="HZ",
+                   help=f"the high-rate topics' rate in the copy (default {DEFAULT_RATE_HZ:g} Hz)")
+    r.add_argument("--force", action="store_true", help="replace OUTPUT if it exists")
+    r.add_argument("--json", action="store_true", help="print one JSON object")
+    r.set_defaults(fn=cmd_slim)
 
     c = sub.add_parser("calibrate", help="fit the turning model to recorded turns, slip and draft to straight runs")
     c.add_argument("files", nargs="+", metavar="FILE", help="MCAP recordings of turns and/or straight runs")

@@ -187,6 +187,11 @@ def info(path: str | Path) -> dict[str, Any]:
     recovered = recovered_from(rec)
     if recovered is not None:
         out["recovered_from"] = recovered
+    from idrive.review.slim import slim_of
+
+    slimmed = slim_of(rec)
+    if slimmed is not None:
+        out["slim_of"] = slimmed
     return out
 
 

@@ -114,14 +114,7 @@ def _copy(src: Path, tmp: Path) -> dict[str, Any]:
         lost = rec.lost_messages()
         by_topic = _lost_by_topic(rec, copied_by_channel)
         if rec.partial:
-            writer.add_metadata(RECOVER_METADATA, {
-                "source": str(src), "skipped_spans": str(len(rec.skipped)),
-                "skipped_bytes": str(sum(x.length for x in rec.skipped)),
-                "source_complete": str(rec.complete).lower(),
-                "lost_messages": "" if lost is None else str(lost),
-                "lost_by_topic": json.dumps(by_topic) if by_topic is not None else "",
-                "gaps_ns": ";".join(f"{a}-{b}" for a, b in rec.gaps),
-                "reasons": "; ".join(x.describe() for x in rec.skipped[:20])})
+            writer.add_metadata(RECOVER_METADATA, loss_metadata(rec, src, by_topic))
         writer.finish()
         os.fsync(out.fileno())
     finally:
@@ -130,6 +123,19 @@ def _copy(src: Path, tmp: Path) -> dict[str, Any]:
             "metadata": copied["metadata"], "source_complete": rec.complete, "stopped_at": rec.error,
             "skipped": skipped_report(rec), "lost_messages": lost, "lost_by_topic": by_topic,
             "orphans": rec.orphans, "lossy": rec.partial or rec.orphans > 0}
+
+
+def loss_metadata(rec: Recording, src: Path, by_topic: dict[str, int] | None) -> dict[str, str]:
+    """The ``idrive.recover`` record of a copy of a file read in part: what its source lost, and where
+    (``log slim`` writes it too, for a slim copy of a damaged file)."""
+    lost = rec.lost_messages()
+    return {"source": str(src), "skipped_spans": str(len(rec.skipped)),
+            "skipped_bytes": str(sum(x.length for x in rec.skipped)),
+            "source_complete": str(rec.complete).lower(),
+            "lost_messages": "" if lost is None else str(lost),
+            "lost_by_topic": json.dumps(by_topic) if by_topic is not None else "",
+            "gaps_ns": ";".join(f"{a}-{b}" for a, b in rec.gaps),
+            "reasons": "; ".join(x.describe() for x in rec.skipped[:20])}
 
 
 def _lost_by_topic(rec: Recording, copied: Counter[int]) -> dict[str, int] | None:
