@@ -31,6 +31,7 @@ PLUGINS = [
     "idrive.daemon.cli",  # idrive run, idrive ctl
     "idrive.bench.soak_cli",  # idrive soak
     "idrive.fleet.cli",  # idrive fleet run / simulate / bench
+    "idrive.review.field_cli",  # idrive field import / export
 ]
 
 

@@ -20,9 +20,10 @@ PACKAGES = ("idrive", "hal", "drivers", "sim_backends")
 
 # (importer prefix, forbidden prefixes, why). A module matches the most specific rule first; all
 # matching rules apply. The floors of idrive, top down: cli; bench and fleet; daemon and review;
-# recording; control; config; the shared ground (bus, errors, vtime, logsetup, console, wire).
-WINGS = ("idrive.cli", "idrive.bench", "idrive.fleet", "idrive.daemon", "idrive.review", "idrive.recording",
-         "idrive.control", "idrive.config")
+# field (the farm's files: under review and the fleet, over recording's geodesy); recording; control; config;
+# the shared ground (bus, errors, vtime, logsetup, console, wire).
+WINGS = ("idrive.cli", "idrive.bench", "idrive.fleet", "idrive.daemon", "idrive.review", "idrive.field",
+         "idrive.recording", "idrive.control", "idrive.config")
 SHARED_GROUND = ("idrive.bus", "idrive.errors", "idrive.vtime", "idrive.logsetup", "idrive.console", "idrive.wire")
 RULES: tuple[tuple[str, tuple[str, ...], str], ...] = (
     ("hal", ("idrive", "drivers", "sim_backends"), "hal is the contract: it imports no backend and no daemon"),
@@ -35,6 +36,9 @@ RULES: tuple[tuple[str, tuple[str, ...], str], ...] = (
      "recording sits under the daemon and review"),
     ("idrive.review", ("idrive.daemon", "idrive.bench", "idrive.cli", "idrive.fleet"),
      "review tools run without the daemon"),
+    ("idrive.field", ("idrive.daemon", "idrive.review", "idrive.bench", "idrive.cli", "idrive.fleet"),
+     "a farm's files are read and written without the daemon or a recording: review and the fleet use it, "
+     "it uses neither (of the recording wing it takes the geodesy only, idrive.recording.geo)"),
     ("idrive.daemon", ("idrive.review", "idrive.bench", "idrive.cli", "idrive.fleet"),
      "the daemon on the tablet needs no review tool, benchmark or fleet service (its MQTT client is its own)"),
     ("idrive.fleet", ("idrive.review", "idrive.bench", "idrive.cli", "idrive.recording", "idrive.daemon"),
@@ -116,9 +120,9 @@ def violations(root: Path, packages: Iterable[str] = PACKAGES) -> list[Violation
         if a.imported.split(".")[0] not in PACKAGES:
             continue
         for importer, forbidden, why in RULES:
-            if _within(a.importer, importer) and any(_within(a.imported, f) for f in forbidden):
-                if not any(_within(a.importer, i) and _within(a.imported, t) for i, t, _ in EXCEPTIONS):
-                    out.append(Violation(a, why))
+            if (_within(a.importer, importer) and any(_within(a.imported, f) for f in forbidden)
+                    and not any(_within(a.importer, i) and _within(a.imported, t) for i, t, _ in EXCEPTIONS)):
+                out.append(Violation(a, why))
         if _within(a.imported, "sim_backends") and not any(_within(a.importer, p) for p in SIM_IMPORTERS):
             out.append(Violation(a, "only idrive.bench and idrive.cli import sim_backends"))
     return out

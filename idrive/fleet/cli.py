@@ -66,7 +66,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from idrive.fleet.coordinator import Coordinator
     from idrive.fleet.plan import load_field
 
-    plan, settings = load_field(args.field)
+    plan, settings = load_field(args.field, geo_origin=args.geo_origin)
     over = {k: v for k, v in (("broker", args.broker), ("username", args.username),
                               ("password_file", args.password_file), ("socket", args.socket)) if v is not None}
     try:  # the command line's over the file's, held to the same rules
@@ -100,7 +100,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from idrive.fleet.plan import load_field
     from idrive.fleet.simulate import Fleet
 
-    plan, _ = load_field(args.field)
+    plan, _ = load_field(args.field, geo_origin=args.geo_origin)
     if args.broker is not None:
         try:
             parse_broker(args.broker)
@@ -152,14 +152,19 @@ def add_commands(sub: Any) -> None:
     f = sub.add_parser("fleet", help="a swarm on one field: coordinator, simulation, e-stop benchmark (MQTT)")
     fs = f.add_subparsers(dest="fleet_command", required=True)
     r = fs.add_parser("run", help="the coordinator: share FIELD.toml's rows among the robots online")
-    r.add_argument("field", help="a field file: a mission with one field step, optional [coordinator]")
+    r.add_argument("field", help="a field file: a mission with one field step, optional [coordinator]; or the "
+                                 "farm's GeoJSON / ISOXML rows (with --geo-origin)")
+    r.add_argument("--geo-origin", default=None, metavar="LAT,LON[,ALT[,HEADING_DEG]]",
+                   help="for a GeoJSON or ISOXML field: the robots' grid on WGS84 (their [field] geo_origin)")
     r.add_argument("--broker", default=None, help="mqtt://host:port (default: [coordinator] broker)")
     r.add_argument("--username", default=None, help="broker login")
     r.add_argument("--password-file", default=None, help="file holding the broker password")
     r.add_argument("--socket", default=None, help="serve JSON-RPC status on this unix socket")
     r.set_defaults(fn=cmd_run)
     s = fs.add_parser("simulate", help="Mosquitto, the coordinator and N simulated daemons on FIELD.toml")
-    s.add_argument("field", help="a field file (configs/fields/fleet-9.toml)")
+    s.add_argument("field", help="a field file (configs/fields/fleet-9.toml), or GeoJSON / ISOXML rows")
+    s.add_argument("--geo-origin", default=None, metavar="LAT,LON[,ALT[,HEADING_DEG]]",
+                   help="for a GeoJSON or ISOXML field: the grid on WGS84")
     s.add_argument("--robots", type=number(integer=True, ge=1, le=20), default=3, help="robots (1-20)")
     s.add_argument("--speed", type=number(gt=0, le=1000), default=50.0,
                    help="simulated seconds per wall second for every robot (default 50)")

@@ -159,9 +159,22 @@ def overlap(spans: list[tuple[float, float]]) -> float:
     return total
 
 
-def load_field(path: str | Path, stroke_m: float = 1.12) -> tuple[FieldPlan, CoordinatorSettings]:
-    """A field file: a mission file with one ``field`` step, and an optional ``[coordinator]`` table."""
+def load_field(path: str | Path, stroke_m: float = 1.12, geo_origin: str | None = None
+               ) -> tuple[FieldPlan, CoordinatorSettings]:
+    """A field file: a mission file with one ``field`` step, and an optional ``[coordinator]`` table;
+    or the farm's own GeoJSON or ISOXML rows (``idrive.field``, the same fit as ``idrive field
+    import``), tied to the grid by ``geo_origin`` (``LAT,LON[,ALT[,HEADING_DEG]]``), with the
+    coordinator's defaults (its broker login then comes from the command line)."""
+    from idrive.field.convert import import_field, is_farm_file, parse_geo_origin
+
     p = Path(path)
+    if is_farm_file(p):
+        if not geo_origin:
+            raise InputError(str(p), ["a GeoJSON or ISOXML field needs --geo-origin LAT,LON[,ALT[,HEADING_DEG]]: "
+                                      "where the robots' grid sits on the earth"])
+        _, fitted, _ = import_field(p, parse_geo_origin(geo_origin))
+        return FieldPlan(p.stem, fitted.origin, fitted.heading_deg, fitted.row_spacing_m, fitted.rows,
+                         fitted.length_m), CoordinatorSettings()
     data = read_toml(p)
     raw = data.pop("coordinator", {})
     mission: Mission = parse_mission(data, stroke_m, str(p))
