@@ -48,6 +48,9 @@ CANNOT_RUN: dict[str, str] = {
     "idrive fleet simulate configs/fields/fleet-9.toml --robots 3": "a broker and four processes for the field's "
                                                                     "nine rows: minutes (tests/test_fleet_mqtt.py)",
     "idrive fleet bench": "three daemons on real time and 50 e-stops over MQTT: minutes",
+    "idrive field export run.mcap --geo-origin 48.137,11.575,520,20 --geojson worked.geojson --isoxml TASKDATA/":
+        "needs a field mission's recording (the recordings' run.mcap is a straight run); "
+        "tests/test_field_files.py records one and runs this export on it",
 }
 
 # the exit code a line has here, when it is not 0

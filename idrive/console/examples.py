@@ -59,6 +59,19 @@ EXAMPLES: dict[str, list[str]] = {
     ],
     "idrive soak": ["idrive soak --hours 1 --jobs 2                     # an hour of field work, random faults"],
     "idrive paper": ["idrive paper --json                               # the paper's figures, simulated"],
+    "idrive field": [
+        "idrive field import examples/field/rows.geojson --geo-origin 48.137,11.575,520,20 --out rows.toml",
+        "idrive field export run.mcap --config site.toml --geojson worked.geojson --isoxml TASKDATA/",
+    ],
+    "idrive field import": [
+        "idrive field import examples/field/rows.geojson --geo-origin 48.137,11.575,520,20 --out rows.toml"
+        "  # fit printed as JSON",
+        "idrive field import examples/field/TASKDATA --geo-origin 48.137,11.575,520,20   # ISOXML AB lines, to stdout",
+    ],
+    "idrive field export": [
+        "idrive field export run.mcap --geo-origin 48.137,11.575,520,20 --geojson worked.geojson",
+        "idrive field export run.mcap --config site.toml --isoxml TASKDATA/   # TASKDATA.XML + TLG00001.XML/.BIN",
+    ],
     "idrive fleet": ["idrive fleet simulate configs/fields/fleet-9.toml --robots 3"],
     "idrive fleet run": ["idrive fleet run configs/fields/fleet-9.toml --broker mqtt://10.0.0.2:1883"
                          "   # share the rows"],
