@@ -227,6 +227,34 @@ def test_exported_isoxml_validates_and_reads_back(recording: Path, tmp_path: Pat
     assert abs(x - 1.0) < 0.15 and 1.9 < y < 6.1  # the first worked epoch is on row 0
 
 
+def test_isoxmlviz_reads_and_draws_the_export(recording: Path, tmp_path: Path, capsys, caplog,
+                                              monkeypatch: pytest.MonkeyPatch) -> None:
+    """isoxmlviz, a reader and viewer written apart from isoxml, parses our TaskData, draws it and
+    finds the rows where they are (its own ENU conversion, through pymap3d)."""
+    import logging
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from isoxmlviz.visualize import WebGroups, get_line_points, show_task_file
+    from isoxmlviz.webmap import WebMap
+
+    iso = tmp_path / "task"
+    assert main(["field", "export", str(recording), "--geo-origin", GEO, "--isoxml", str(iso)]) == 0
+    capsys.readouterr()
+    tree = ET.parse(iso / "TASKDATA.XML")
+    with caplog.at_level(logging.WARNING, logger="isoxmlviz"):
+        show_task_file(None, "task", tree, hide=True, web_map=WebMap(0, 0), groups=WebGroups())
+    assert not [r for r in caplog.records if r.levelno >= logging.WARNING], caplog.text
+    g = math.radians(ORIGIN.heading_deg)
+    lines = []
+    for gpn in tree.getroot().iter("GPN"):
+        enu = get_line_points((ORIGIN.lat, ORIGIN.lon), gpn.find("LSG"))
+        lines.append(tuple((e * math.cos(g) - n * math.sin(g), e * math.sin(g) + n * math.cos(g))
+                           for e, n, _ in enu))
+    assert_rows_match(lines, [((1.0, 2.0), (1.0, 6.0)), ((0.25, 2.0), (0.25, 6.0))])
+
+
 def test_fleet_takes_the_same_file(tmp_path: Path) -> None:
     from idrive.fleet.plan import load_field
 
