@@ -311,3 +311,34 @@ def test_a_curve_pattern_that_is_straight_is_a_row_and_an_a_plus_is_refused(tmp_
     path.write_text(text.replace('C="3"', 'C="2"', 1))
     assert main(["field", "import", str(path), "--geo-origin", GEO]) == 2
     assert "type A+" in capsys.readouterr().err
+
+
+def test_a_zipped_taskdata_and_the_origin_from_a_config(tmp_path: Path, capsys) -> None:
+    import zipfile
+
+    rows = known_rows(n=3)
+    path = isoxml_sample(tmp_path / "TASKDATA", rows)
+    with zipfile.ZipFile(tmp_path / "export.zip", "w") as z:
+        z.write(path, "TASKDATA/TASKDATA.XML")
+    root = Path(__file__).parent.parent
+    cfg = tmp_path / "site.toml"
+    cfg.write_text((root / "configs" / "sim.toml").read_text()
+                   + "\n[field]\ngeo_origin = { lat = 48.137, lon = 11.575, alt = 520.0, heading_deg = 20.0 }\n")
+    assert main(["field", "import", str(tmp_path / "export.zip"), "--config", str(cfg)]) == 0
+    assert_rows_match(rows_of(capsys.readouterr().out), rows)
+    assert main(["field", "import", str(tmp_path / "export.zip"), "--config", str(root / "configs" / "sim.toml")]) == 2
+    assert "geo_origin: not set" in capsys.readouterr().err
+
+
+def test_export_refuses_a_recording_without_a_field(tmp_path: Path, capsys) -> None:
+    (tmp_path / "s.toml").write_text('name = "s"\n[[steps]]\nmaneuver = "straight"\ncycles = 1\n')
+    assert main(["simulate", str(tmp_path / "s.toml"), "--log", str(tmp_path / "s.mcap")]) == 0
+    capsys.readouterr()
+    out = tmp_path / "w.geojson"
+    assert main(["field", "export", str(tmp_path / "s.mcap"), "--geo-origin", GEO, "--geojson", str(out),
+                 "--isoxml", str(tmp_path / "iso")]) == 2
+    assert "has no [field]" in capsys.readouterr().err
+    assert not out.exists() and not (tmp_path / "iso").exists()
+    (tmp_path / "junk.mcap").write_bytes(b"not an mcap")
+    assert main(["field", "export", str(tmp_path / "junk.mcap"), "--geo-origin", GEO, "--geojson", str(out)]) == 2
+    assert not out.exists()

@@ -10,11 +10,11 @@ from idrive.field.fit import FittedField, Limits, fit_field, mission_toml
 from idrive.field.sources import read_lines
 from idrive.recording.geo import Origin
 
-FARM_SUFFIXES = (".geojson", ".json", ".xml")
+FARM_SUFFIXES = (".geojson", ".json", ".xml", ".zip")
 
 
 def is_farm_file(path: str | Path) -> bool:
-    """A GeoJSON or ISOXML file (or a TaskData folder), rather than a mission in TOML."""
+    """A GeoJSON or ISOXML file (or a TaskData folder or zip), rather than a mission in TOML."""
     p = Path(path)
     return p.suffix.lower() in FARM_SUFFIXES or p.is_dir()
 

@@ -67,8 +67,11 @@ def _point(src: str, where: str, lat: Any, lon: Any, alt: Any = None) -> tuple[f
 
 def read_lines(path: str | Path) -> tuple[str, list[GeoLine]]:
     """The file's kind (``geojson`` or ``isoxml``) and its lines. A folder is a TaskData folder
-    (``TASKDATA.XML`` inside, as a terminal's USB stick has it)."""
+    (``TASKDATA.XML`` inside, as a terminal's USB stick has it); a ``.zip`` is one zipped, as farm
+    software exports it."""
     p = Path(path)
+    if p.suffix.lower() == ".zip":
+        return "isoxml", read_isoxml(_from_zip(p), f"{p}:TASKDATA.XML")
     if p.is_dir():
         found = [c for c in p.iterdir() if c.name.upper() == "TASKDATA.XML"]
         if not found:
@@ -81,6 +84,26 @@ def read_lines(path: str | Path) -> tuple[str, list[GeoLine]]:
     if head == b"<":
         return "isoxml", read_isoxml(raw, str(p))
     raise InputError(str(p), ["neither GeoJSON (a JSON object) nor ISOXML (XML): not a field's lines"])
+
+
+def _from_zip(p: Path) -> bytes:
+    """``TASKDATA.XML`` from a zip (at its top or in one folder), read no further than ``MAX_BYTES``."""
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(p) as z:
+            names = [n for n in z.namelist() if n.upper().rsplit("/", 1)[-1] == "TASKDATA.XML" and n.count("/") <= 1]
+            if not names:
+                raise InputError(str(p), ["a zip without TASKDATA.XML: not an ISOXML TaskData export"])
+            with z.open(sorted(names, key=len)[0]) as f:
+                raw = f.read(MAX_BYTES + 1)
+    except FileNotFoundError:
+        raise InputError(str(p), ["file not found"]) from None
+    except (zipfile.BadZipFile, OSError, RuntimeError) as exc:
+        raise InputError(str(p), [f"not a readable zip: {exc}"]) from None
+    if len(raw) > MAX_BYTES:
+        raise InputError(str(p), [f"TASKDATA.XML larger than {MAX_BYTES // (1024 * 1024)} MiB: not a field's lines"])
+    return raw
 
 
 # ---- GeoJSON -------------------------------------------------------------------------------------

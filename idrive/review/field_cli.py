@@ -86,7 +86,7 @@ def add_commands(sub: Any) -> None:
     f = sub.add_parser("field", help="fields from the farm's GeoJSON or ISOXML files, and the worked rows back")
     fs = f.add_subparsers(dest="field_command", required=True)
     i = fs.add_parser("import", help="GeoJSON LineStrings or ISOXML guidance lines -> a mission with one field step")
-    i.add_argument("file", help="a GeoJSON FeatureCollection (WGS84), an ISOXML TASKDATA.XML or its folder")
+    i.add_argument("file", help="a GeoJSON FeatureCollection (WGS84), an ISOXML TASKDATA.XML, its folder or a zip")
     _origin_args(i)
     i.add_argument("--out", type=writable_file, default=None, metavar="MISSION.toml",
                    help="write the mission here and print the fit as JSON (default: mission to stdout)")
