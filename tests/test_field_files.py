@@ -279,7 +279,9 @@ BAD = {
     "empty-task.xml": ('<ISO11783_TaskData VersionMajor="4" VersionMinor="3" DataTransferOrigin="1">'
                        '<PFD A="PFD1" C="x" D="1"/></ISO11783_TaskData>', "no guidance lines"),
     "entities.xml": ('<!DOCTYPE x [<!ENTITY a "aaaa">]><ISO11783_TaskData/>', "document type"),
-    "crossing.geojson": (_geojson([[(0, 0), (20, 0)], [(0, 0.75), (20, 0.75)], [(0, -5), (20, 5)]]), "not parallel"),
+    "crossing.geojson": (_geojson([[(0, 0), (20, 0)], [(0, 0.75), (20, 0.75)], [(0, -5), (20, 5)]]),
+                         "line 2: not parallel to the others: 26.57° off the field's heading (at most 1.0°); "
+                         "it crosses line 0, line 1"),
     "far.geojson": (_geojson([[(0, 0), (20, 0)], [(30_000, 0.75), (30_020, 0.75)]]), "30.0 km from the grid"),
     "utm.geojson": (_geojson([[(0, 0), (20, 0)], [(0, 0.75), (20, 0.75)]],
                              {"crs": {"type": "name", "properties": {"name": "urn:ogc:def:crs:EPSG::25832"}}}),

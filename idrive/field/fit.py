@@ -77,6 +77,16 @@ def _fit_line(pts: list[tuple[float, float]]) -> tuple[float, float, float, floa
     return cx, cy, ux, uy
 
 
+def _cross(p: list[tuple[float, float]], q: list[tuple[float, float]]) -> bool:
+    """Whether the chords (first point to last) of two lines cross."""
+    (a, b), (c, d) = (p[0], p[-1]), (q[0], q[-1])
+
+    def side(o: tuple[float, float], u: tuple[float, float], v: tuple[float, float]) -> float:
+        return (u[0] - o[0]) * (v[1] - o[1]) - (u[1] - o[1]) * (v[0] - o[0])
+
+    return side(a, b, c) * side(a, b, d) < 0 and side(c, d, a) * side(c, d, b) < 0
+
+
 def to_grid(lines: list[GeoLine], origin: Origin, src: str, max_distance_m: float) -> list[list[tuple[float, float]]]:
     out = []
     for ln in lines:
@@ -119,16 +129,25 @@ def fit_field(lines: list[GeoLine], origin: Origin, src: str, limits: Limits | N
             ux, uy = -ux, -uy
         oriented.append((cx, cy, ux, uy, bend))
         sx, sy = sx + ux, sy + uy
-    h = math.atan2(sy, sx)
-    hx, hy = math.cos(h), math.sin(h)
-    nx, ny = -hy, hx  # left of the heading: where row r+1 lies
+    # a line off the others is judged against the median direction, so one bad line cannot pull the
+    # heading far enough to make its good neighbours look wrong
+    rel = sorted(math.atan2(uy * rx - ux * ry, ux * rx + uy * ry) for _, _, ux, uy, _ in oriented)
+    med = math.atan2(ry, rx) + rel[len(rel) // 2]
+    mx, my = math.cos(med), math.sin(med)
     angles = []
     for ln, (_, _, ux, uy, _) in zip(lines, oriented, strict=True):
-        a = math.degrees(math.atan2(ux * hy - uy * hx, ux * hx + uy * hy))
+        a = math.degrees(math.atan2(ux * my - uy * mx, ux * mx + uy * my))
         if abs(a) > limits.parallel_tol_deg:
+            k = lines.index(ln)
+            crossed = [o.name for j, o in enumerate(lines) if j != k and _cross(grid[k], grid[j])]
+            what = f"it crosses {', '.join(crossed[:3])}" if crossed else "fanned lines are not rows"
             raise InputError(src, [f"{ln.name}: not parallel to the others: {abs(a):.2f}° off the field's heading "
-                                   f"(at most {limits.parallel_tol_deg}°); crossing or fanned lines are not rows"])
-        angles.append(abs(a))
+                                   f"(at most {limits.parallel_tol_deg}°); {what}"])
+    h = math.atan2(sy, sx)  # every line within the tolerance: their mean direction
+    hx, hy = math.cos(h), math.sin(h)
+    nx, ny = -hy, hx  # left of the heading: where row r+1 lies
+    for _, _, ux, uy, _ in oriented:
+        angles.append(abs(math.degrees(math.atan2(ux * hy - uy * hx, ux * hx + uy * hy))))
     offsets = [cx * nx + cy * ny for cx, cy, *_ in oriented]
     order = sorted(range(len(lines)), key=lambda i: offsets[i])
     n = len(order)
