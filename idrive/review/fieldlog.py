@@ -146,7 +146,7 @@ def read_field_log(path: str | Path) -> FieldLog:
             cur_row = row
         line = row_line(f, row, 1)
         dx, dy = m.x_m - line.ox, m.y_m - line.oy
-        along = dx * hx + dy * hy - (f.origin[0] * hx + f.origin[1] * hy - (line.ox * hx + line.oy * hy))
+        along = dx * hx + dy * hy  # a row's line starts on the field's edge (nav.row_line)
         cross = -dx * hy + dy * hx
         if cur is None:
             cur = []
