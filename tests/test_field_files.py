@@ -344,3 +344,17 @@ def test_export_refuses_a_recording_without_a_field(tmp_path: Path, capsys) -> N
     (tmp_path / "junk.mcap").write_bytes(b"not an mcap")
     assert main(["field", "export", str(tmp_path / "junk.mcap"), "--geo-origin", GEO, "--geojson", str(out)]) == 2
     assert not out.exists()
+
+
+@pytest.mark.skipif(not Path("/usr/sbin/mosquitto").exists(), reason="Mosquitto is not installed "
+                    "(tools/system-packages installs it)")
+def test_fleet_simulate_works_a_geojson_field(tmp_path: Path) -> None:
+    rows = known_rows(n=2, heading=90.0, spacing=0.75, length=4.0, x0=0.0, y0=0.0)
+    path = tmp_path / "tiny.geojson"
+    path.write_text(_geojson([[a, b] for a, b in rows]))
+    run = subprocess.run([sys.executable, "-m", "idrive", "fleet", "simulate", str(path), "--geo-origin", GEO,
+                          "--robots", "2", "--speed", "100", "--json"], capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-2000:]
+    done = json.loads(run.stdout)
+    assert done["finished"] and done["rows_done"] == 2
+    assert all(spans and spans[0][1] < 0.1 and spans[-1][2] > 3.9 for spans in done["spans"].values())
