@@ -358,3 +358,18 @@ def test_fleet_simulate_works_a_geojson_field(tmp_path: Path) -> None:
     done = json.loads(run.stdout)
     assert done["finished"] and done["rows_done"] == 2
     assert all(spans and spans[0][1] < 0.1 and spans[-1][2] > 3.9 for spans in done["spans"].values())
+
+
+def test_a_fault_in_a_row_is_on_its_span(tmp_path: Path, capsys) -> None:
+    (tmp_path / "m.toml").write_text(MISSION)
+    (tmp_path / "f.toml").write_text('[[fault]]\nat_s = 60.0\ndevice = "imu"\nkind = "silent"\nduration_s = 5.0\n')
+    # the pause ends the mission in the simulator's summary (exit 3); the recording holds both rows
+    main(["simulate", str(tmp_path / "m.toml"), "--faults", str(tmp_path / "f.toml"),
+          "--log", str(tmp_path / "f.mcap")])
+    capsys.readouterr()
+    gj = tmp_path / "w.geojson"
+    assert main(["field", "export", str(tmp_path / "f.mcap"), "--geo-origin", GEO, "--geojson", str(gj)]) == 0
+    spans = json.loads(capsys.readouterr().out)["spans"]
+    assert any("stale_imu" in f for f in spans[0]["faults"]) and spans[0]["row"] == 0
+    rows = [f["properties"] for f in json.loads(gj.read_text())["features"] if f["properties"]["kind"] == "row"]
+    assert rows[0]["faults"] and rows[0]["energy_wh"] > 0 and rows[0]["time_s"] > 0

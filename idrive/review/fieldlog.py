@@ -88,7 +88,7 @@ def read_field_log(path: str | Path) -> FieldLog:
     down_mm = 0.5 * max((p for _, p in tool), default=0.0)
     power = [(t, m.energy_wh) for topic, t, m in messages if topic == TOPIC_POWER]
     p_times = [t for t, _ in power]
-    faults = [(t, f"{m.source}: {m.reason}") for topic, t, m in messages if topic == TOPIC_FAULT]
+    faults = [(t, f"{m.cause or m.source}: {m.reason}") for topic, t, m in messages if topic == TOPIC_FAULT]
 
     def energy_at(t: float) -> float:
         i = bisect.bisect_left(p_times, t)
