@@ -363,7 +363,7 @@ def test_fleet_simulate_works_a_geojson_field(tmp_path: Path) -> None:
 def test_a_fault_in_a_row_is_on_its_span(tmp_path: Path, capsys) -> None:
     (tmp_path / "m.toml").write_text(MISSION)
     (tmp_path / "f.toml").write_text('[[fault]]\nat_s = 60.0\ndevice = "imu"\nkind = "silent"\nduration_s = 5.0\n')
-    # the pause ends the mission in the simulator's summary (exit 3); the recording holds both rows
+    # simulate exits 3 for a run with a fault; the robot paused, went on, and the recording holds both rows
     main(["simulate", str(tmp_path / "m.toml"), "--faults", str(tmp_path / "f.toml"),
           "--log", str(tmp_path / "f.mcap")])
     capsys.readouterr()
