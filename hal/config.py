@@ -33,7 +33,13 @@ class Strict(BaseModel):
 
 
 class PrismMount(Strict):
-    """Where the prism sits on the frame, relative to the reference point (x forward, y left, z up)."""
+    """Where the prism sits on the frame, relative to the reference point (x forward, y left, z up).
+
+    Source of the default (-0.10, -0.20, 0.80): assumed. The paper says only that the prism "was attached
+    at the highest part of the robot" (its fig. 4 shows a mast); where on the frame is not given. The
+    turn footprint (``idrive paper``) is the prism's track, so it is a prediction that rests on this
+    assumption: measure the mount on yours and set it here (``docs/model.md`` §6).
+    """
 
     x_m: float = Field(-0.10, ge=-3, le=3, description="on the 2 m frame, or a mast on it")
     y_m: float = Field(-0.20, ge=-3, le=3)
@@ -86,11 +92,13 @@ class DriveConfig(Strict):
 
     torque_constant_nm_per_a: float = Field(0.06, gt=0, description="k_t = k_e (V s/rad) of the motor")
     resistance_ohm: float = Field(0.5, ge=0, description="armature resistance incl. brushes and wiring")
+    # FITTED to the paper's 1.5 A returning the slide (I_0 + rail_n / K = 1.50 A)
     no_load_a: float = Field(1.28, ge=0, description="motor + gearbox current at stroke speed with no load")
     gear_ratio: float = Field(175.0, gt=0, description="motor turns per sprocket turn")
     sprocket_radius_m: float = Field(0.025, gt=0, description="pitch radius of the chain sprocket")
     efficiency: float = Field(0.6, gt=0, le=1, description="gearbox x chain")
     rail_n: float = Field(55.0, ge=0, description="slide on its guides, spikes out: the return stroke's load")
+    # FITTED together to the paper's "always around 2 A" turning (the torsion factor 2 mu s / b = 1.0)
     guide_friction: float = Field(0.2, ge=0, description="slide guide friction against a twisting load")
     guide_base_m: float = Field(0.10, gt=0, description="distance between the slide's guide rollers")
 
@@ -137,7 +145,11 @@ class RobotGeometry(Strict):
     width_m: float = Field(0.55, gt=0, le=5, description="frame width (the spikes must fit inside it)")
     stroke_m: float = Field(1.12, gt=0, le=5, description="slide travel, back end to front end")
     mass_kg: float = Field(90.0, gt=0, le=2000)
+    # s, x1, x2 and the shifts y1 = y2 = 0.15: set to the paper's own uncalibrated model figures (alpha = 21°,
+    # beta = 32°; paper-figures.md), not to a measurement
     spike_lateral_m: float = Field(0.25, gt=0, le=2.5, description="s: lateral offset of each spike from the axis")
+    # FITTED to the paper's 60° per turning cycle on concrete (3 cycles for 180°); the paper's own geometry
+    # without it (0) turns 146° in 3 cycles (seed 1)
     spike_trail_m: float = Field(0.065, ge=0, le=1, description="the active spike's tip behind its mount")
     spike_depth_m: float = Field(0.08, gt=0, le=1, description="depth an active spike is pushed to")
     spike_max_depth_m: float = Field(0.15, gt=0, le=1, description="deepest a dragged spike can dig")
@@ -225,6 +237,7 @@ class SimConfig(Strict):
     seed: int = Field(1, ge=0, lt=2**63)
     tick_s: float = Field(0.02, ge=0.001, le=0.1, description="physics and sensor scheduling step")
     soil: SoilConfig = SoilConfig()
+    # FITTED (loosely) to the paper's "about 70 s per cycle": it comes out 74 s with the actuators' moves
     slide_speed_mps: float = Field(0.0415, gt=0, le=1,
         description="slide speed at full command (closed-loop speed mode)")
     slide_accel_mps2: float = Field(0.2, gt=0, le=10)

@@ -80,8 +80,9 @@ def slip_for(pull_n: float, holding_n: float, exponent: float, set_depth_m: floa
 
 # Provenance of every number: docs/model.md §5. "calibrated" = set so the paper's figures come out.
 PRESETS: dict[str, Soil] = {
-    # The paper's soil bin: compacted loam. Draft calibrated to the 3 A pull; holding (with the
-    # robot's spike_dig_rate) to 4.98 m in 5 cycles; penetration to the LA25's ~1 A peaks.
+    # The paper's soil bin: compacted loam. FITTED: the draft (66 N per cm) to the paper's 3 A pulling
+    # the implement; the holding (131 N, with the robot's spike_dig_rate) to its 4.98 m in 5 straight
+    # cycles; penetration to the LA25's peaks of "generally not more than one ampere".
     "loam": Soil(
         "loam", rolling_resistance=0.06, draft_n_per_cm=66.0, draft_speed_per_kmh=0.06,
         holding_n=131.0, depth_exponent=2.0,

@@ -10,7 +10,7 @@ from typing import Any
 
 import pytest
 
-from idrive.bench.paper import paper_figures
+from idrive.bench.paper import markdown, paper_figures
 from idrive.bench.simulate import simulate
 from idrive.config import load_config
 from idrive.control.mission import Mission, TurnStep, parse_mission
@@ -29,12 +29,21 @@ def run_mission(m: Mission, seed: int = 1) -> dict[str, Any]:
     return simulate(load_config(None, {"sim.seed": seed}), m)
 
 
-# the paper's figures the model must reproduce, each within 5 % of the paper's (docs/model.md §6 on the 75 W)
-WITHIN_5_PERCENT = (
-    "advance, 5 straight cycles", "turn per cycle (3 cycles for 180°)", "turn per cycle, soil bin",
-    "power, straight weeding (while pulling)", "drive current pulling the implement",
-    "drive current, slide back to the front", "drive current turning",
+# The figures a constant was set to produce (docs/model.md §6): they agree by construction, so within 5 %
+# here checks only that nothing moved them. Each is named with the constant in the table.
+FITTED = (
+    "advance, 5 straight cycles", "time per straight cycle", "drive current pulling the implement",
+    "drive current, slide back to the front", "turn per cycle (3 cycles for 180°)", "turn per cycle, soil bin",
+    "drive current turning",
 )
+# The figures nothing was fitted to: the model's predictions. Each is reported with its deviation, whatever it
+# is; the ones that come out within 5 % are listed here, the others (the run's mean power, the footprint in
+# the start frame) are reported outside it and checked to be reported so, not hidden.
+PREDICTED_WITHIN_5_PERCENT = ("power, straight weeding (contraction strokes)", "180° turn, duration")
+PREDICTED = (*PREDICTED_WITHIN_5_PERCENT, "power, straight run's mean", "power, straight run's peak",
+             "power turning, peak", "turn footprint x, along the start heading (prism)",
+             "turn footprint y, across it (prism)", "first turning cycle the smallest",
+             "expansion turns more than contraction")
 
 
 @pytest.fixture(scope="module")
@@ -42,17 +51,54 @@ def figures() -> dict[str, dict[str, Any]]:
     return {r["figure"]: r for r in paper_figures()}
 
 
-@pytest.mark.parametrize("name", WITHIN_5_PERCENT)
+def test_every_figure_is_labelled_fitted_or_predicted(figures: dict[str, dict[str, Any]]) -> None:
+    assert set(figures) == set(FITTED) | set(PREDICTED)
+    for name in FITTED:
+        assert figures[name]["kind"] == "fitted" and figures[name]["basis"], figures[name]
+    for name in PREDICTED:
+        assert figures[name]["kind"] == "predicted" and figures[name]["basis"], figures[name]
+    # the printed table says which is which
+    table = markdown(list(figures.values()), [])
+    for name in (*FITTED, *PREDICTED):
+        line = next(ln for ln in table.splitlines() if ln.startswith(f"| {name} |"))
+        assert f"| {figures[name]['kind']} |" in line, line
+
+
+# the slide's speed was set for "about 70 s per cycle", a loose fit: the actuators' moves (their speed
+# assumed) add to the slide's strokes, and the cycle comes out about 6 % long
+LOOSE_FIT = {"time per straight cycle": 0.10}
+
+
+@pytest.mark.parametrize("name", FITTED + PREDICTED_WITHIN_5_PERCENT)
 def test_paper_figure_within_5_percent(figures: dict[str, dict[str, Any]], name: str) -> None:
     r = figures[name]
-    assert abs(r["deviation"]) <= 0.05, r
+    assert abs(r["deviation"]) <= LOOSE_FIT.get(name, 0.05), r
 
 
-def test_turning_never_above_100_w_and_the_qualitative_figures(figures: dict[str, dict[str, Any]]) -> None:
-    assert figures["power turning, peak"]["simulated"] <= 100.0
-    assert figures["180° turn, duration"]["deviation"] == pytest.approx(0.0, abs=0.15)
-    assert figures["first turning cycle the smallest"]["simulated"] == "yes"
-    assert figures["expansion turns more than contraction"]["simulated"] == "yes"
+def test_both_power_readings_and_the_peak_are_shown(figures: dict[str, dict[str, Any]]) -> None:
+    pulling = figures["power, straight weeding (contraction strokes)"]
+    mean = figures["power, straight run's mean"]
+    peak = figures["power, straight run's peak"]
+    assert mean["paper"] == pulling["paper"] == 75.0 and peak["paper"] is None and peak["deviation"] is None
+    assert mean["simulated"] < pulling["simulated"] < peak["simulated"]
+    # the run's mean is a prediction the model misses (about -24 %): reported with its deviation
+    assert mean["deviation"] == pytest.approx((mean["simulated"] - 75.0) / 75.0, abs=1e-3)
+    assert mean["deviation"] < -0.05
+
+
+def test_footprint_axis_by_axis_in_the_start_frame(figures: dict[str, dict[str, Any]]) -> None:
+    x = figures["turn footprint x, along the start heading (prism)"]
+    y = figures["turn footprint y, across it (prism)"]
+    fx, fy = run("paper-turn")["footprint_m"]  # the defaults: loam, seed 1
+    assert (x["simulated"], y["simulated"]) == (pytest.approx(fx, abs=1e-3), pytest.approx(fy, abs=1e-3))
+    assert (x["paper"], y["paper"]) == (1.2, 1.9)
+    # not sorted into agreement: the simulated turn is longer along the start heading than across it, the
+    # paper's the other way round; both deviations are printed, outside 5 %
+    assert fx > fy
+    assert x["deviation"] > 0.05 and y["deviation"] < -0.05
+    # the start frame: the same turn started facing another way has the same extents
+    turned = simulate(load_config(None, {"sim.seed": 1, "sim.start_heading_deg": 90.0}), mission("paper-turn"))
+    assert turned["footprint_m"] == [pytest.approx(fx, abs=0.02), pytest.approx(fy, abs=0.02)]
 
 
 def test_straight_five_cycles() -> None:
@@ -72,8 +118,8 @@ def test_turn_left_180_in_three_cycles() -> None:
     assert r["heading_change_deg"] == pytest.approx(180.0, rel=0.10)
     assert r["duration_s"] == pytest.approx(220.0, rel=0.15)
     assert r["peak_power_w"] <= 100.0
-    small, large = sorted(r["footprint_m"])
-    assert small == pytest.approx(1.2, abs=0.4) and large == pytest.approx(1.9, abs=0.4)
+    x, y = r["footprint_m"]  # the start frame (x along the start heading); the paper's 1.2 x 1.9: see above
+    assert 0.5 < y < x < 3.0
 
 
 def test_turn_strokes_first_cycle_least_and_expansion_more() -> None:
