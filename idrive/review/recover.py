@@ -73,27 +73,36 @@ def recover(src: str | Path, dst: str | Path, force: bool = False) -> dict[str, 
     return res
 
 
+class ChannelMap:
+    """A source file's schemas and channels, registered once each in the copy as they are first met: the
+    copy's ids are its own (a damaged source may name an id twice, or skip one)."""
+
+    def __init__(self, writer: Any) -> None:
+        self.writer = writer  # mcap's Writer or idrive.recording.mcapfast.FastWriter: the same two calls
+        self.schema_ids: dict[int, int] = {}
+        self.channel_ids: dict[int, int] = {}
+
+    def __call__(self, rec: Recording, ch: Channel) -> int:
+        cid = self.channel_ids.get(ch.id)
+        if cid is None:
+            sid = 0
+            schema = rec.schemas.get(ch.schema_id)
+            if schema is not None:
+                sid = self.schema_ids.get(schema.id) or self.writer.register_schema(schema.name, schema.encoding,
+                                                                                     schema.data)
+                self.schema_ids[schema.id] = sid
+            cid = self.channel_ids[ch.id] = self.writer.register_channel(ch.topic, ch.message_encoding, sid,
+                                                                         dict(ch.metadata))
+        return int(cid)
+
+
 def _copy(src: Path, tmp: Path) -> dict[str, Any]:
     out = Sink(tmp)
     try:
         writer = Writer(out, compression=CompressionType.ZSTD)  # type: ignore[arg-type]
         writer.start(profile="idrive", library="idrive log recover")
-        schema_ids: dict[int, int] = {}
-        channel_ids: dict[int, int] = {}
+        channel = ChannelMap(writer)
         copied: Counter[str] = Counter()
-
-        def channel(rec: Recording, ch: Channel) -> int:
-            cid = channel_ids.get(ch.id)
-            if cid is None:
-                sid = 0
-                schema = rec.schemas.get(ch.schema_id)
-                if schema is not None:
-                    sid = schema_ids.get(schema.id) or writer.register_schema(schema.name, schema.encoding,
-                                                                               schema.data)
-                    schema_ids[schema.id] = sid
-                cid = channel_ids[ch.id] = writer.register_channel(ch.topic, ch.message_encoding, sid,
-                                                                   dict(ch.metadata))
-            return cid
 
         copied_by_channel: Counter[int] = Counter()
 

@@ -49,7 +49,7 @@ from idrive.recording.recorder import software_version
 from idrive.recording.sink import Sink
 from idrive.recording.slimjob import DEFAULT_RATE_HZ, MAX_RATE_HZ
 from idrive.review.reader import RECOVER_METADATA, Recording, scan, skipped_report
-from idrive.review.recover import _same_file, loss_metadata
+from idrive.review.recover import ChannelMap, _same_file, loss_metadata
 
 SLIM_METADATA = "idrive.slim"
 HIGH_RATE_FACTOR = 2.0  # a topic over this many times the slim rate is decimated (unless it is an event topic)
@@ -180,22 +180,8 @@ def _write(src: Path, tmp: Path, plan: _Plan, first: Recording) -> dict[str, Any
         writer = FastWriter(out, chunk_size=CHUNK_BYTES, compression=CompressionType.ZSTD,
                             index_types=IndexType.ALL & ~IndexType.MESSAGE, zstd_level=ZSTD_LEVEL)
         writer.start(profile="idrive", library=f"idrive log slim {software_version()}")
-        schema_ids: dict[int, int] = {}
-        channel_ids: dict[int, int] = {}
+        channel = ChannelMap(writer)
         read: Counter[int] = Counter()
-
-        def channel(rec: Recording, ch: Channel) -> int:
-            cid = channel_ids.get(ch.id)
-            if cid is None:
-                sid = 0
-                schema = rec.schemas.get(ch.schema_id)
-                if schema is not None:
-                    sid = schema_ids.get(schema.id) or writer.register_schema(schema.name, schema.encoding,
-                                                                               schema.data)
-                    schema_ids[schema.id] = sid
-                cid = channel_ids[ch.id] = writer.register_channel(ch.topic, ch.message_encoding, sid,
-                                                                   dict(ch.metadata))
-            return cid
 
         def on_message(rec: Recording, ch: Channel, m: Message) -> None:
             read[ch.id] += 1
