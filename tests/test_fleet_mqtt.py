@@ -139,7 +139,8 @@ def test_broker_loss_each_robot_applies_its_policy_and_rejoins(tmp_path: Path) -
     async def scenario() -> dict[str, Any]:
         async with robots.client() as c:
             await c.subscribe(robots.topics.all_robots("state"), qos=1)
-            await robots.states(c, lambda s: all_of(s, ids, lambda x: x.get("online") and x["state"] == "IDLE"), 90)
+            await robots.states(c, lambda s: all_of(s, ids, lambda x: x.get("online") and x["state"] == "IDLE"
+                                                  and x.get("x_m") is not None), 90)  # a row needs its fix
             for i, rid in enumerate(ids):
                 mission = robots.plan.row_mission(f"m{rid}", i, 1, 15.0)
                 await c.publish(robots.topics.cmd(rid), dumps({"jsonrpc": "2.0", "id": f"a{rid}",
@@ -208,7 +209,7 @@ def test_only_the_fleet_credentials_may_assign_or_estop(tmp_path: Path) -> None:
             await c.subscribe(robots.topics.all_robots("state"), qos=1)
             await c.subscribe(robots.topics.all_robots("reply"), qos=1)
             await robots.states(c, lambda s: all_of(s, ["r1", "r2"], lambda x: x.get("online")
-                                                  and x["state"] == "IDLE"), 90)
+                                                  and x["state"] == "IDLE" and x.get("x_m") is not None), 90)
             # the coordinator's own commands go through the robot's JSON-RPC validation and roles
             bad = robots.plan.row_mission("bad", 0, 1, 5.0)
             bad["steps"][0]["stroke_m"] = 3.0
