@@ -19,6 +19,7 @@ import json
 import os
 import tempfile
 from collections import Counter
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -42,34 +43,47 @@ def _same_file(src: Path, dst: Path) -> bool:
 def recover(src: str | Path, dst: str | Path, force: bool = False) -> dict[str, Any]:
     """Copy every intact record of ``src`` into a new, finished, indexed ``dst``; report what was skipped."""
     s, d = Path(src), Path(dst)
-    if _same_file(s, d):
-        raise InputError(str(dst), [f"is the input file ({src}): recover writes a new file and never "
-                                    f"touches its input; give another output path"])
-    if d.is_dir():
-        raise InputError(str(dst), ["is a directory: give the output file's path"])
-    if (d.exists() or d.is_symlink()) and not force:
-        raise InputError(str(dst), ["exists already: give a new path, or --force to replace it"])
+    check_output(s, d, "recover", force)
     if not s.is_file():
         scan(s)  # raises the clear "cannot read" / "not an MCAP recording" error
-    parent = d.parent if str(d.parent) else Path(".")
+    res = write_whole(d, lambda tmp: _copy(s, tmp), "the copy")
+    res["output"] = str(d)
+    return res
+
+
+def check_output(src: Path, dst: Path, verb: str, force: bool) -> None:
+    """A tool that copies a recording writes a new file: never its input, never a folder, never an
+    existing file unless told to (``--force``)."""
+    if _same_file(src, dst):
+        raise InputError(str(dst), [f"is the input file ({src}): {verb} writes a new file and never "
+                                    f"touches its input; give another output path"])
+    if dst.is_dir():
+        raise InputError(str(dst), ["is a directory: give the output file's path"])
+    if (dst.exists() or dst.is_symlink()) and not force:
+        raise InputError(str(dst), ["exists already: give a new path, or --force to replace it"])
+
+
+def write_whole(dst: Path, write: Callable[[Path], dict[str, Any]], what: str) -> dict[str, Any]:
+    """``write`` into a hidden file beside ``dst``, then renamed over it: ``dst`` is the whole copy or
+    untouched, whatever stops the writing (a full disk, Ctrl-C)."""
+    parent = dst.parent if str(dst.parent) else Path(".")
     try:
-        fd, tmp_name = tempfile.mkstemp(prefix=f".{d.name}.", suffix=".tmp", dir=parent)
+        fd, tmp_name = tempfile.mkstemp(prefix=f".{dst.name}.", suffix=".tmp", dir=parent)
     except OSError as exc:
         raise InputError(str(dst), [f"cannot write in {parent}: {exc.strerror or exc}"]) from None
     os.close(fd)
     tmp = Path(tmp_name)
     try:
-        res = _copy(s, tmp)
-        os.replace(tmp, d)
+        res = write(tmp)
+        os.replace(tmp, dst)
     except OSError as exc:  # the output's disk, not the input: nothing was replaced
         with contextlib.suppress(OSError):
             tmp.unlink()
-        raise InputError(str(dst), [f"cannot write the copy: {exc.strerror or exc} (nothing was written)"]) from None
+        raise InputError(str(dst), [f"cannot write {what}: {exc.strerror or exc} (nothing was written)"]) from None
     except BaseException:
         with contextlib.suppress(OSError):
             tmp.unlink()
         raise
-    res["output"] = str(d)
     return res
 
 

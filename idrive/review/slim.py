@@ -30,11 +30,9 @@ renamed when finished; the input is never written, an existing output replaced o
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import json
 import os
-import tempfile
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -49,7 +47,7 @@ from idrive.recording.recorder import software_version
 from idrive.recording.sink import Sink
 from idrive.recording.slimjob import DEFAULT_RATE_HZ, MAX_RATE_HZ
 from idrive.review.reader import RECOVER_METADATA, Recording, scan, skipped_report
-from idrive.review.recover import ChannelMap, _same_file, loss_metadata
+from idrive.review.recover import ChannelMap, check_output, loss_metadata, write_whole
 
 SLIM_METADATA = "idrive.slim"
 HIGH_RATE_FACTOR = 2.0  # a topic over this many times the slim rate is decimated (unless it is an event topic)
@@ -139,33 +137,9 @@ def slim(src: str | Path, dst: str | Path, rate_hz: float = DEFAULT_RATE_HZ, for
     s, d = Path(src), Path(dst)
     if not (0 < rate_hz <= MAX_RATE_HZ):
         raise InputError("--rate", [f"must be > 0 and <= {MAX_RATE_HZ:g} Hz (got {rate_hz:g})"])
-    if _same_file(s, d):
-        raise InputError(str(dst), [f"is the input file ({src}): slim writes a new file and never touches its "
-                                    "input; give another output path"])
-    if d.is_dir():
-        raise InputError(str(dst), ["is a directory: give the output file's path"])
-    if (d.exists() or d.is_symlink()) and not force:
-        raise InputError(str(dst), ["exists already: give a new path, or --force to replace it"])
+    check_output(s, d, "slim", force)
     plan, first = _survey(s, rate_hz)  # raises the clear "cannot read" / "not an MCAP recording" error
-    parent = d.parent if str(d.parent) else Path(".")
-    try:
-        fd, tmp_name = tempfile.mkstemp(prefix=f".{d.name}.", suffix=".tmp", dir=parent)
-    except OSError as exc:
-        raise InputError(str(dst), [f"cannot write in {parent}: {exc.strerror or exc}"]) from None
-    os.close(fd)
-    tmp = Path(tmp_name)
-    try:
-        res = _write(s, tmp, plan, first)
-        os.replace(tmp, d)
-    except OSError as exc:
-        with contextlib.suppress(OSError):
-            tmp.unlink()
-        raise InputError(str(dst), [f"cannot write the slim copy: {exc.strerror or exc} (nothing was written)"]
-                         ) from None
-    except BaseException:
-        with contextlib.suppress(OSError):
-            tmp.unlink()
-        raise
+    res = write_whole(d, lambda tmp: _write(s, tmp, plan, first), "the slim copy")
     res["output"] = str(d)
     res["bytes"] = d.stat().st_size
     res["ratio"] = round(res["bytes"] / res["source_bytes"], 4) if res["source_bytes"] else None
