@@ -132,11 +132,18 @@ class LiveConfig(Strict):
         if not is_loopback(v) and not info.data.get("allow_remote", False):
             raise ValueError(f"{v!r} is not a loopback address: the live view would be open to the network; "
                              "use 127.0.0.1, or set live.allow_remote = true on purpose")
-        if v in WILDCARD_HOSTS and info.data.get("server_names") == []:
-            raise ValueError(f"{v!r} listens on every interface, but live.server_names is empty: a viewer "
-                             "on the network would be refused (its Host is not a name this server serves); "
-                             "list the names and addresses it connects by")
+        _names_for_every_interface(v, info, "live", "a viewer", "this server serves", "connects by")
         return v
+
+
+def _names_for_every_interface(host: str, info: ValidationInfo, section: str, client: str, serves: str,
+                               reach: str) -> None:
+    """A web surface on every interface with no ``server_names`` would refuse every client on the network
+    (the Host rule serves only names it knows): say so at start, not as a 403 in the field."""
+    if host in WILDCARD_HOSTS and info.data.get("server_names") == []:
+        raise ValueError(f"{host!r} listens on every interface, but {section}.server_names is empty: {client} "
+                         f"on the network would be refused (its Host is not a name {serves}); "
+                         f"list the names and addresses it {reach}")
 
 
 class OperatorConfig(Strict):
@@ -176,10 +183,7 @@ class OperatorConfig(Strict):
         if not is_loopback(v) and info.data.get("token") is None:
             raise ValueError(f"{v!r} is not a loopback address: the operator page would be open to the network; "
                              "use 127.0.0.1, or set operator.token (≥ 16 characters) for LAN access")
-        if v in WILDCARD_HOSTS and info.data.get("server_names") == []:
-            raise ValueError(f"{v!r} listens on every interface, but operator.server_names is empty: a browser "
-                             "on the network would be refused (its Host is not a name this page serves); "
-                             "list the names and addresses it opens the page by")
+        _names_for_every_interface(v, info, "operator", "a browser", "this page serves", "opens the page by")
         return v
 
 
