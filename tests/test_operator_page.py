@@ -49,8 +49,7 @@ actuator_speed_mmps = 400.0
 """
 
 
-@pytest.fixture
-def sync_pw() -> Any:
+def playwright_or_skip() -> Any:
     """Playwright's sync entry point, or a skip that says what is missing (before a daemon is started)."""
     try:
         from playwright.sync_api import sync_playwright
@@ -59,6 +58,11 @@ def sync_pw() -> Any:
     if not (os.path.isfile(CHROMIUM) and os.access(CHROMIUM, os.X_OK)):
         pytest.skip(f"no Chromium at {CHROMIUM} (Debian: apt-get install chromium; or set IDRIVE_CHROMIUM)")
     return sync_playwright
+
+
+@pytest.fixture
+def sync_pw() -> Any:
+    return playwright_or_skip()
 
 
 @pytest.fixture

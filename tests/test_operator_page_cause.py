@@ -5,7 +5,6 @@ and no failsafe level, so the Faults pane showed "none" beside PAUSED; it shows 
 from __future__ import annotations
 
 import asyncio
-import os
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -16,20 +15,12 @@ import pytest
 from idrive.daemon.ctl import Client
 from tests.daemon_helpers import DaemonProcess
 from tests.test_live import free_port
-
-CHROMIUM = os.environ.get("IDRIVE_CHROMIUM", "/usr/bin/chromium")
-ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--no-first-run", "--disable-background-networking",
-        "--disable-component-update", "--disable-sync"]
+from tests.test_operator_page import ARGS, CHROMIUM, playwright_or_skip
 
 
 @pytest.fixture
 def page_daemon(tmp_path: Path) -> Iterator[tuple[DaemonProcess, int]]:
-    try:
-        import playwright.sync_api  # noqa: F401
-    except ImportError:
-        pytest.skip("the playwright package is not installed (pip install -e '.[test]')")
-    if not (os.path.isfile(CHROMIUM) and os.access(CHROMIUM, os.X_OK)):
-        pytest.skip(f"no Chromium at {CHROMIUM} (Debian: apt-get install chromium; or set IDRIVE_CHROMIUM)")
+    playwright_or_skip()
     port = free_port()
     cfg = tmp_path / "page.toml"
     cfg.write_text(f'[daemon]\nlog_dir = ""\n\n[operator]\nenabled = true\nport = {port}\n', encoding="utf-8")

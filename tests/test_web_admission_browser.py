@@ -11,7 +11,6 @@ the unix socket. Skipped, with the reason, without chromium or playwright (as te
 from __future__ import annotations
 
 import http.server
-import os
 import threading
 from collections.abc import Iterator
 from typing import Any
@@ -20,7 +19,7 @@ import pytest
 
 from tests.daemon_helpers import DaemonProcess
 from tests.test_live import SUBPROTOCOL, free_port
-from tests.test_operator_page import ARGS, CHROMIUM, rpc, wait_rpc
+from tests.test_operator_page import ARGS, CHROMIUM, playwright_or_skip, rpc, wait_rpc
 
 TOKEN = "correct-horse-battery-staple"
 REBIND = "evil.example"
@@ -65,13 +64,7 @@ def serve_page(body: bytes) -> tuple[http.server.ThreadingHTTPServer, threading.
 
 @pytest.fixture(scope="module")
 def sync_pw() -> Any:
-    try:
-        from playwright.sync_api import sync_playwright
-    except ImportError:
-        pytest.skip("the playwright package is not installed (pip install -e '.[test]')")
-    if not (os.path.isfile(CHROMIUM) and os.access(CHROMIUM, os.X_OK)):
-        pytest.skip(f"no Chromium at {CHROMIUM} (Debian: apt-get install chromium; or set IDRIVE_CHROMIUM)")
-    return sync_playwright
+    return playwright_or_skip()
 
 
 @pytest.fixture(scope="module")
