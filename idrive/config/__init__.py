@@ -25,13 +25,12 @@ from hal.config import ACTUATOR_MAX_A, MOTOR_MAX_A, RobotGeometry, SimConfig
 from hal.errors import BackendNotFound
 from hal.interfaces import Device
 from hal.registry import backend_class, simulator_class
-from idrive import ROOT as PROJECT_ROOT
+from idrive import ROOT
 from idrive.config.base import Strict
 from idrive.config.fleet import FleetConfig
 from idrive.config.front import LiveConfig, OperatorConfig, RpcConfig
 from idrive.errors import InputError, format_validation_error, read_toml
 
-ROOT = PROJECT_ROOT
 DEFAULT_CONFIG = ROOT / "configs" / "sim.toml"
 
 # device name -> HAL kind. The names are the robot's parts; the kinds are the HAL interfaces.
